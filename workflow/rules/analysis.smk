@@ -1,0 +1,35 @@
+# Every record -> summary.json, LaTeX tables and figures (Sec. 2 "Protocol", Sec. 3, App. C).
+
+
+rule analyze:
+    input:
+        records=analysis_record_files(),
+    output:
+        summary=report(
+            f"{RESULTS}/analysis/summary.json",
+            caption="../report/summary.rst",
+            category="Analysis",
+        ),
+        tables=report(
+            directory(f"{RESULTS}/analysis/tables"),
+            patterns=["{name}.html"],
+            caption="../report/tables.rst",
+            category="Tables",
+        ),
+        figures=report(
+            directory(f"{RESULTS}/analysis/figures"),
+            patterns=["{name}.png"],
+            caption="../report/figures.rst",
+            category="Figures",
+        ),
+    params:
+        baseline=config["analysis"]["baseline"],
+        contrasts=contrast_args(),
+        out=f"{RESULTS}/analysis",
+    log:
+        f"{RESULTS}/logs/analysis/analyze.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/analysis/analyze.tsv"
+    shell:
+        "geocond analyze {input.records} --out {params.out} "
+        "--baseline {params.baseline} {params.contrasts} > {log} 2>&1"
