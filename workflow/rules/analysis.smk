@@ -25,11 +25,13 @@ rule analyze:
     params:
         baseline=config["analysis"]["baseline"],
         contrasts=contrast_args(),
-        out=f"{RESULTS}/analysis",
+        out=lambda wildcards, output: Path(output.summary).parent,
     log:
         f"{RESULTS}/logs/analysis/analyze.log",
     benchmark:
         f"{RESULTS}/benchmarks/analysis/analyze.tsv"
+    conda:
+        "../envs/geocond.yaml"
     shell:
         "geocond analyze {input.records} --out {params.out} "
         "--baseline {params.baseline} {params.contrasts} > {log} 2>&1"
