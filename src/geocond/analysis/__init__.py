@@ -1,0 +1,1 @@
+"""Analysis stage: records -> summary.json, LaTeX/HTML tables, figures (`geocond analyze`)."""

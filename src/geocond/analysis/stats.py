@@ -1,0 +1,103 @@
+"""The descriptive statistics of Sec. 2 "Protocol": Wilson intervals, exact McNemar tests over
+identical keys, per-seed / leave-one-seed-out / task-exclusion differences and cell signs.
+
+Rates and differences are in percent / percentage points; nothing is rounded here.
+scipy and statsmodels are imported on first use, so importing this module stays cheap.
+"""
+
+from __future__ import annotations
+
+from typing import Hashable, Mapping
+
+PairKey = tuple[int, int, int]  # (seed, task, episode)
+
+
+def wilson_pct(successes: int, n: int) -> list[float]:
+    """Wilson 95% interval of successes/n, in percent."""
+    from statsmodels.stats.proportion import proportion_confint
+
+    lo, hi = proportion_confint(successes, n, alpha=0.05, method="wilson")
+    return [float(lo) * 100.0, float(hi) * 100.0]
+
+
+def mcnemar_p(wins: int, losses: int) -> float:
+    """Exact two-sided McNemar p from the discordant counts (1.0 when there are none)."""
+    if wins + losses == 0:
+        return 1.0
+    from statsmodels.stats.contingency_tables import mcnemar
+
+    # Concordant cells do not enter the exact test; 0 keeps the table valid.
+    return float(mcnemar([[0, wins], [losses, 0]], exact=True).pvalue)
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Exact two-sided sign test with ties dropped (1.0 when there are no non-ties)."""
+    if wins + losses == 0:
+        return 1.0
+    from scipy.stats import binomtest
+
+    return float(binomtest(wins, wins + losses, 0.5).pvalue)
+
+
+def paired_counts(a: Mapping[Hashable, bool], b: Mapping[Hashable, bool], keys=None) -> tuple[int, int]:
+    """(wins, losses) of a vs b over ``keys`` (default: a's keys): a succeeded and b failed / vice versa."""
+    keys = a.keys() if keys is None else keys
+    wins = sum(1 for k in keys if a[k] and not b[k])
+    losses = sum(1 for k in keys if b[k] and not a[k])
+    return wins, losses
+
+
+def diff_pp(a: Mapping[Hashable, bool], b: Mapping[Hashable, bool], keys) -> float:
+    """Success-rate difference a - b over ``keys`` (identical for both), in percentage points."""
+    keys = list(keys)
+    return (sum(map(bool, (a[k] for k in keys))) - sum(map(bool, (b[k] for k in keys)))) / len(keys) * 100.0
+
+
+def paired_test(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool], keys) -> dict:
+    """{"wins", "losses", "p", "diff_pp"} of a vs b over ``keys``."""
+    keys = list(keys)
+    wins, losses = paired_counts(a, b, keys)
+    return {"wins": wins, "losses": losses, "p": mcnemar_p(wins, losses), "diff_pp": diff_pp(a, b, keys)}
+
+
+def contrast_stats(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool]) -> dict:
+    """Everything Table 2 and Sec. 3 report for one contrast, over the (identical) key set.
+
+    Returns plain-keyed dicts (seed/task values as ints); the caller turns keys into strings.
+    ``loso`` and ``without_task_pp`` leave out entries that would leave no keys (one seed / one task);
+    ``loso_range_pp`` is then None.
+    """
+    keys = sorted(a)
+    out = paired_test(a, b, keys)
+    seeds = sorted({k[0] for k in keys})
+    tasks = sorted({k[1] for k in keys})
+    out["per_seed_pp"] = {s: diff_pp(a, b, [k for k in keys if k[0] == s]) for s in seeds}
+    loso = {}
+    for s in seeds:
+        rest = [k for k in keys if k[0] != s]
+        if rest:
+            loso[s] = paired_test(a, b, rest)
+    out["loso"] = loso
+    diffs = [v["diff_pp"] for v in loso.values()]
+    out["loso_range_pp"] = [min(diffs), max(diffs)] if diffs else None
+    without = {}
+    for t in tasks:
+        rest = [k for k in keys if k[1] != t]
+        if rest:
+            without[t] = diff_pp(a, b, rest)
+    out["without_task_pp"] = without
+    out["cell_signs"] = cell_signs(a, b, keys)
+    return out
+
+
+def cell_signs(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool], keys) -> dict:
+    """Per (seed, task) cell, compare the success counts: wins / ties / losses and the sign-test p."""
+    cells: dict[tuple[int, int], list[int]] = {}
+    for k in keys:
+        c = cells.setdefault((k[0], k[1]), [0, 0])
+        c[0] += bool(a[k])
+        c[1] += bool(b[k])
+    wins = sum(1 for x, y in cells.values() if x > y)
+    losses = sum(1 for x, y in cells.values() if x < y)
+    ties = len(cells) - wins - losses
+    return {"wins": wins, "ties": ties, "losses": losses, "p": sign_test_p(wins, losses)}

@@ -1,0 +1,186 @@
+"""From validated records to the ``summary.json`` structure (see ``summarize``)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Iterable, Sequence
+
+from geocond.analysis import stats
+from geocond.analysis.records import STAGES, Record, key_str
+from geocond.errors import InputError
+
+
+def _ordered(values: Iterable) -> list:
+    """Unique values in order of first appearance."""
+    return list(dict.fromkeys(values))
+
+
+def _sort_levels(values: Iterable) -> list:
+    """Numbers numerically; strings (knockout modes) in order of first appearance."""
+    values = _ordered(values)
+    if all(isinstance(v, (int, float)) for v in values):
+        return sorted(values)
+    return values
+
+
+def group_stats(recs: Sequence[Record]) -> dict:
+    """successes, n, rate_pct, stages_pct, mean_min_dist_m, errors of a group of records."""
+    n = len(recs)
+    k = sum(r.success for r in recs)
+    return {
+        "successes": k,
+        "n": n,
+        "rate_pct": k / n * 100.0,
+        "stages_pct": {s: sum(r.stage(s) for r in recs) / n * 100.0 for s in STAGES},
+        "mean_min_dist_m": sum(r.min_ee_obj_dist for r in recs) / n,
+        "errors": sum(r.errored for r in recs),
+    }
+
+
+def _fmt_key(k: tuple[int, int, int]) -> str:
+    return f"seed={k[0]} task={k[1]} episode={k[2]}"
+
+
+def check_pairing(a: str, b: str, by_cond: dict[str, dict[tuple, Record]], label: str) -> None:
+    """Both conditions of a contrast must hold exactly the same (seed, task, episode) keys."""
+    ka, kb = by_cond[a], by_cond[b]
+    for have, lack in ((a, b), (b, a)):
+        missing = sorted(set(by_cond[have]) - set(by_cond[lack]))
+        if missing:
+            first = missing[0]
+            more = f" (and {len(missing) - 1} more key(s))" if len(missing) > 1 else ""
+            raise InputError(
+                f"incomplete pairing in contrast {label}: condition '{lack}' lacks the main-experiment "
+                f"key {_fmt_key(first)} that '{have}' has at {by_cond[have][first].source}{more}"
+            )
+    assert ka.keys() == kb.keys()
+
+
+def summarize_main(recs: Sequence[Record], baseline: str, extra: Sequence[tuple[str, str]]) -> dict:
+    by_cond: dict[str, dict[tuple, Record]] = {}
+    for r in recs:
+        by_cond.setdefault(r.condition, {})[r.pair_key] = r
+    conditions = list(by_cond)  # order of first appearance
+    if baseline not in by_cond:
+        raise InputError(
+            f"--baseline {baseline}: condition '{baseline}' has no main-experiment records "
+            f"(conditions present: {', '.join(conditions)})"
+        )
+    for a, b in extra:
+        for c in (a, b):
+            if c not in by_cond:
+                raise InputError(
+                    f"--contrast {a} {b}: condition '{c}' has no main-experiment records "
+                    f"(conditions present: {', '.join(conditions)})"
+                )
+    pairs = [(c, baseline, f"{c} vs {baseline} (baseline)") for c in conditions if c != baseline]
+    pairs += [(a, b, f"--contrast {a} {b}") for a, b in extra]
+    for a, b, label in pairs:
+        check_pairing(a, b, by_cond, label)
+
+    success = {c: {k: r.success for k, r in m.items()} for c, m in by_cond.items()}
+    out_conditions = {}
+    for c in conditions:
+        g = group_stats(list(by_cond[c].values()))
+        cells: dict[tuple[int, int], int] = defaultdict(int)
+        for k in sorted(by_cond[c]):
+            cells[(k[0], k[1])] += by_cond[c][k].success
+        vs = None
+        if c != baseline:
+            w, l = stats.paired_counts(success[c], success[baseline])
+            vs = {"wins": w, "losses": l, "p": stats.mcnemar_p(w, l)}
+        out_conditions[c] = {
+            "successes": g["successes"],
+            "n": g["n"],
+            "rate_pct": g["rate_pct"],
+            "wilson_pct": stats.wilson_pct(g["successes"], g["n"]),
+            "vs_baseline": vs,
+            "stages_pct": g["stages_pct"],
+            "cells": {f"{key_str(s)}/{key_str(t)}": v for (s, t), v in cells.items()},
+            "errors": g["errors"],
+        }
+    contrasts = []
+    for a, b, _label in pairs:
+        cs = stats.contrast_stats(success[a], success[b])
+        contrasts.append({
+            "a": a,
+            "b": b,
+            "wins": cs["wins"],
+            "losses": cs["losses"],
+            "p": cs["p"],
+            "diff_pp": cs["diff_pp"],
+            "per_seed_pp": {key_str(s): v for s, v in cs["per_seed_pp"].items()},
+            "loso": {key_str(s): v for s, v in cs["loso"].items()},
+            "loso_range_pp": cs["loso_range_pp"],
+            "without_task_pp": {key_str(t): v for t, v in cs["without_task_pp"].items()},
+            "cell_signs": cs["cell_signs"],
+        })
+    return {"baseline": baseline, "conditions": out_conditions, "contrasts": contrasts}
+
+
+def summarize_levels(recs: Sequence[Record]) -> dict:
+    """Frame / layout: {COND: {LEVEL: group stats}} with levels sorted numerically."""
+    groups: dict[str, dict] = {}
+    for r in recs:
+        groups.setdefault(r.condition, {}).setdefault(r.level, []).append(r)
+    out = {}
+    for c, by_level in groups.items():
+        out[c] = {}
+        for lvl in _sort_levels(by_level):
+            g = group_stats(by_level[lvl])
+            out[c][key_str(lvl)] = {
+                "successes": g["successes"],
+                "n": g["n"],
+                "rate_pct": g["rate_pct"],
+                "stages_pct": g["stages_pct"],
+                "mean_min_dist_m": g["mean_min_dist_m"],
+                "errors": g["errors"],
+            }
+    return out
+
+
+def summarize_knockout(recs: Sequence[Record], main: Sequence[Record]) -> dict:
+    """{COND: {MODE: ...}}; ``vs_main`` pairs with the same condition's main records on shared keys."""
+    main_success: dict[str, dict[tuple, bool]] = {}
+    for r in main:
+        main_success.setdefault(r.condition, {})[r.pair_key] = r.success
+    groups: dict[str, dict[str, list[Record]]] = {}
+    for r in recs:
+        groups.setdefault(r.condition, {}).setdefault(r.level, []).append(r)
+    out = {}
+    for c, by_mode in groups.items():
+        out[c] = {}
+        for mode, group in by_mode.items():  # modes in order of first appearance
+            g = group_stats(group)
+            ko = {r.pair_key: r.success for r in group}
+            ref = main_success.get(c, {})
+            shared = sorted(set(ko) & set(ref))
+            vs = stats.paired_test(ko, ref, shared) if shared else None
+            out[c][mode] = {
+                "successes": g["successes"],
+                "n": g["n"],
+                "rate_pct": g["rate_pct"],
+                "wilson_pct": stats.wilson_pct(g["successes"], g["n"]),
+                "stages_pct": g["stages_pct"],
+                "mean_min_dist_m": g["mean_min_dist_m"],
+                "errors": g["errors"],
+                "paired_n": len(shared),
+                "vs_main": vs,
+            }
+    return out
+
+
+def summarize(records: Sequence[Record], baseline: str = "c0",
+              contrasts: Sequence[tuple[str, str]] = ()) -> dict:
+    """The summary.json structure. Raises InputError for a missing baseline/contrast condition or
+    incomplete pairing. ``main`` is None when there are no main records (contrasts then unused)."""
+    by_exp: dict[str, list[Record]] = defaultdict(list)
+    for r in records:
+        by_exp[r.experiment].append(r)
+    main = by_exp.get("main", [])
+    return {
+        "main": summarize_main(main, baseline, list(contrasts)) if main else None,
+        "frame": summarize_levels(by_exp.get("frame", [])),
+        "layout": summarize_levels(by_exp.get("layout", [])),
+        "knockout": summarize_knockout(by_exp.get("knockout", []), main),
+    }
