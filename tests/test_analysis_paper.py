@@ -1,0 +1,277 @@
+"""`geocond analyze` on paper-like records reproduces every published number, and writes
+booktabs tables (+HTML) and non-empty figures."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fixtures.paper_records import CELLS, TASKS, paper_records, write_jsonl  # noqa: E402
+
+from geocond.cli import main as cli_main  # noqa: E402
+
+WORKFLOW_CONTRASTS = [("c1", "f0"), ("c2", "f0"), ("f0", "f0-shuffled"), ("f0", "b1")]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("paper")
+    write_jsonl(root / "records" / "main.jsonl", [r for r in paper_records() if r["experiment"] == "main"])
+    write_jsonl(root / "records" / "diag" / "frame_layout.jsonl",
+                [r for r in paper_records() if r["experiment"] != "main"])
+    out = root / "out"
+    argv = ["analyze", str(root / "records"), "--out", str(out), "--baseline", "c0"]
+    for a, b in WORKFLOW_CONTRASTS:
+        argv += ["--contrast", a, b]
+    assert cli_main(argv) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def summary(run):
+    return json.loads((run / "summary.json").read_text())
+
+
+def contrast(summary, a, b):
+    matches = [c for c in summary["main"]["contrasts"] if (c["a"], c["b"]) == (a, b)]
+    assert matches, f"no contrast {a} vs {b}"
+    return matches[0]
+
+
+def printed(value: float, text: str) -> bool:
+    """value shown at the precision of the paper's printed ``text``."""
+    decimals = len(text.split(".")[1]) if "." in text else 0
+    return f"{value:.{decimals}f}" == text
+
+
+def r1(x: float) -> float:
+    return round(x, 1) + 0.0  # + 0.0 turns -0.0 into 0.0
+
+
+# ------------------------------------------------------------------------- Table 1
+TABLE1 = [
+    # condition, k, rate, wilson lo, hi, wins, losses, p as printed
+    ("f0-shuffled", 33, 36.7, 27.4, 47.0, 18, 7, "0.043"),
+    ("c2", 31, 34.4, 25.4, 44.7, 16, 7, "0.093"),
+    ("f0", 26, 28.9, 20.5, 39.0, 14, 10, "0.541"),
+    ("c1", 25, 27.8, 19.6, 37.8, 12, 9, "0.664"),
+    ("c0", 22, 24.4, 16.7, 34.2, None, None, None),
+    ("b1", 10, 11.1, 6.1, 19.3, 3, 15, "0.0075"),
+]
+
+
+@pytest.mark.parametrize("row", TABLE1, ids=[r[0] for r in TABLE1])
+def test_table1_success_rate_wilson_and_mcnemar_vs_baseline(summary, row):
+    cond, k, rate, lo, hi, wins, losses, p = row
+    c = summary["main"]["conditions"][cond]
+    assert (c["successes"], c["n"]) == (k, 90)
+    assert r1(c["rate_pct"]) == rate
+    assert [r1(x) for x in c["wilson_pct"]] == [lo, hi]
+    if wins is None:
+        assert c["vs_baseline"] is None
+    else:
+        assert (c["vs_baseline"]["wins"], c["vs_baseline"]["losses"]) == (wins, losses)
+        assert printed(c["vs_baseline"]["p"], p)
+
+
+def test_table1_ordering_by_rate_in_main_tex(run):
+    tex = (run / "tables" / "main.tex").read_text()
+    order = [tex.index(f"\n{cond} ") for cond, *_ in TABLE1]
+    assert order == sorted(order)
+    assert "18--7, 0.043" in tex and "3--15, 0.0075" in tex and "36.7 [27.4, 47.0]" in tex
+
+
+# ------------------------------------------------------------------------- Sec. 3 paired tests
+SEC3 = [
+    # a, b, wins, losses, p printed, diff pp printed
+    ("f0", "f0-shuffled", 12, 19, "0.28", -7.8),
+    ("c1", "f0", 13, 14, "1.0", -1.1),
+    ("c2", "c0", 16, 7, "0.093", 10.0),
+    ("c2", "f0", 15, 10, "0.42", 5.6),
+    ("f0-shuffled", "c0", 18, 7, "0.043", 12.2),
+    ("f0", "b1", 20, 4, "0.0015", 17.8),
+    ("b1", "c0", 3, 15, "0.0075", -13.3),
+]
+
+
+@pytest.mark.parametrize("row", SEC3, ids=[f"{r[0]}-{r[1]}" for r in SEC3])
+def test_sec3_paired_contrasts(summary, row):
+    a, b, wins, losses, p, diff = row
+    c = contrast(summary, a, b)
+    assert (c["wins"], c["losses"]) == (wins, losses)
+    assert printed(c["p"], p)
+    assert r1(c["diff_pp"]) == diff
+
+
+def test_contrast_order_baseline_first_then_extra_in_given_order(summary):
+    pairs = [(c["a"], c["b"]) for c in summary["main"]["contrasts"]]
+    conds = list(summary["main"]["conditions"])
+    assert pairs[: len(conds) - 1] == [(c, "c0") for c in conds if c != "c0"]
+    assert pairs[len(conds) - 1:] == WORKFLOW_CONTRASTS
+
+
+def test_sec3_shuffled_vs_c0_cell_signs(summary):
+    cs = contrast(summary, "f0-shuffled", "c0")["cell_signs"]
+    assert (cs["wins"], cs["ties"], cs["losses"]) == (6, 1, 2)
+    assert printed(cs["p"], "0.289")
+
+
+def test_sec3_seed0_excluded_equals_loso_seed0(summary):
+    b1_c0 = contrast(summary, "b1", "c0")["loso"]["0"]
+    assert (b1_c0["wins"], b1_c0["losses"]) == (3, 8) and printed(b1_c0["p"], "0.227")
+    assert printed(b1_c0["p"], "0.23")  # Table 1 footnote
+    f0_b1 = contrast(summary, "f0", "b1")["loso"]["0"]
+    assert (f0_b1["wins"], f0_b1["losses"]) == (9, 4) and printed(f0_b1["p"], "0.267")
+    # b1 10/60 (16.7%) vs c0 15/60 (25.0%) without seed 0
+    cells = summary["main"]["conditions"]
+    for cond, k in (("b1", 10), ("c0", 15)):
+        assert sum(v for key, v in cells[cond]["cells"].items() if not key.startswith("0/")) == k
+    assert r1(b1_c0["diff_pp"]) == r1((10 - 15) / 60 * 100)
+
+
+# ------------------------------------------------------------------------- Table 2
+TABLE2 = [
+    # a, b, seed 0, seed 1, seed 2, LOSO range, without task 8
+    ("c1", "f0", -10.0, -6.7, 13.3, [-8.3, 3.3], -6.7),
+    ("c2", "c0", 20.0, 16.7, -6.7, [5.0, 18.3], 11.7),
+    ("f0", "f0-shuffled", -6.7, 6.7, -23.3, [-15.0, 0.0], -1.7),
+    ("f0", "b1", 36.7, 16.7, 0.0, [8.3, 26.7], 26.7),
+    ("b1", "c0", -23.3, -6.7, -10.0, [-16.7, -8.3], -20.0),
+]
+
+
+@pytest.mark.parametrize("row", TABLE2, ids=[f"{r[0]}-{r[1]}" for r in TABLE2])
+def test_table2_per_seed_loso_and_without_task8(summary, row):
+    a, b, s0, s1, s2, loso, wo8 = row
+    c = contrast(summary, a, b)
+    assert {k: r1(v) for k, v in c["per_seed_pp"].items()} == {"0": s0, "1": s1, "2": s2}
+    assert [r1(x) for x in c["loso_range_pp"]] == loso
+    assert sorted(c["loso"]) == ["0", "1", "2"]
+    assert [r1(min(v["diff_pp"] for v in c["loso"].values())),
+            r1(max(v["diff_pp"] for v in c["loso"].values()))] == loso
+    assert r1(c["without_task_pp"]["8"]) == wo8
+    assert sorted(c["without_task_pp"], key=int) == [str(t) for t in TASKS]
+
+
+def test_table2_sensitivity_tex_rows(run):
+    tex = (run / "tables" / "sensitivity.tex").read_text()
+    assert r"c1 $-$ f0 & $-$10.0 & $-$6.7 & 13.3 & [$-$8.3, 3.3] &" in tex
+    assert r"without task 8" in tex
+
+
+# ------------------------------------------------------------------------- Appendix C
+def test_appendix_c_cells_and_totals(summary):
+    for cond, cells in CELLS.items():
+        got = summary["main"]["conditions"][cond]["cells"]
+        expected = {f"{s}/{t}": v for (s, t), v in zip([(s, t) for s in (0, 1, 2) for t in TASKS], cells)}
+        assert got == expected
+        assert summary["main"]["conditions"][cond]["successes"] == sum(cells)
+    c2 = summary["main"]["conditions"]["c2"]["cells"]
+    assert [sum(v for k, v in c2.items() if k.startswith(f"{s}/")) for s in (0, 1, 2)] == [13, 12, 6]
+
+
+def test_appendix_c_cells_tex(run):
+    tex = (run / "tables" / "cells.tex").read_text()
+    assert "f0-shuffled & 7 & 2 & 4 & 6 & 2 & 0 & 9 & 1 & 2 & 33" in tex
+    assert r"\multicolumn{3}{c|}{seed 0}" in tex
+
+
+# ------------------------------------------------------------------------- Fig. 3 and stages
+def test_fig3_reach_rates_and_monotone_stages(summary):
+    conds = summary["main"]["conditions"]
+    assert r1(conds["c0"]["stages_pct"]["reach"]) == 55.6
+    assert r1(conds["b1"]["stages_pct"]["reach"]) == 27.8
+    for c in conds.values():
+        st = c["stages_pct"]
+        assert st["reach"] >= st["grasp"] >= st["transport"] >= st["place"] >= c["rate_pct"]
+
+
+# ------------------------------------------------------------------------- frame (Sec. 3.3)
+def test_frame_relabeling_numbers(summary):
+    frame = summary["frame"]
+    assert list(frame["state-abs"]) == ["0", "45", "90"]
+    assert [g["successes"] for g in frame["state-abs"].values()] == [4, 0, 0]
+    assert [round(g["mean_min_dist_m"], 3) for g in frame["state-abs"].values()] == [0.047, 0.107, 0.371]
+    for g in frame["state-rel"].values():
+        assert (g["successes"], g["n"]) == (7, 10)
+        assert [g["stages_pct"][s] for s in ("reach", "grasp", "transport")] == [100.0] * 3
+    assert [g["successes"] for g in frame["state-abs-mlp"].values()] == [2, 0, 0]
+
+
+# ------------------------------------------------------------------------- Table 3
+TABLE3 = {
+    "c0": ([7, 1, 0], [70, 30, 10], [0.048, 0.061, 0.096]),
+    "c2": ([12, 1, 0], [80, 50, 5], [0.054, 0.069, 0.102]),
+    "f0": ([12, 1, 0], [70, 15, 10], [0.056, 0.075, 0.099]),
+    "f0-shuffled": ([15, 3, 0], [85, 55, 5], [0.050, 0.062, 0.094]),
+}
+
+
+@pytest.mark.parametrize("cond", list(TABLE3))
+def test_table3_layout_shift(summary, cond):
+    succ, reach, dist = TABLE3[cond]
+    by = summary["layout"][cond]
+    assert list(by) == ["0", "5", "10"]
+    assert [g["successes"] for g in by.values()] == succ
+    assert [g["n"] for g in by.values()] == [20, 20, 20]
+    assert [round(g["stages_pct"]["reach"]) for g in by.values()] == reach
+    assert [round(g["mean_min_dist_m"], 3) for g in by.values()] == dist
+
+
+def test_table3_layout_tex_row(run):
+    tex = (run / "tables" / "layout.tex").read_text()
+    assert "f0-shuffled & 15 & 3 & 0 & 85 & 55 & 5 & 0.050 & 0.062 & 0.094" in tex
+    assert "success /20" in tex
+
+
+# ------------------------------------------------------------------------- output files
+def _spans(row: str) -> int:
+    total = 0
+    for cell in row.split("&"):
+        m = re.search(r"\\multicolumn\{(\d+)\}", cell)
+        total += int(m.group(1)) if m else 1
+    return total
+
+
+def check_booktabs(tex: str) -> None:
+    for rule in (r"\toprule", r"\midrule", r"\bottomrule"):
+        assert rule in tex
+    m = re.search(r"\\begin\{tabular\}\{([^}]*)\}", tex)
+    assert m and r"\end{tabular}" in tex
+    ncols = sum(ch.isalpha() for ch in m.group(1))
+    body = tex[m.end(): tex.index(r"\end{tabular}")]
+    rows = [line for line in body.splitlines() if line.rstrip().endswith(r"\\")]
+    assert rows
+    for row in rows:
+        assert _spans(row.rstrip()[:-2]) == ncols, row
+    assert tex.count("{") == tex.count("}")
+
+
+def test_tables_are_booktabs_with_balanced_columns_and_html(run):
+    names = {p.stem for p in (run / "tables").glob("*.tex")}
+    assert names == {"main", "sensitivity", "cells", "layout", "frame"}  # no knockout records
+    for name in names:
+        check_booktabs((run / "tables" / f"{name}.tex").read_text())
+        page = (run / "tables" / f"{name}.html").read_text()
+        assert "<table" in page and "</table>" in page
+
+
+def test_figures_exist_and_are_nonempty(run):
+    for name in ("stages", "frame"):
+        pdf = (run / "figures" / f"{name}.pdf").read_bytes()
+        png = (run / "figures" / f"{name}.png").read_bytes()
+        assert pdf.startswith(b"%PDF") and len(pdf) > 1000
+        assert png.startswith(b"\x89PNG") and len(png) > 1000
+
+
+def test_summary_json_is_strict_json(run):
+    text = (run / "summary.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    data = json.loads(text)
+    assert set(data) == {"main", "frame", "layout", "knockout"}
+    assert data["knockout"] == {}
