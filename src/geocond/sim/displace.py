@@ -1,0 +1,127 @@
+"""Physical object displacement (Sec. 3.4).
+
+After ``env.reset`` (i.e. after settling), :func:`displace_object` moves the manipulated
+object by ``d_cm`` in the table plane along a deterministic per-episode diagonal:
+``DIAGONALS[(episode_index + k) % 4]`` for attempt k = 0, 1, 2, 3, with
+``DIAGONALS = ((+1,+1), (-1,+1), (-1,-1), (+1,-1)) / sqrt(2)`` (world x, y).
+
+One attempt: add (dx, dy) to the x/y of the object's free-joint qpos, zero its qvel,
+``sim.forward()``, refresh observables, then check for interpenetration: any contact between a
+geom of the object and a geom of another body with distance < -1 mm that was not already
+present before the move counts as a collision. A colliding attempt is undone (the full sim
+state is restored) and the next diagonal is tried. A clean placement is then settled with
+``settle_steps`` no-op steps (not counted in ``env.t``) and the achieved planar displacement is
+measured; if it deviates from the request by more than ``tolerance_m`` (the object slid or
+was ejected) the attempt is also undone and the next diagonal tried. If all four fail, the
+scene is left undisplaced and the episode is recorded ``valid=False`` (callers skip or report it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+DIAGONALS = tuple(np.array(d, dtype=np.float64) / np.sqrt(2.0) for d in ((1, 1), (-1, 1), (-1, -1), (1, -1)))
+PENETRATION_M = -0.001
+
+
+@dataclass
+class Displacement:
+    requested_cm: float
+    direction: tuple[float, float]
+    achieved_m: float
+    valid: bool
+    attempts: int
+    achieved_xy_m: tuple[float, float] = (0.0, 0.0)
+    reasons: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "requested_cm": self.requested_cm,
+            "direction": list(self.direction),
+            "achieved_m": self.achieved_m,
+            "achieved_xy_m": list(self.achieved_xy_m),
+            "valid": self.valid,
+            "attempts": self.attempts,
+            "reasons": list(self.reasons),
+        }
+
+
+def _penetrations(sim, root: int) -> set[tuple[int, int]]:
+    """(geom of object, other geom) pairs with contact distance < PENETRATION_M."""
+    m, d = sim.model, sim.data
+    rootid, bodyid = m.body_rootid, m.geom_bodyid
+    out = set()
+    for i in range(d.ncon):
+        c = d.contact[i]
+        if c.dist >= PENETRATION_M:
+            continue
+        r1, r2 = rootid[bodyid[c.geom1]], rootid[bodyid[c.geom2]]
+        if (r1 == root) != (r2 == root):
+            out.add((c.geom1, c.geom2) if r1 == root else (c.geom2, c.geom1))
+    return out
+
+
+def displace_object(
+    env,
+    d_cm: float,
+    episode_index: int,
+    *,
+    settle_steps: int = 5,
+    tolerance_m: float = 0.01,
+    object_name: str | None = None,
+) -> Displacement:
+    """Displace ``env``'s manipulated object (see module docstring); returns what happened."""
+    from geocond.sim.env import NOOP_ACTION
+
+    sim = env.sim
+    name = object_name or env.obj_name
+    joint = env.object_joint(name)
+    body = env.raw.obj_body_id[name]
+    root = int(sim.model.body_rootid[body])
+    qadr = sim.model.get_joint_qpos_addr(joint)[0]
+    vadr = sim.model.get_joint_qvel_addr(joint)[0]
+    if d_cm == 0:
+        return Displacement(0.0, (0.0, 0.0), 0.0, True, 0)
+    saved = env.get_state()
+    t_saved = env.t
+    start_xy = np.array(sim.data.body_xpos[body][:2])
+    before = _penetrations(sim, root)
+    reasons: list[str] = []
+    d_m = float(d_cm) / 100.0
+    for k in range(len(DIAGONALS)):
+        direction = DIAGONALS[(int(episode_index) + k) % len(DIAGONALS)]
+        sim.data.qpos[qadr : qadr + 2] += d_m * direction
+        sim.data.qvel[vadr : vadr + 6] = 0.0
+        env.refresh()
+        new = _penetrations(sim, root) - before
+        if new:
+            names = sorted({sim.model.body_id2name(sim.model.body_rootid[sim.model.geom_bodyid[g]]) for _, g in new})
+            reasons.append(f"dir {tuple(np.round(direction, 3))}: penetrates {', '.join(names)}")
+            env.set_state(saved, render=False)
+            env.refresh()
+            continue
+        for _ in range(settle_steps):
+            env._ctl.step(NOOP_ACTION)
+        achieved = np.array(sim.data.body_xpos[body][:2]) - start_xy
+        if np.linalg.norm(achieved - d_m * direction) > tolerance_m:
+            reasons.append(
+                f"dir {tuple(np.round(direction, 3))}: settled {np.round(achieved, 4).tolist()} m, "
+                f"requested {np.round(d_m * direction, 4).tolist()} m"
+            )
+            env.set_state(saved, render=False)
+            env.refresh()
+            continue
+        env.t = t_saved
+        return Displacement(
+            requested_cm=float(d_cm),
+            direction=(float(direction[0]), float(direction[1])),
+            achieved_m=float(np.linalg.norm(achieved)),
+            valid=True,
+            attempts=k + 1,
+            achieved_xy_m=(float(achieved[0]), float(achieved[1])),
+            reasons=reasons,
+        )
+    env.t = t_saved
+    return Displacement(float(d_cm), (0.0, 0.0), 0.0, False, len(DIAGONALS), reasons=reasons)

@@ -1,0 +1,305 @@
+"""LIBERO-Spatial task environment with a small, typed interface.
+
+``LiberoTaskEnv(task_id, cfg)`` wraps LIBERO's ``ControlEnv`` (robosuite 1.4, OSC_POSE, 20 Hz)
+for one task of the ``libero_spatial`` suite (task order 0, so ``task_id`` is LIBERO's index).
+
+Choices (documented, tested):
+
+* **Soft reset** by default (``SimConfig.hard_reset=False``): the MuJoCo model is built once
+  and reused; ``reset`` seeds NumPy's global RNG with ``seed`` (LIBERO's placement samplers
+  draw from it; they also place *fixtures*, e.g. the wooden cabinet of task 4 within +-1 cm,
+  which are not part of the stored init state), resets the sim data (``mj_resetData`` zeroes
+  the solver warm start), the gripper's incremental command and the controller, loads the
+  LIBERO init state, then settles with ``settle_steps`` no-op steps (gripper open).
+  Rollouts are therefore a deterministic function of (task, init_state_id, seed, actions).
+  A hard reset reloads the XML each episode (1.9-5 s vs 0.35-0.65 s measured on this
+  machine kind with rendering) and gives the same determinism guarantee.
+* **Rendering** is done by geocond with ``mujoco.Renderer`` for exactly the cameras listed
+  in ``SimConfig.cameras`` (empty: nothing is rendered and no GL context is created);
+  robosuite's own camera observables are disabled. ``multisample`` (MSAA, the MuJoCo
+  default of 4 samples) and ``reflections`` are off by default: on 2 CPU cores (llvmpipe)
+  at 128x128 with two cameras an ``env.step`` costs ~200 ms with both on, ~63 ms with both
+  off and ~13-16 ms physics only (facts.md; ``bench/bench_env.py`` re-measures).
+  Images are returned upright (uint8, HxWx3), keys ``"agentview"`` and ``"wrist"``.
+* Poses are read from the simulator directly, with robosuite's definitions: EE position =
+  ``gripper0_grip_site`` position, EE quaternion = body ``robot0_right_hand`` (xyzw);
+  object/goal = bodies of ``obj_of_interest[0]`` / ``[1]`` (akita_black_bowl_1 / plate_1 for
+  LIBERO-Spatial).
+* ``proprio`` (8, float32) = EE position (3), EE axis-angle (3, robosuite's quat2axisangle),
+  gripper finger qpos (2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from geocond.errors import GeocondError, InputError
+from geocond.sim.libero_setup import ensure_libero
+from geocond.sim.stages import StageThresholds
+
+CAMERA_KEYS = {"agentview": "agentview", "robot0_eye_in_hand": "wrist"}
+NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
+PROPRIO_DIM = 8
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulator settings. ``cameras=()`` disables rendering entirely."""
+
+    suite: str = "libero_spatial"
+    camera_size: int = 64
+    cameras: tuple[str, ...] = ("agentview", "robot0_eye_in_hand")
+    multisample: bool = False
+    reflections: bool = False
+    shadows: bool = True
+    settle_steps: int = 10
+    max_steps: int = 220
+    hard_reset: bool = False
+    stages: StageThresholds = field(default_factory=StageThresholds)
+
+    def __post_init__(self) -> None:
+        for cam in self.cameras:
+            if cam not in CAMERA_KEYS:
+                raise InputError(
+                    f"SimConfig.cameras: unknown camera {cam!r}; expected a subset of {tuple(CAMERA_KEYS)}"
+                )
+        if self.camera_size <= 0:
+            raise InputError(f"SimConfig.camera_size: expected a positive int, got {self.camera_size}")
+
+
+@dataclass
+class Observation:
+    """One observation. Quaternions are xyzw; positions in metres, world frame."""
+
+    images: dict[str, np.ndarray]
+    proprio: np.ndarray
+    ee_pos: np.ndarray
+    ee_quat: np.ndarray
+    obj_pos: np.ndarray
+    obj_quat: np.ndarray
+    goal_pos: np.ndarray
+    goal_quat: np.ndarray
+    gripper_qpos: np.ndarray
+    success: bool
+    t: int
+
+    def poses(self) -> np.ndarray:
+        """(21,) = ee_pos, ee_quat, obj_pos, obj_quat, goal_pos, goal_quat (the cache's layout)."""
+        return np.concatenate(
+            [self.ee_pos, self.ee_quat, self.obj_pos, self.obj_quat, self.goal_pos, self.goal_quat]
+        ).astype(np.float64)
+
+
+def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    return np.array([q[1], q[2], q[3], q[0]], dtype=np.float64)
+
+
+def make_proprio(ee_pos: np.ndarray, ee_quat: np.ndarray, gripper_qpos: np.ndarray) -> np.ndarray:
+    from geocond.features import quat_to_axisangle
+
+    return np.concatenate([ee_pos, quat_to_axisangle(ee_quat), gripper_qpos]).astype(np.float32)
+
+
+def task_info(task_id: int, suite: str = "libero_spatial") -> dict[str, Any]:
+    """Name, BDDL path, instruction and init states of one task (no simulator built)."""
+    ensure_libero()
+    from libero.libero import benchmark
+    from libero.libero.envs import bddl_utils
+
+    bench = benchmark.get_benchmark_dict()[suite]()
+    if not 0 <= task_id < bench.n_tasks:
+        raise InputError(f"task {task_id}: expected 0..{bench.n_tasks - 1} for suite {suite}")
+    task = bench.get_task(task_id)
+    bddl = bench.get_task_bddl_file_path(task_id)
+    return {
+        "name": task.name,
+        "bddl_file": bddl,
+        "problem_folder": task.problem_folder,
+        "instruction": bddl_utils.get_problem_info(bddl)["language_instruction"],
+        "init_states": np.asarray(bench.get_task_init_states(task_id)),
+    }
+
+
+class LiberoTaskEnv:
+    """One LIBERO task. See the module docstring for reset/rendering semantics."""
+
+    def __init__(self, task_id: int, cfg: SimConfig | None = None):
+        self.cfg = cfg or SimConfig()
+        self.task_id = int(task_id)
+        info = task_info(self.task_id, self.cfg.suite)
+        self.task_name: str = info["name"]
+        self.bddl_file: str = info["bddl_file"]
+        self.problem_folder: str = info["problem_folder"]
+        self.instruction: str = info["instruction"]
+        self.init_states: np.ndarray = info["init_states"]
+        self.n_init_states: int = int(len(self.init_states))
+        from libero.libero.envs.env_wrapper import ControlEnv
+
+        self.env_kwargs = dict(
+            bddl_file_name=self.bddl_file,
+            use_camera_obs=False,
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            hard_reset=self.cfg.hard_reset,
+            ignore_done=True,
+            horizon=self.cfg.max_steps + self.cfg.settle_steps + 1000,
+            control_freq=20,
+            camera_heights=self.cfg.camera_size,
+            camera_widths=self.cfg.camera_size,
+        )
+        self._ctl = ControlEnv(**self.env_kwargs)
+        self._renderer = None
+        self._renderer_model = None
+        self.t = 0
+        self.init_state_id: int | None = None
+        self.seed: int | None = None
+        self._bind()
+
+    # ---- simulator handles -------------------------------------------------------------
+    @property
+    def raw(self):
+        """The robosuite/LIBERO environment (``BDDLBaseDomain``)."""
+        return self._ctl.env
+
+    @property
+    def sim(self):
+        return self._ctl.env.sim
+
+    def _bind(self) -> None:
+        env = self.raw
+        robot = env.robots[0]
+        self._eef_site = robot.eef_site_id
+        self._eef_body = env.sim.model.body_name2id(robot.robot_model.eef_name)
+        self._grip_qpos_idx = list(robot._ref_gripper_joint_pos_indexes)
+        self.obj_name, self.goal_name = env.obj_of_interest[0], env.obj_of_interest[1]
+        self._obj_body = env.obj_body_id[self.obj_name]
+        self._goal_body = env.obj_body_id[self.goal_name]
+
+    def object_joint(self, name: str | None = None) -> str:
+        """Name of the free joint of a movable object (default: the manipulated object)."""
+        obj = self.raw.objects_dict[name or self.obj_name]
+        return obj.joints[-1]
+
+    # ---- rendering ---------------------------------------------------------------------
+    def _get_renderer(self):
+        import mujoco
+
+        model = self.sim.model._model
+        if self._renderer is not None and self._renderer_model is model:
+            return self._renderer
+        if self._renderer is not None:
+            self._renderer.close()
+        size = self.cfg.camera_size
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, size)
+        if not self.cfg.multisample:
+            model.vis.quality.offsamples = 0
+        r = mujoco.Renderer(model, height=size, width=size, max_geom=2000)
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.cfg.reflections)
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.cfg.shadows)
+        self._renderer, self._renderer_model = r, model
+        return r
+
+    def render(self) -> dict[str, np.ndarray]:
+        """Render the configured cameras (upright uint8 HxWx3)."""
+        if not self.cfg.cameras:
+            return {}
+        r = self._get_renderer()
+        data = self.sim.data._data
+        out = {}
+        for cam in self.cfg.cameras:
+            r.update_scene(data, camera=cam)
+            # mujoco.Renderer flips rows already; LIBERO's cameras also need a left-right flip
+            # (robosuite's raw frames are rotated 180 degrees).
+            out[CAMERA_KEYS[cam]] = np.ascontiguousarray(r.render()[:, ::-1])
+        return out
+
+    # ---- observations ------------------------------------------------------------------
+    def observe(self, render: bool = True) -> Observation:
+        d = self.sim.data
+        ee_pos = np.array(d.site_xpos[self._eef_site], dtype=np.float64)
+        ee_quat = _wxyz_to_xyzw(d.body_xquat[self._eef_body])
+        grip = np.array(d.qpos[self._grip_qpos_idx], dtype=np.float64)
+        return Observation(
+            images=self.render() if render else {},
+            proprio=make_proprio(ee_pos, ee_quat, grip),
+            ee_pos=ee_pos,
+            ee_quat=ee_quat,
+            obj_pos=np.array(d.body_xpos[self._obj_body], dtype=np.float64),
+            obj_quat=_wxyz_to_xyzw(d.body_xquat[self._obj_body]),
+            goal_pos=np.array(d.body_xpos[self._goal_body], dtype=np.float64),
+            goal_quat=_wxyz_to_xyzw(d.body_xquat[self._goal_body]),
+            gripper_qpos=grip,
+            success=bool(self._ctl.check_success()),
+            t=self.t,
+        )
+
+    # ---- episode API -------------------------------------------------------------------
+    def reset(self, init_state_id: int, seed: int = 0, settle: bool = True) -> Observation:
+        """Load LIBERO init state ``init_state_id`` and settle with no-ops; ``t`` restarts at 0."""
+        if not 0 <= init_state_id < self.n_init_states:
+            raise InputError(
+                f"task {self.task_id}: init_state_id {init_state_id} out of range 0..{self.n_init_states - 1}"
+            )
+        np.random.seed(int(seed) % (2**32))
+        self._ctl.reset()
+        if self.cfg.hard_reset:
+            self._bind()
+        for robot in self.raw.robots:
+            if robot.gripper is not None:
+                robot.gripper.current_action = np.zeros(robot.gripper.dof)
+        self._ctl.set_init_state(self.init_states[init_state_id])
+        if settle:
+            for _ in range(self.cfg.settle_steps):
+                self._ctl.step(NOOP_ACTION)
+        self.t = 0
+        self.init_state_id, self.seed = int(init_state_id), int(seed)
+        return self.observe()
+
+    def step(self, action: np.ndarray) -> Observation:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (7,) or not np.all(np.isfinite(a)):
+            raise GeocondError(f"action: expected 7 finite values, got shape {a.shape}")
+        self._ctl.step(np.clip(a, -1.0, 1.0))
+        self.t += 1
+        return self.observe()
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.cfg.max_steps
+
+    def get_state(self) -> np.ndarray:
+        """Flattened MuJoCo state as LIBERO stores it: [time, qpos (nq), qvel (nv)]."""
+        return np.asarray(self.sim.get_state().flatten(), dtype=np.float64)
+
+    def set_state(self, state: np.ndarray, render: bool = True) -> Observation:
+        """Set a flattened state (e.g. a stored demo frame), forward, observe."""
+        self._ctl.set_state(np.asarray(state, dtype=np.float64))
+        self.sim.forward()
+        return self.observe(render=render)
+
+    def refresh(self) -> None:
+        """Recompute derived quantities and robosuite observables after editing qpos/qvel."""
+        self.sim.forward()
+        self._ctl._post_process()
+        self._ctl._update_observables(force=True)
+
+    def model_xml(self) -> str:
+        return self.sim.model.get_xml()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._ctl is not None:
+            self._ctl.close()
+            self._ctl = None
+
+    def __enter__(self) -> "LiberoTaskEnv":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
