@@ -1,0 +1,187 @@
+"""The frozen host: Qwen3.5 (text model + vision tower) from one checkpoint, or a tiny random one.
+
+``BackboneConfig.source`` is one of
+
+* a shipped architecture name (``"tiny"`` = ``"qwen3.5-tiny"``, ``"qwen3.5-0.8b"``): the JSON config
+  under ``geocond/configs/`` instantiated with random weights from ``seed`` (or on the meta device,
+  without weights, for parameter accounting). ``tiny`` is the embedded profile's host: the same
+  transformers classes (gated-deltanet + gated full attention, 3:1) at toy sizes;
+* a local folder holding a Qwen3.5 checkpoint (``config.json`` + safetensors), or
+* a Hugging Face repo id already in the local cache (loaded with ``local_files_only=True``).
+
+The text model and the vision tower always come from the same ``Qwen3_5Model``; every base weight
+is frozen (``requires_grad=False``). Nothing here branches on tiny vs real beyond the source.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from geocond.errors import InputError
+
+# Shipped architecture names -> JSON file in geocond/configs.
+ARCHITECTURES: dict[str, str] = {
+    "tiny": "qwen3.5-tiny.json",
+    "qwen3.5-tiny": "qwen3.5-tiny.json",
+    "qwen3.5-0.8b": "qwen3.5-0.8b.json",
+}
+
+DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+@dataclass
+class BackboneConfig:
+    """Where the frozen host comes from and how it is instantiated.
+
+    source: shipped architecture name (random init), checkpoint folder, or cached HF repo id.
+    seed: random-init seed for shipped architectures (ignored for checkpoints).
+    dtype: "float32" | "bfloat16" | "float16" for the frozen weights.
+    attn_implementation: "sdpa" | "eager" (full-attention layers).
+    """
+
+    source: str = "tiny"
+    seed: int = 0
+    dtype: str = "float32"
+    attn_implementation: str = "sdpa"
+
+    def __post_init__(self) -> None:
+        if self.dtype not in DTYPES:
+            raise InputError(f"backbone config: field 'dtype' is {self.dtype!r}; expected one of {sorted(DTYPES)}")
+        if self.attn_implementation not in ("sdpa", "eager"):
+            raise InputError(
+                f"backbone config: field 'attn_implementation' is {self.attn_implementation!r}; expected 'sdpa' or 'eager'"
+            )
+
+    @property
+    def is_architecture(self) -> bool:
+        return self.source in ARCHITECTURES
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return DTYPES[self.dtype]
+
+
+def architecture_dict(name: str) -> dict[str, Any]:
+    """The shipped JSON config of architecture ``name`` (see ``ARCHITECTURES``)."""
+    if name not in ARCHITECTURES:
+        raise InputError(f"unknown backbone architecture {name!r}; shipped: {', '.join(ARCHITECTURES)}")
+    text = resources.files("geocond").joinpath("configs", ARCHITECTURES[name]).read_text()
+    return json.loads(text)
+
+
+def architecture_config(name: str):
+    """``Qwen3_5Config`` of a shipped architecture."""
+    from transformers import Qwen3_5Config
+
+    return Qwen3_5Config(**architecture_dict(name))
+
+
+@dataclass
+class Backbone:
+    """The frozen ``Qwen3_5Model`` (``.text``: ``Qwen3_5TextModel``, ``.visual``: ``Qwen3_5VisionModel``)."""
+
+    model: Any
+    config: Any  # Qwen3_5Config
+    source: str
+    folder: Path | None  # checkpoint folder (tokenizer / preprocessor files), None for random init
+
+    @property
+    def text(self):
+        return self.model.language_model
+
+    @property
+    def visual(self):
+        return self.model.visual
+
+    @property
+    def text_config(self):
+        return self.config.text_config
+
+    @property
+    def vision_config(self):
+        return self.config.vision_config
+
+    @property
+    def hidden_size(self) -> int:
+        return int(self.config.text_config.hidden_size)
+
+    @property
+    def vision_dim(self) -> int:
+        """Width of one camera's pooled (pre-merger) vision feature."""
+        return int(self.config.vision_config.hidden_size)
+
+    @property
+    def is_meta(self) -> bool:
+        return next(self.model.parameters()).device.type == "meta"
+
+
+def _freeze(model) -> None:
+    for p in model.parameters():
+        p.requires_grad_(False)
+    model.eval()
+
+
+def _resolve_checkpoint(source: str) -> Path:
+    path = Path(source).expanduser()
+    if path.is_dir():
+        if not (path / "config.json").is_file():
+            raise InputError(f"backbone source {source}: folder has no config.json (expected a Qwen3.5 checkpoint)")
+        return path
+    if path.exists():
+        raise InputError(f"backbone source {source}: not a folder (expected a checkpoint folder)")
+    # A Hugging Face repo id: resolve its snapshot in the local cache only.
+    try:
+        from huggingface_hub import snapshot_download
+
+        return Path(snapshot_download(source, local_files_only=True))
+    except Exception as err:  # noqa: BLE001 - any failure means "not available offline"
+        raise InputError(
+            f"backbone source {source!r}: not a shipped architecture ({', '.join(ARCHITECTURES)}), not a "
+            f"checkpoint folder, and not a repo id in the local Hugging Face cache ({type(err).__name__})"
+        ) from None
+
+
+def load_backbone(cfg: BackboneConfig, meta: bool = False) -> Backbone:
+    """Instantiate the frozen host. ``meta=True`` builds a shipped architecture without weights."""
+    from transformers import Qwen3_5ForConditionalGeneration, Qwen3_5Model
+
+    if cfg.is_architecture:
+        config = architecture_config(cfg.source)
+        if meta:
+            with torch.device("meta"):
+                model = Qwen3_5Model._from_config(
+                    config, attn_implementation=cfg.attn_implementation, dtype=cfg.torch_dtype
+                )
+        else:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(cfg.seed)
+                model = Qwen3_5Model._from_config(
+                    config, attn_implementation=cfg.attn_implementation, dtype=cfg.torch_dtype
+                )
+            if cfg.source not in ("tiny", "qwen3.5-tiny"):
+                print(f"geocond: backbone {cfg.source!r} has random weights (architecture only)", file=sys.stderr)
+        folder = None
+    else:
+        if meta:
+            raise InputError(f"backbone source {cfg.source!r}: meta builds need a shipped architecture name")
+        folder = _resolve_checkpoint(cfg.source)
+        full = Qwen3_5ForConditionalGeneration.from_pretrained(
+            folder, local_files_only=True, dtype=cfg.torch_dtype, attn_implementation=cfg.attn_implementation
+        )
+        model, config = full.model, full.config  # lm_head is tied to the embeddings: not needed
+        del full
+    _freeze(model)
+    return Backbone(model=model, config=config, source=cfg.source, folder=folder)
+
+
+def gdn_layers(text_model) -> list[tuple[int, Any]]:
+    """(layer index, ``Qwen3_5GatedDeltaNet``) for every gated-deltanet layer of a text model."""
+    layer_types = text_model.config.layer_types
+    return [(i, layer.linear_attn) for i, layer in enumerate(text_model.layers) if layer_types[i] == "linear_attention"]

@@ -1,0 +1,478 @@
+"""The geocond policy: frozen Qwen3.5 text model + LoRA, one token per control step, chunked action head.
+
+Sequence fed to the text model (as ``inputs_embeds``; the transformers forward is used as is):
+
+    [instruction tokens (frozen embeddings)] [step_1] [step_2] ... [step_T]
+
+step_t = input_proj([0.22 * vision_t, proprio_t, prev_action_t, token_features_t]) where the token
+features are whatever the condition's registry entry says (none for c0, raw rel14 for c2,
+Linear(6->2)+GELU of g for c1). Decay-gate conditions (f0, f0-shuffled, b1) instead drive the
+``DecayGateAdapter`` hooked into every GDN layer's ``in_proj_a``. The hidden state at step_t goes
+through the action head, a 512-unit MLP, to a chunk of K actions: output (B, T, K, action_dim).
+
+Nothing here branches on a condition's name: ``geocond.conditions`` says what each one feeds where.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from geocond.conditions import FEATURE_DIMS, Condition, get_condition
+from geocond.errors import InputError
+from geocond.model.backbone import Backbone, BackboneConfig, gdn_layers, load_backbone
+from geocond.model.gate import DecayGateAdapter
+
+# LoRA targets (module-name suffixes inside the text model). q/k/v/o: the 6 full-attention layers;
+# in_proj_qkv + in_proj_z: the GDN layers' QKV projection (Qwen3-Next's fused ``in_proj_qkvz``,
+# split in Qwen3.5). See ``geocond.model.params`` for why this list reproduces the paper's count.
+DEFAULT_LORA_TARGETS: tuple[str, ...] = ("q_proj", "k_proj", "v_proj", "o_proj", "in_proj_qkv", "in_proj_z")
+
+# GDN decay-path projections/parameters: never adapted, so decay conditioning exists only via Eq. 1.
+FORBIDDEN_LORA_TARGETS: frozenset[str] = frozenset({"in_proj_a", "in_proj_b", "A_log", "dt_bias"})
+
+CONFIG_FILE = "policy_config.json"
+WEIGHTS_FILE = "policy.safetensors"
+LORA_DIR = "lora"
+
+
+@dataclass
+class PolicyConfig:
+    """Everything that defines a policy's trainable part (saved next to its weights).
+
+    condition: a name in ``geocond.conditions.CONDITIONS``.
+    chunk: actions predicted per step (K). action_dim: 7 (OSC_POSE delta + gripper).
+    proprio_dim: width P of the proprio input (B, T, P).
+    prev_action_steps: how many previous actions the step token sees; the ``prev_action`` input is
+        (B, T, prev_action_steps * action_dim), most recent last. 1 = the last executed action.
+    vision_dim: pooled width of one camera (None: the host's vision hidden size, 768 for 0.8B).
+    num_cameras: cameras concatenated in the ``vision`` input (agent-view, wrist).
+    vision_scale: factor on the vision features before the input projection (Sec. 2: 0.22).
+    lora_rank / lora_alpha / lora_dropout / lora_targets: peft LoRA on the text model only.
+    head_hidden: units of the action head's hidden layer. input_proj_bias: bias of the input projection.
+    gate_init_std: std of W in Eq. 1. seed: init seed of all trainable modules (LoRA included).
+    """
+
+    condition: str = "c0"
+    chunk: int = 8
+    action_dim: int = 7
+    proprio_dim: int = 8
+    prev_action_steps: int = 1
+    vision_dim: int | None = None
+    num_cameras: int = 2
+    vision_scale: float = 0.22
+    lora_rank: int = 16
+    lora_alpha: float = 32.0
+    lora_dropout: float = 0.0
+    lora_targets: tuple[str, ...] = DEFAULT_LORA_TARGETS
+    head_hidden: int = 512
+    input_proj_bias: bool = True
+    gate_init_std: float = 0.02
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.lora_targets = tuple(self.lora_targets)
+        try:
+            get_condition(self.condition)
+        except KeyError as err:
+            raise InputError(f"policy config: field 'condition': {err.args[0]}") from None
+        bad = sorted(set(self.lora_targets) & FORBIDDEN_LORA_TARGETS)
+        if bad:
+            raise InputError(
+                f"policy config: field 'lora_targets' includes GDN decay projections {bad}; these are never "
+                "adapted (decay-gate conditioning must exist only through the gate adapter)"
+            )
+        for name in ("chunk", "action_dim", "num_cameras", "lora_rank", "head_hidden"):
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"policy config: field {name!r} must be >= 1; got {getattr(self, name)}")
+        for name in ("proprio_dim", "prev_action_steps"):
+            if int(getattr(self, name)) < 0:
+                raise InputError(f"policy config: field {name!r} must be >= 0; got {getattr(self, name)}")
+
+    @property
+    def cond(self) -> Condition:
+        return get_condition(self.condition)
+
+    @property
+    def prev_action_dim(self) -> int:
+        return self.prev_action_steps * self.action_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["lora_targets"] = list(self.lora_targets)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], where: str = "policy config") -> "PolicyConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise InputError(f"{where}: unknown fields {unknown}; expected a subset of {sorted(known)}")
+        return cls(**d)
+
+
+@dataclass
+class PolicyInputs:
+    """Batched inputs. T = control steps; all float tensors share one dtype/device.
+
+    instruction_ids (B, L) long: the tokenized instruction (left-padded); may be None for ``step``.
+    instruction_mask (B, L) bool: True on real tokens (None: no padding).
+    vision (B, T, num_cameras * vision_dim): pooled frozen vision features, agent-view then wrist.
+    proprio (B, T, proprio_dim). prev_action (B, T, prev_action_steps * action_dim).
+    features: feature family ("g", "rel14", "clock") -> (B, T, FEATURE_DIMS[family]); the policy
+        uses only the families its condition consumes (others are ignored).
+    """
+
+    instruction_ids: torch.Tensor | None
+    vision: torch.Tensor
+    proprio: torch.Tensor
+    prev_action: torch.Tensor
+    features: dict[str, torch.Tensor] = field(default_factory=dict)
+    instruction_mask: torch.Tensor | None = None
+
+    def to(self, device=None, dtype=None) -> "PolicyInputs":
+        def mv(t, floating=True):
+            if t is None:
+                return None
+            return t.to(device=device, dtype=dtype if floating and dtype is not None else None)
+
+        return PolicyInputs(
+            instruction_ids=mv(self.instruction_ids, False),
+            vision=mv(self.vision),
+            proprio=mv(self.proprio),
+            prev_action=mv(self.prev_action),
+            features={k: mv(v) for k, v in self.features.items()},
+            instruction_mask=mv(self.instruction_mask, False),
+        )
+
+
+@dataclass
+class EpisodeState:
+    """Streaming state: the transformers cache (GDN recurrent + conv states, attention KV)."""
+
+    cache: Any
+    batch_size: int
+    prefix_len: int
+    steps: int = 0
+    attention_mask: torch.Tensor | None = None  # (B, prefix + steps) when the prefix is padded
+
+
+class TokenFeatureEmbed(nn.Module):
+    """c1's token adapter: Linear(d -> e) + GELU."""
+
+    def __init__(self, in_dim: int, out_dim: int):
+        super().__init__()
+        self.linear = nn.Linear(in_dim, out_dim)
+        self.act = nn.GELU()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.linear(x))
+
+
+class ActionHead(nn.Module):
+    """Linear(H, hidden) + GELU + Linear(hidden, K * action_dim)."""
+
+    def __init__(self, hidden_size: int, hidden: int, chunk: int, action_dim: int):
+        super().__init__()
+        self.chunk, self.action_dim = chunk, action_dim
+        self.fc1 = nn.Linear(hidden_size, hidden)
+        self.act = nn.GELU()
+        self.fc2 = nn.Linear(hidden, chunk * action_dim)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        out = self.fc2(self.act(self.fc1(h)))
+        return out.view(*h.shape[:-1], self.chunk, self.action_dim)
+
+
+class GeocondPolicy(nn.Module):
+    """See the module docstring. Build with ``build_policy``; reload with ``from_pretrained``."""
+
+    def __init__(self, config: PolicyConfig, backbone: Backbone):
+        super().__init__()
+        from peft import LoraConfig, get_peft_model
+
+        if config.vision_dim is None:
+            config = replace(config, vision_dim=backbone.vision_dim)
+        self.config = config
+        self.condition = config.cond
+        self.backbone_source = backbone.source
+        self.hidden_size = backbone.hidden_size
+        text = backbone.text
+        self.backbone_dtype = next(text.parameters()).dtype
+        cond = self.condition
+
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            lora = LoraConfig(
+                r=config.lora_rank,
+                lora_alpha=config.lora_alpha,
+                lora_dropout=config.lora_dropout,
+                target_modules=list(config.lora_targets),
+                bias="none",
+            )
+            self.text = get_peft_model(text, lora)
+
+            token_dim = 0
+            self.token_embed: nn.Module | None = None
+            if cond.token_features is not None:
+                raw = FEATURE_DIMS[cond.token_features]
+                if cond.token_embed_dim is not None:
+                    self.token_embed = TokenFeatureEmbed(raw, cond.token_embed_dim)
+                    token_dim = cond.token_embed_dim
+                else:
+                    token_dim = raw
+            self.input_dim = config.num_cameras * config.vision_dim + config.proprio_dim + config.prev_action_dim + token_dim
+            self.input_proj = nn.Linear(self.input_dim, self.hidden_size, bias=config.input_proj_bias)
+
+            self.gate: DecayGateAdapter | None = None
+            if cond.gate_features is not None:
+                layers = gdn_layers(self.base_text)
+                heads = layers[0][1].in_proj_a.out_features
+                self.gate = DecayGateAdapter(len(layers), heads, FEATURE_DIMS[cond.gate_features], config.gate_init_std)
+
+            self.head = ActionHead(self.hidden_size, config.head_hidden, config.chunk, config.action_dim)
+
+        if self.gate is not None:
+            self.gate.attach(gdn_layers(self.base_text))
+        self._check_frozen()
+
+    # -- structure --------------------------------------------------------------------------------
+    @property
+    def base_text(self):
+        """The (LoRA-injected) ``Qwen3_5TextModel``."""
+        return self.text.get_base_model()
+
+    @property
+    def embed_tokens(self) -> nn.Embedding:
+        return self.base_text.embed_tokens
+
+    def own_modules(self) -> dict[str, nn.Module]:
+        """Trainable modules outside LoRA (saved as safetensors)."""
+        mods = {"input_proj": self.input_proj, "head": self.head}
+        if self.token_embed is not None:
+            mods["token_embed"] = self.token_embed
+        if self.gate is not None:
+            mods["gate"] = self.gate
+        return mods
+
+    def _check_frozen(self) -> None:
+        for name, p in self.text.named_parameters():
+            is_lora = "lora_" in name
+            if p.requires_grad != is_lora:
+                raise RuntimeError(f"parameter {name}: requires_grad={p.requires_grad} (LoRA only must train)")
+            if is_lora and any(f".{t}." in name for t in FORBIDDEN_LORA_TARGETS):
+                raise RuntimeError(f"LoRA reached a GDN decay projection: {name}")
+
+    def trainable_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+    def trainable_breakdown(self) -> dict[str, int]:
+        out = {"lora": sum(p.numel() for n, p in self.text.named_parameters() if p.requires_grad)}
+        for name, mod in self.own_modules().items():
+            out[name] = sum(p.numel() for p in mod.parameters() if p.requires_grad)
+        return out
+
+    @property
+    def device(self) -> torch.device:
+        return self.input_proj.weight.device
+
+    # -- inputs -----------------------------------------------------------------------------------
+    def _feature(self, inputs: PolicyInputs, family: str, B: int, T: int) -> torch.Tensor:
+        if family not in inputs.features:
+            raise InputError(
+                f"policy inputs: condition {self.condition.name!r} needs feature family {family!r} "
+                f"in PolicyInputs.features (got {sorted(inputs.features) or 'none'})"
+            )
+        x = inputs.features[family]
+        want = (B, T, FEATURE_DIMS[family])
+        if tuple(x.shape) != want:
+            raise InputError(f"policy inputs: features[{family!r}] has shape {tuple(x.shape)}; expected {want}")
+        return x
+
+    def step_tokens(self, inputs: PolicyInputs) -> torch.Tensor:
+        """(B, T, H) step embeddings from the per-step inputs."""
+        cfg = self.config
+        if inputs.vision.ndim != 3:
+            raise InputError(f"policy inputs: vision must be (B, T, D); got {tuple(inputs.vision.shape)}")
+        B, T, _ = inputs.vision.shape
+        for name, width in (
+            ("vision", cfg.num_cameras * cfg.vision_dim),
+            ("proprio", cfg.proprio_dim),
+            ("prev_action", cfg.prev_action_dim),
+        ):
+            x = getattr(inputs, name)
+            if tuple(x.shape) != (B, T, width):
+                raise InputError(f"policy inputs: {name} has shape {tuple(x.shape)}; expected {(B, T, width)}")
+        dtype = self.input_proj.weight.dtype
+        parts = [inputs.vision.to(dtype) * cfg.vision_scale, inputs.proprio.to(dtype), inputs.prev_action.to(dtype)]
+        fam = self.condition.token_features
+        if fam is not None:
+            f = self._feature(inputs, fam, B, T).to(dtype)
+            parts.append(self.token_embed(f) if self.token_embed is not None else f)
+        return self.input_proj(torch.cat(parts, dim=-1))
+
+    def _gate_features(self, inputs: PolicyInputs, B: int, T: int) -> torch.Tensor | None:
+        fam = self.condition.gate_features
+        if fam is None:
+            return None
+        return self._feature(inputs, fam, B, T).to(self.gate.weight.dtype)
+
+    def _prefix(self, ids: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        if ids is None or ids.ndim != 2 or ids.dtype != torch.long:
+            raise InputError("policy inputs: instruction_ids must be a (B, L) long tensor")
+        if mask is not None:
+            if mask.shape != ids.shape:
+                raise InputError(f"policy inputs: instruction_mask {tuple(mask.shape)} != instruction_ids {tuple(ids.shape)}")
+            mask = mask.to(torch.bool)
+            if bool(mask.all()):
+                mask = None
+        return self.embed_tokens(ids), mask
+
+    def _run_text(self, embeds, attention_mask, gate_feats, gate_mask, cache=None, use_cache=False):
+        embeds = embeds.to(self.backbone_dtype)
+        am = None if attention_mask is None else attention_mask.to(torch.long)
+        if self.gate is not None:
+            with self.gate.conditioning(gate_feats, gate_mask):
+                out = self.text(inputs_embeds=embeds, attention_mask=am, cache=cache, use_cache=use_cache)
+        else:
+            out = self.text(inputs_embeds=embeds, attention_mask=am, cache=cache, use_cache=use_cache)
+        return out.last_hidden_state
+
+    def _head(self, h: torch.Tensor) -> torch.Tensor:
+        return self.head(h.to(self.head.fc1.weight.dtype))
+
+    # -- full-sequence forward (training) ---------------------------------------------------------
+    def forward(self, inputs: PolicyInputs) -> torch.Tensor:
+        """Actions (B, T, K, action_dim) for every step, causal over steps, after the instruction."""
+        prefix, pmask = self._prefix(inputs.instruction_ids, inputs.instruction_mask)
+        steps = self.step_tokens(inputs)
+        B, T, _ = steps.shape
+        if prefix.shape[0] != B:
+            raise InputError(f"policy inputs: instruction batch {prefix.shape[0]} != step batch {B}")
+        L = prefix.shape[1]
+        embeds = torch.cat([prefix.to(steps.dtype), steps], dim=1)
+        attention_mask = None
+        if pmask is not None:
+            attention_mask = torch.cat([pmask, torch.ones(B, T, dtype=torch.bool, device=pmask.device)], dim=1)
+        gate_feats = gate_mask = None
+        g = self._gate_features(inputs, B, T)
+        if g is not None:
+            gate_feats = torch.cat([g.new_zeros(B, L, g.shape[-1]), g], dim=1)
+            gate_mask = torch.cat(
+                [torch.zeros(B, L, dtype=torch.bool, device=g.device), torch.ones(B, T, dtype=torch.bool, device=g.device)],
+                dim=1,
+            )
+        h = self._run_text(embeds, attention_mask, gate_feats, gate_mask)
+        return self._head(h[:, L:])
+
+    # -- streaming (evaluation) -------------------------------------------------------------------
+    def start_episode(self, instruction_ids: torch.Tensor, instruction_mask: torch.Tensor | None = None) -> EpisodeState:
+        """Run the instruction prefix once and keep the cache for ``step``."""
+        from transformers import DynamicCache
+
+        prefix, pmask = self._prefix(instruction_ids, instruction_mask)
+        B, L, _ = prefix.shape
+        cache = DynamicCache(config=self.base_text.config)
+        gate_feats = gate_mask = None
+        if self.gate is not None:
+            gate_feats = prefix.new_zeros(B, L, self.gate.feature_dim, dtype=self.gate.weight.dtype)
+            gate_mask = torch.zeros(B, L, dtype=torch.bool, device=prefix.device)
+        self._run_text(prefix, pmask, gate_feats, gate_mask, cache=cache, use_cache=True)
+        return EpisodeState(cache=cache, batch_size=B, prefix_len=L, steps=0, attention_mask=pmask)
+
+    def step_batch(self, state: EpisodeState, step_inputs: PolicyInputs) -> torch.Tensor:
+        """Advance the episode by the T steps in ``step_inputs``: actions (B, T, K, action_dim)."""
+        steps = self.step_tokens(step_inputs)
+        B, T, _ = steps.shape
+        if B != state.batch_size:
+            raise InputError(f"policy step: batch {B} != episode batch {state.batch_size}")
+        attention_mask = state.attention_mask
+        if attention_mask is not None:
+            attention_mask = torch.cat([attention_mask, attention_mask.new_ones(B, T)], dim=1)
+        g = self._gate_features(step_inputs, B, T)
+        gate_mask = None if g is None else torch.ones(B, T, dtype=torch.bool, device=g.device)
+        h = self._run_text(steps, attention_mask, g, gate_mask, cache=state.cache, use_cache=True)
+        state.steps += T
+        state.attention_mask = attention_mask
+        return self._head(h)
+
+    def step(self, state: EpisodeState, step_inputs: PolicyInputs) -> torch.Tensor:
+        """One control step of one episode (B = 1, T = 1): the action chunk (K, action_dim)."""
+        if step_inputs.vision.shape[:2] != (1, 1):
+            raise InputError(
+                f"policy step: expects B=1, T=1 inputs; got {tuple(step_inputs.vision.shape[:2])} (use step_batch)"
+            )
+        return self.step_batch(state, step_inputs)[0, 0]
+
+    # -- persistence ------------------------------------------------------------------------------
+    def own_state_dict(self) -> dict[str, torch.Tensor]:
+        out = {}
+        for name, mod in self.own_modules().items():
+            for k, v in mod.state_dict().items():
+                out[f"{name}.{k}"] = v.detach().contiguous().cpu()
+        return out
+
+    def save_pretrained(self, directory) -> Path:
+        """LoRA via peft (``lora/``), the other trainable modules as safetensors, the config as JSON."""
+        from safetensors.torch import save_file
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        self.text.save_pretrained(directory / LORA_DIR)
+        save_file(self.own_state_dict(), directory / WEIGHTS_FILE)
+        meta = {
+            "format": "geocond-policy/1",
+            "policy_config": self.config.to_dict(),
+            "backbone_source": self.backbone_source,
+            "trainable_parameters": self.trainable_parameters(),
+        }
+        (directory / CONFIG_FILE).write_text(json.dumps(meta, indent=1) + "\n")
+        return directory
+
+    @classmethod
+    def from_pretrained(cls, directory, backbone_cfg: BackboneConfig) -> "GeocondPolicy":
+        from peft.utils import set_peft_model_state_dict
+        from safetensors.torch import load_file
+
+        directory = Path(directory)
+        cfg_path = directory / CONFIG_FILE
+        if not cfg_path.is_file():
+            raise InputError(f"{cfg_path}: missing (expected a policy saved by GeocondPolicy.save_pretrained)")
+        try:
+            meta = json.loads(cfg_path.read_text())
+            pcfg = PolicyConfig.from_dict(meta["policy_config"], where=str(cfg_path))
+        except (json.JSONDecodeError, KeyError, TypeError) as err:
+            raise InputError(f"{cfg_path}: field 'policy_config' unreadable ({err})") from None
+        policy = build_policy(pcfg, backbone_cfg)
+        lora_file = directory / LORA_DIR / "adapter_model.safetensors"
+        if not lora_file.is_file():
+            raise InputError(f"{lora_file}: missing LoRA weights")
+        result = set_peft_model_state_dict(policy.text, load_file(lora_file))
+        missing_lora = [k for k in getattr(result, "missing_keys", []) if "lora_" in k]
+        if missing_lora or getattr(result, "unexpected_keys", []):
+            raise InputError(f"{lora_file}: LoRA keys do not match the policy config ({missing_lora[:3]} ...)")
+        state = load_file(directory / WEIGHTS_FILE)
+        for name, mod in policy.own_modules().items():
+            sub = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
+            try:
+                mod.load_state_dict(sub, strict=True)
+            except RuntimeError as err:
+                raise InputError(f"{directory / WEIGHTS_FILE}: module {name!r} does not match the config ({err})") from None
+        extra = set(state) - {k for k in state if k.split(".", 1)[0] in policy.own_modules()}
+        if extra:
+            raise InputError(f"{directory / WEIGHTS_FILE}: unexpected tensors {sorted(extra)[:5]}")
+        return policy
+
+
+def build_policy(policy_cfg: PolicyConfig, backbone_cfg: BackboneConfig, meta: bool = False) -> GeocondPolicy:
+    """Load the frozen host and wrap it. ``meta=True``: no weights (parameter accounting only)."""
+    backbone = load_backbone(backbone_cfg, meta=meta)
+    if meta:
+        with torch.device("meta"):
+            return GeocondPolicy(policy_cfg, backbone)
+    return GeocondPolicy(policy_cfg, backbone)
