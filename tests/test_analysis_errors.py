@@ -1,0 +1,153 @@
+"""Bad input is rejected with a message naming the file and line (or key), and nothing is written."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from geocond.analysis.commands import run_analysis
+from geocond.cli import main as cli_main
+from geocond.errors import InputError
+
+
+def good(cond="c0", seed=0, task=0, episode=0, **over):
+    rec = {"experiment": "main", "condition": cond, "seed": seed, "task": task, "episode": episode,
+           "success": episode % 2 == 0, "reach": True, "grasp": False, "transport": False,
+           "place": episode % 2 == 0, "min_ee_obj_dist": 0.05}
+    if rec["success"]:
+        rec["grasp"] = rec["transport"] = True
+    rec.update(over)
+    return rec
+
+
+def grid(conds=("c0", "f0"), seeds=(0, 1), tasks=(0,), episodes=range(3)):
+    return [good(c, s, t, e) for c in conds for s in seeds for t in tasks for e in episodes]
+
+
+def write(path, recs_or_lines):
+    lines = [x if isinstance(x, str) else json.dumps(x) for x in recs_or_lines]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def reject(paths, out, match, **kw):
+    with pytest.raises(InputError, match=match) as info:
+        run_analysis(paths, out, **kw)
+    assert not out.exists(), "nothing may be written for rejected input"
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.tmp")]
+    return str(info.value)
+
+
+def test_missing_field_names_file_line_and_field(tmp_path):
+    recs = grid()
+    del recs[2]["success"]
+    f = write(tmp_path / "r.jsonl", recs)
+    msg = reject([f], tmp_path / "out", "missing field 'success'")
+    assert f"{f}:3" in msg
+
+
+@pytest.mark.parametrize("field,value,expected", [
+    ("success", 1, "boolean"),
+    ("reach", "true", "boolean"),
+    ("seed", True, "integer"),
+    ("episode", 1.0, "integer"),
+    ("condition", 3, "string"),
+    ("min_ee_obj_dist", "0.1", "number"),
+])
+def test_wrong_type_names_file_line_field_and_expectation(tmp_path, field, value, expected):
+    recs = grid()
+    recs[4][field] = value
+    f = write(tmp_path / "r.jsonl", recs)
+    msg = reject([f], tmp_path / "out", f"'{field}' must be")
+    assert f"{f}:5" in msg and expected in msg
+
+
+def test_malformed_json_and_unknown_experiment(tmp_path):
+    lines = [json.dumps(r) for r in grid()]
+    lines.insert(1, "")  # blank lines are fine and still counted for line numbers
+    lines[3] = lines[3][:-1]  # truncated object on line 4
+    f = write(tmp_path / "r.jsonl", lines)
+    assert f"{f}:4" in reject([f], tmp_path / "out", "malformed JSON")
+    recs = grid()
+    recs[0]["experiment"] = "mian"
+    g = write(tmp_path / "s.jsonl", recs)
+    assert f"{g}:1" in reject([g], tmp_path / "out", "unknown experiment 'mian'")
+
+
+def test_frame_record_without_angle_is_rejected(tmp_path):
+    f = write(tmp_path / "r.jsonl", grid() + [good(experiment="frame")])
+    assert f"{f}:13" in reject([f], tmp_path / "out", "angle_deg")
+
+
+def test_duplicate_key_names_both_locations(tmp_path):
+    a = write(tmp_path / "a.jsonl", grid())
+    b = write(tmp_path / "b.jsonl", [good("x"), good("f0", 1, 0, 2, success=False, place=False)])
+    msg = reject([tmp_path], tmp_path / "out", "duplicate episode key")
+    assert f"{b}:2" in msg and f"{a}:12" in msg
+    assert "seed=1" in msg and "episode=2" in msg
+
+
+def test_duplicate_frame_key_uses_angle(tmp_path):
+    recs = [good(experiment="frame", angle_deg=a) for a in (0, 45, 45.0)]
+    f = write(tmp_path / "r.jsonl", recs)  # 45 and 45.0 are the same angle
+    msg = reject([f], tmp_path / "out", "duplicate episode key")
+    assert f"{f}:3" in msg and f"{f}:2" in msg and "angle_deg=45" in msg
+    ok = write(tmp_path / "r.jsonl", [good(experiment="frame", angle_deg=a) for a in (0, 45)])
+    run_analysis([ok], tmp_path / "fine")
+
+
+def test_incomplete_pairing_names_contrast_condition_and_key(tmp_path):
+    recs = [r for r in grid() if not (r["condition"] == "f0" and r["seed"] == 1 and r["episode"] == 1)]
+    f = write(tmp_path / "r.jsonl", recs)
+    msg = reject([f], tmp_path / "out", "incomplete pairing")
+    assert "f0 vs c0" in msg and "'f0' lacks" in msg and "seed=1 task=0 episode=1" in msg
+    assert f"{f}:5" in msg  # where the baseline has it
+
+
+def test_incomplete_pairing_when_baseline_lacks_key(tmp_path):
+    recs = grid() + [good("f0", 5, 0, 0)]
+    f = write(tmp_path / "r.jsonl", recs)
+    msg = reject([f], tmp_path / "out", "incomplete pairing")
+    assert "'c0' lacks" in msg and "seed=5 task=0 episode=0" in msg
+
+
+def test_absent_baseline_or_contrast_condition(tmp_path):
+    f = write(tmp_path / "r.jsonl", grid())
+    assert "'zz'" in reject([f], tmp_path / "out", "--baseline zz", baseline="zz")
+    msg = reject([f], tmp_path / "out", "--contrast f0 b1", contrasts=[("f0", "b1")])
+    assert "'b1'" in msg
+
+
+def test_rejected_input_leaves_existing_output_untouched(tmp_path):
+    out = tmp_path / "out"
+    f = write(tmp_path / "r.jsonl", grid())
+    run_analysis([f], out)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    recs = grid()
+    recs[0]["task"] = "0"
+    write(f, recs)
+    with pytest.raises(InputError):
+        run_analysis([f], out)
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test_cli_exits_2_with_message_on_stderr(tmp_path, capsys):
+    recs = grid()
+    recs[1]["success"] = None
+    f = write(tmp_path / "r.jsonl", recs)
+    out = tmp_path / "out"
+    assert cli_main(["analyze", str(f), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "geocond analyze: error:" in err and f"{f}:2" in err and "'success'" in err
+    assert not out.exists()
+
+
+def test_missing_path_and_empty_input(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        run_analysis([tmp_path / "nope"], tmp_path / "out")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no episode records"):
+        run_analysis([tmp_path / "empty"], tmp_path / "out")
+    assert not (tmp_path / "out").exists()
