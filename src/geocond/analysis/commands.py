@@ -17,6 +17,14 @@ from pathlib import Path
 from typing import Sequence
 
 OUTPUT_NAMES = ("summary.json", "tables", "figures")
+SKIP_REASONS = {
+    "main": "no main-experiment records",
+    "sensitivity": "no main-experiment records or no contrasts",
+    "cells": "no main-experiment records",
+    "layout": "no layout records",
+    "frame": "no frame records",
+    "knockout": "no knockout records",
+}
 
 
 @dataclass
@@ -107,7 +115,7 @@ def format_report(result: AnalysisResult) -> str:
                           f"vs main {fwl(vs['wins'], vs['losses'])}, p={fp(vs['p'])} over {g['paired_n']} keys")
                 lines.append(f"  {name:<14} {mode}: {g['successes']}/{g['n']}, {vs_txt}")
     for name in result.skipped_tables:
-        lines.append(f"skipped tables/{name}.tex: no records for it")
+        lines.append(f"skipped tables/{name}.tex: {SKIP_REASONS.get(name, 'nothing to tabulate')}")
     lines.append(f"wrote {result.out / 'summary.json'}, {len(result.tables)} tables, "
                  f"{len(result.figures)} figure files under {result.out}")
     return "\n".join(lines)
