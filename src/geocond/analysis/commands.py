@@ -116,6 +116,10 @@ def format_report(result: AnalysisResult) -> str:
                 lines.append(f"  {name:<14} {mode}: {g['successes']}/{g['n']}, {vs_txt}")
     for name in result.skipped_tables:
         lines.append(f"skipped tables/{name}.tex: {SKIP_REASONS.get(name, 'nothing to tabulate')}")
+    if not s["main"]:
+        lines.append("skipped figures/stages: no main-experiment records")
+    if not s["frame"]:
+        lines.append("skipped figures/frame: no frame records")
     lines.append(f"wrote {result.out / 'summary.json'}, {len(result.tables)} tables, "
                  f"{len(result.figures)} figure files under {result.out}")
     return "\n".join(lines)
