@@ -1,0 +1,331 @@
+"""Behaviour cloning of one (condition, seed) policy on the manifest's training demonstrations.
+
+Recipe (Sec. 2): whole demonstrations of the three tasks, jointly, one token per control step after
+the instruction prefix; the head predicts a chunk of K actions at every step; L1 loss with
+gripper-event proximity weighting; Gaussian noise on the previous-action input; frozen vision
+features computed once per demonstration frame. f0-shuffled's gate features are permuted over the
+valid timesteps of each episode with a fixed seed, during training only (the registry says which
+conditions do this; nothing here names one).
+
+Gripper-event proximity weighting (our definition; the paper does not give one): a gripper event is
+a step where the sign of the commanded gripper action changes (open <-> close). The L1 of a target
+action at step s is weighted by ``1 + event_weight * exp(-d_s / event_tau)``, where d_s is the
+distance in steps from s to the nearest event of that demonstration. With the defaults (2.0, 3
+steps) the action at an event counts three times, and the weight is back to ~1.1 ten steps away.
+The reported L1 (``l1`` in the summary and the curve) is the plain, unweighted mean absolute error
+over valid targets, so it is comparable across recipes; the optimised objective is the weighted one.
+
+Resumption: every ``checkpoint_every`` steps the trainer writes the trainable weights, the
+optimizer state, every random generator it draws from and the loss history to ``checkpoint.pt``
+(atomically). Started again with the same arguments, it continues from there and ends with the
+same adapter as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from geocond.conditions import FEATURE_DIMS, get_condition
+from geocond.errors import InputError
+
+NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float32)
+CHECKPOINT_FILE = "checkpoint.pt"
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings of one training run (paper profile: 3,000 steps at batch 32)."""
+
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 0.0
+    warmup_steps: int = 100
+    grad_clip: float = 1.0
+    prev_action_noise_std: float = 0.05
+    event_weight: float = 2.0
+    event_tau: float = 3.0
+    log_every: int = 50
+    checkpoint_every: int = 500
+    converged_max_l1: float = 0.5
+    shuffle_seed: int = 0
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "log_every", "checkpoint_every", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"train config: field {name!r} must be >= 1; got {getattr(self, name)}")
+        if self.lr <= 0:
+            raise InputError(f"train config: field 'lr' must be > 0; got {self.lr}")
+
+
+@dataclass
+class TrainingEpisode:
+    """One demonstration, as the trainer consumes it (arrays are per control step, length T)."""
+
+    episode_id: str
+    task: int
+    instruction: str
+    actions: np.ndarray  # (T, 7)
+    proprio: np.ndarray  # (T, P)
+    vision: np.ndarray  # (T, cameras * D_v)
+    features: dict[str, np.ndarray]  # family -> (T, d)
+    valid: np.ndarray  # (T,) bool: poses valid at that frame
+
+    def __post_init__(self) -> None:
+        T = len(self.actions)
+        for name in ("proprio", "vision", "valid"):
+            if len(getattr(self, name)) != T:
+                raise InputError(f"episode {self.episode_id}: {name} has {len(getattr(self, name))} steps, actions {T}")
+        for fam, arr in self.features.items():
+            if arr.shape != (T, FEATURE_DIMS[fam]):
+                raise InputError(f"episode {self.episode_id}: feature {fam!r} has shape {arr.shape}; expected {(T, FEATURE_DIMS[fam])}")
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+
+def event_distance(actions: np.ndarray) -> np.ndarray:
+    """Steps from each step to the nearest gripper event (sign change of the gripper command)."""
+    sign = np.where(actions[:, -1] > 0, 1.0, -1.0)
+    events = np.flatnonzero(np.diff(sign) != 0) + 1
+    steps = np.arange(len(actions))
+    if len(events) == 0:
+        return np.full(len(actions), np.inf)
+    return np.abs(steps[:, None] - events[None, :]).min(axis=1).astype(np.float64)
+
+
+def event_weights(actions: np.ndarray, weight: float, tau: float) -> np.ndarray:
+    """Per-step loss weight 1 + weight * exp(-d / tau) (module docstring)."""
+    return 1.0 + weight * np.exp(-event_distance(actions) / tau)
+
+
+def chunk_targets(actions: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """Targets (T, K, 7) with target[t, k] = actions[t + k], and a (T, K) mask of steps in the demo."""
+    T = len(actions)
+    idx = np.arange(T)[:, None] + np.arange(chunk)[None, :]
+    mask = idx < T
+    return actions[np.minimum(idx, T - 1)], mask
+
+
+def previous_actions(actions: np.ndarray) -> np.ndarray:
+    """The action executed before each step; a no-op (gripper open) before the first."""
+    return np.concatenate([NOOP_ACTION[None, : actions.shape[1]], actions[:-1]], axis=0)
+
+
+@dataclass
+class Batch:
+    inputs: "object"  # geocond.model.policy.PolicyInputs
+    targets: torch.Tensor  # (B, T, K, 7)
+    mask: torch.Tensor  # (B, T, K) bool
+    weights: torch.Tensor  # (B, T, K)
+
+
+class EpisodeBatcher:
+    """Draws batches of whole episodes (right-padded) with its own torch.Generator.
+
+    Gate features of conditions that shuffle them in training are permuted once per episode, with
+    ``shuffle_seed``, when the batcher is built: a fixed scrambling, the same in every run.
+    """
+
+    def __init__(self, episodes: list[TrainingEpisode], condition: str, chunk: int, tokenizer,
+                 cfg: TrainConfig, generator: torch.Generator):
+        if not episodes:
+            raise InputError("training: no demonstrations to train on")
+        self.cond = get_condition(condition)
+        self.cfg = cfg
+        self.chunk = chunk
+        self.generator = generator
+        self.families = self.cond.feature_families
+        for ep in episodes:
+            for fam in self.families:
+                if fam not in ep.features:
+                    raise InputError(f"episode {ep.episode_id}: condition {condition!r} needs feature {fam!r}")
+        self.episodes = episodes
+        self.gate_override: dict[int, np.ndarray] = {}
+        if self.cond.shuffle_gate_features_in_training:
+            from geocond.features import shuffle_valid
+
+            rng = np.random.default_rng(cfg.shuffle_seed)
+            for i, ep in enumerate(episodes):
+                self.gate_override[i] = shuffle_valid(ep.features[self.cond.gate_features], ep.valid, rng)
+        self.instruction_ids, self.instruction_mask = tokenizer.encode([ep.instruction for ep in episodes])
+        self._targets = [chunk_targets(ep.actions, chunk) for ep in episodes]
+        self._weights = [event_weights(ep.actions, cfg.event_weight, cfg.event_tau) for ep in episodes]
+        self._prev = [previous_actions(ep.actions) for ep in episodes]
+
+    def features_of(self, i: int, family: str) -> np.ndarray:
+        if family == self.cond.gate_features and i in self.gate_override:
+            return self.gate_override[i]
+        return self.episodes[i].features[family]
+
+    def sample(self) -> Batch:
+        from geocond.model.policy import PolicyInputs
+
+        n = len(self.episodes)
+        idx = torch.randint(n, (self.cfg.batch_size,), generator=self.generator).tolist()
+        T = max(self.episodes[i].length for i in idx)
+        B = len(idx)
+
+        def pad(arrays: list[np.ndarray]) -> torch.Tensor:
+            out = np.zeros((B, T) + arrays[0].shape[1:], dtype=np.float32)
+            for b, a in enumerate(arrays):
+                out[b, : len(a)] = a
+            return torch.from_numpy(out)
+
+        prev = pad([self._prev[i] for i in idx])
+        noise = torch.randn(prev.shape, generator=self.generator) * self.cfg.prev_action_noise_std
+        noise[..., -1] = 0.0  # the gripper command is binary; noise only the arm's motion
+        targets = pad([self._targets[i][0] for i in idx])
+        mask = pad([self._targets[i][1] for i in idx]).bool()
+        w_step = [self._weights[i] for i in idx]
+        weights = pad([np.stack([w[np.minimum(np.arange(len(w)) + k, len(w) - 1)] for k in range(self.chunk)], 1) for w in w_step])
+        inputs = PolicyInputs(
+            instruction_ids=self.instruction_ids[idx],
+            instruction_mask=self.instruction_mask[idx],
+            vision=pad([self.episodes[i].vision for i in idx]),
+            proprio=pad([self.episodes[i].proprio for i in idx]),
+            prev_action=prev + noise,
+            features={fam: pad([self.features_of(i, fam) for i in idx]) for fam in self.families},
+        )
+        return Batch(inputs=inputs, targets=targets, mask=mask, weights=weights)
+
+
+def l1_losses(pred: torch.Tensor, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weighted objective, plain L1) over the valid targets of a batch."""
+    err = (pred - batch.targets).abs().mean(dim=-1)  # (B, T, K)
+    m = batch.mask.to(err.dtype)
+    plain = (err * m).sum() / m.sum().clamp_min(1.0)
+    w = batch.weights * m
+    weighted = (err * w).sum() / w.sum().clamp_min(1.0)
+    return weighted, plain
+
+
+@dataclass
+class TrainResult:
+    summary: dict
+    curve: list[tuple[int, float]] = field(default_factory=list)
+
+
+def _rng_state(generator: torch.Generator) -> dict:
+    return {"torch_generator": generator.get_state(), "torch_global": torch.get_rng_state()}
+
+
+def _save_checkpoint(path: Path, policy, optimizer, scheduler, generator, step: int, history: list, elapsed: float) -> None:
+    trainable = {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {"step": step, "trainable": trainable, "optimizer": optimizer.state_dict(),
+         "scheduler": scheduler.state_dict(), "rng": _rng_state(generator), "history": history,
+         "elapsed_s": elapsed},
+        tmp,
+    )
+    os.replace(tmp, path)
+
+
+def train_policy(
+    policy,
+    episodes: list[TrainingEpisode],
+    tokenizer,
+    cfg: TrainConfig,
+    seed: int,
+    workdir: Path,
+    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+    stop_after: int | None = None,
+) -> TrainResult:
+    """Train ``policy`` in place; checkpoints go to ``workdir``. ``stop_after`` ends the run early
+    after that many steps (as if killed right after a checkpoint; used by the resume test)."""
+    torch.set_num_threads(cfg.threads)
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+    generator = torch.Generator().manual_seed(seed)
+    batcher = EpisodeBatcher(episodes, policy.config.condition, policy.config.chunk, tokenizer, cfg, generator)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    warmup = max(1, cfg.warmup_steps)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer,
+        lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)),
+    )
+    step, history, elapsed = 0, [], 0.0
+    ckpt_path = workdir / CHECKPOINT_FILE
+    if ckpt_path.is_file():
+        ckpt = torch.load(ckpt_path, weights_only=False)
+        with torch.no_grad():
+            named = dict(policy.named_parameters())
+            for n, v in ckpt["trainable"].items():
+                named[n].copy_(v)
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        generator.set_state(ckpt["rng"]["torch_generator"])
+        torch.set_rng_state(ckpt["rng"]["torch_global"])
+        step, history, elapsed = ckpt["step"], ckpt["history"], ckpt["elapsed_s"]
+        log(f"[train] resumed from {ckpt_path} at step {step}/{cfg.steps}")
+
+    policy.train()
+    started = time.perf_counter() - elapsed
+    interval: list[float] = []
+    while step < cfg.steps:
+        batch = batcher.sample()
+        pred = policy(batch.inputs)
+        objective, plain = l1_losses(pred, batch)
+        optimizer.zero_grad(set_to_none=True)
+        objective.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        step += 1
+        interval.append(float(plain))
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            mean_l1 = float(np.mean(interval))
+            history.append([step, mean_l1])
+            interval = []
+            log(f"[train] step {step}/{cfg.steps} l1 {mean_l1:.4f} ({time.perf_counter() - started:.0f} s)")
+        if step % cfg.checkpoint_every == 0 and step < cfg.steps:
+            # Checkpoints sit on log boundaries so the curve survives a resume unchanged.
+            if interval:
+                raise InputError("train config: checkpoint_every must be a multiple of log_every")
+            _save_checkpoint(ckpt_path, policy, optimizer, scheduler, generator, step, history,
+                             time.perf_counter() - started)
+            if stop_after is not None and step >= stop_after:
+                log(f"[train] stopping after step {step} (stop_after)")
+                return TrainResult(summary={}, curve=[tuple(h) for h in history])
+    wall = time.perf_counter() - started
+    final_l1 = history[-1][1] if history else float("nan")
+    summary = {
+        "condition": policy.config.condition,
+        "seed": seed,
+        "steps": step,
+        "batch_size": cfg.batch_size,
+        "final_l1": final_l1,
+        "per_interval_l1": {str(s): v for s, v in history},
+        "converged": bool(final_l1 <= cfg.converged_max_l1),
+        "converged_max_l1": cfg.converged_max_l1,
+        "trainable_parameters": policy.trainable_parameters(),
+        "episodes": len(episodes),
+        "train_config": asdict(cfg),
+        "wall_s": wall,
+    }
+    return TrainResult(summary=summary, curve=[tuple(h) for h in history])
+
+
+def write_outputs(result: TrainResult, policy, adapter_dir: Path, summary_path: Path, curve_path: Path) -> None:
+    policy.save_pretrained(adapter_dir)
+    Path(summary_path).write_text(json.dumps(result.summary, indent=2) + "\n")
+    with open(curve_path, "w") as fh:
+        fh.write("step\tl1\n")
+        for s, v in result.curve:
+            fh.write(f"{s}\t{v!r}\n")
