@@ -13,6 +13,7 @@ from geocond.errors import GeocondError
 # import torch or MuJoCo.
 COMMAND_MODULES = [
     "geocond.analysis.commands",
+    "geocond.model.commands",
 ]
 
 

@@ -1,0 +1,101 @@
+"""Frozen vision features: the checkpoint's own vision tower, pre-merger token states mean-pooled.
+
+Patches are built here (no image processor, so no hidden min_pixels upscaling), following the
+Qwen2-VL/Qwen3.5 processor exactly:
+
+1. resize (bicubic, antialiased) to ``image_size`` x ``image_size`` if given, else round each side to the
+   nearest multiple of ``patch_size * spatial_merge_size`` (32; 128x128 stays 128x128, no upscaling);
+2. rescale to [0, 1] and normalise with the checkpoint's ``preprocessor_config.json`` image_mean /
+   image_std (0.5 / 0.5, Qwen3-VL's values, when the file is absent);
+3. flatten into patches in the processor's order (grid_h/m, grid_w/m, m, m, C, temporal, p, p), the
+   single frame repeated over the temporal patch; grid_thw = (1, grid_h, grid_w).
+
+The vision blocks' output (before the 2x2 merger, width = vision hidden size, 768 for 0.8B) is
+mean-pooled over each image's patches: ``encode`` returns (N, D_v).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+
+from geocond.errors import InputError
+
+DEFAULT_MEAN = (0.5, 0.5, 0.5)
+DEFAULT_STD = (0.5, 0.5, 0.5)
+
+
+class VisionEncoder:
+    def __init__(self, backbone, image_size: int | None = None, device=None):
+        self.visual = backbone.visual
+        vc = backbone.vision_config
+        self.patch = int(vc.patch_size)
+        self.temporal = int(vc.temporal_patch_size)
+        self.merge = int(vc.spatial_merge_size)
+        self.channels = int(vc.in_channels)
+        self.dim = int(vc.hidden_size)
+        self.factor = self.patch * self.merge
+        if image_size is not None and (image_size < self.factor or image_size % self.factor):
+            raise InputError(f"vision: image_size {image_size} must be a positive multiple of {self.factor}")
+        self.image_size = image_size
+        mean, std = DEFAULT_MEAN, DEFAULT_STD
+        if backbone.folder is not None and (backbone.folder / "preprocessor_config.json").is_file():
+            pp = json.loads((backbone.folder / "preprocessor_config.json").read_text())
+            mean, std = tuple(pp.get("image_mean", mean)), tuple(pp.get("image_std", std))
+        self.mean = torch.tensor(mean, dtype=torch.float32).view(1, -1, 1, 1)
+        self.std = torch.tensor(std, dtype=torch.float32).view(1, -1, 1, 1)
+        self.device = device if device is not None else next(self.visual.parameters()).device
+        self.dtype = next(self.visual.parameters()).dtype
+
+    def target_size(self, h: int, w: int) -> tuple[int, int]:
+        if self.image_size is not None:
+            return self.image_size, self.image_size
+        f = self.factor
+        return max(f, int(round(h / f)) * f), max(f, int(round(w / f)) * f)
+
+    def preprocess(self, images: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """uint8 (N, H, W, 3) -> (pixel patches (N*gh*gw, C*T*p*p), grid_thw (N, 3))."""
+        if not isinstance(images, np.ndarray) or images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
+            got = f"{getattr(images, 'dtype', type(images))} {getattr(images, 'shape', '')}"
+            raise InputError(f"vision: images must be uint8 (N, H, W, 3); got {got}")
+        n, h, w, _ = images.shape
+        x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float() / 255.0
+        th, tw = self.target_size(h, w)
+        if (th, tw) != (h, w):
+            x = torch.nn.functional.interpolate(x, size=(th, tw), mode="bicubic", antialias=True, align_corners=False)
+        x = (x - self.mean) / self.std
+        p, m, t, c = self.patch, self.merge, self.temporal, self.channels
+        gh, gw = th // p, tw // p
+        x = x.reshape(n, c, gh // m, m, p, gw // m, m, p)
+        x = x.permute(0, 2, 5, 3, 6, 1, 4, 7)  # (n, gh/m, gw/m, m, m, C, p, p)
+        x = x.unsqueeze(6).expand(n, gh // m, gw // m, m, m, c, t, p, p)
+        patches = x.reshape(n * gh * gw, c * t * p * p)
+        grid = torch.tensor([[1, gh, gw]] * n, dtype=torch.long)
+        return patches, grid
+
+    @torch.no_grad()
+    def encode(self, images: np.ndarray) -> torch.Tensor:
+        """uint8 (N, H, W, 3) -> mean-pooled pre-merger states (N, D_v), float32 on CPU."""
+        n = images.shape[0] if hasattr(images, "shape") else 0
+        if n == 0:
+            return torch.zeros(0, self.dim)
+        patches, grid = self.preprocess(images)
+        out = self.visual(patches.to(self.device, self.dtype), grid_thw=grid.to(self.device))
+        states = out.last_hidden_state  # (sum of patches, D_v), before the merger
+        per_image = int(grid[0, 1] * grid[0, 2])
+        return states.float().reshape(n, per_image, self.dim).mean(dim=1).cpu()
+
+    def encode_batched(self, images: np.ndarray, batch: int = 64) -> torch.Tensor:
+        return torch.cat([self.encode(images[i:i + batch]) for i in range(0, len(images), batch)] or [torch.zeros(0, self.dim)])
+
+
+def encode_cameras(encoder: VisionEncoder, agentview: np.ndarray, wrist: np.ndarray, batch: int = 64) -> np.ndarray:
+    """Per-step policy vision input (T, 2 * D_v) float32: agent-view then wrist (unscaled; the policy
+    applies the 0.22 factor)."""
+    if len(agentview) != len(wrist):
+        raise InputError(f"vision: agentview has {len(agentview)} frames, wrist {len(wrist)}")
+    a = encoder.encode_batched(agentview, batch)
+    w = encoder.encode_batched(wrist, batch)
+    return torch.cat([a, w], dim=-1).numpy().astype(np.float32)
