@@ -1,0 +1,182 @@
+"""Split manifest: training demos and held-out initial states per task, with SHA-256 provenance.
+
+JSON layout (``version`` 1)::
+
+    {"version": 1, "seed": S, "n_train": N, "n_heldout": M,
+     "files": [{"path": "<as given>", "sha256": "...", "size": bytes, "task": t,
+                "num_demos": k, "ours": bool, "produced_by": {package: version}}],
+     "tasks": {"<t>": {"file": "<path>", "instruction": "...",
+                        "train_demos": [demo_N indices], "train_init_states": [ids or null],
+                        "heldout_init_states": [ids], "n_init_states": 50}},
+     "packages": {package: version at manifest time}, "notes": [...]}
+
+Selection: for task t, ``rng = numpy.random.default_rng([seed, t])``; training demos are
+``sorted(rng.choice(demo ids, N, replace=False))``; held-out initial states are then drawn from
+the benchmark's initial states of that task minus the init states of the selected training
+demos, ``sorted(rng.choice(candidates, M, replace=False))``.
+
+Official LIBERO files do not record which benchmark initial state a demo started from (their
+demos were collected from separately sampled layouts, and the benchmark's ``.pruned_init``
+states were generated apart from them), so their training demos have ``init_state_id`` null
+and exclude nothing; the manifest says so in ``notes``.
+
+Paths are stored as given (relative paths are relative to the working directory, or to
+``--root`` at verification). Verification fails on a changed or missing listed file and on an
+*extra* ``.hdf5`` in any folder that holds a listed file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from geocond.data.hdf5 import package_versions, read_info
+from geocond.errors import InputError
+
+MANIFEST_VERSION = 1
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while True:
+            b = f.read(chunk)
+            if not b:
+                break
+            h.update(b)
+    return h.hexdigest()
+
+
+def make_manifest(
+    demo_paths: list[str | Path],
+    n_train: int,
+    n_heldout: int,
+    seed: int,
+    out: str | Path | None = None,
+) -> dict:
+    """Build (and, with ``out``, write) a split manifest from demonstration files."""
+    if n_train < 0 or n_heldout < 0:
+        raise InputError(f"manifest: n_train and n_heldout must be >= 0, got {n_train}, {n_heldout}")
+    files, tasks, notes = [], {}, []
+    seen_paths = set()
+    for p in demo_paths:
+        p = str(p)
+        if Path(p).resolve() in seen_paths:
+            raise InputError(f"{p}: listed twice")
+        seen_paths.add(Path(p).resolve())
+        info = read_info(p)
+        t = info.task_id
+        if str(t) in tasks:
+            raise InputError(f"{p}: task {t} already given by {tasks[str(t)]['file']}; one file per task")
+        if len(info.demo_ids) < n_train:
+            raise InputError(f"{p}: task {t} has {len(info.demo_ids)} demos, --n-train asks for {n_train}")
+        rng = np.random.default_rng([int(seed), int(t)])
+        train = sorted(int(i) for i in rng.choice(info.demo_ids, size=n_train, replace=False))
+        train_init = [info.init_state_ids[i] for i in train]
+        used = {i for i in train_init if i is not None}
+        if any(i is None for i in train_init):
+            notes.append(
+                f"task {t} ({p}): training demos carry no init_state_id (official LIBERO file); "
+                "held-out states are drawn from all benchmark initial states"
+            )
+        candidates = [i for i in range(info.n_init_states) if i not in used]
+        if len(candidates) < n_heldout:
+            raise InputError(
+                f"{p}: task {t} has {len(candidates)} initial states not used by training demos, "
+                f"--n-heldout asks for {n_heldout}"
+            )
+        heldout = sorted(int(i) for i in rng.choice(candidates, size=n_heldout, replace=False))
+        files.append(
+            {
+                "path": Path(p).as_posix(),
+                "sha256": sha256_file(p),
+                "size": Path(p).stat().st_size,
+                "task": t,
+                "num_demos": len(info.demo_ids),
+                "ours": info.ours,
+                "produced_by": info.versions or "unknown (not recorded in the file)",
+            }
+        )
+        tasks[str(t)] = {
+            "file": Path(p).as_posix(),
+            "instruction": info.instruction,
+            "train_demos": train,
+            "train_init_states": train_init,
+            "heldout_init_states": heldout,
+            "n_init_states": info.n_init_states,
+        }
+    manifest = {
+        "version": MANIFEST_VERSION,
+        "seed": int(seed),
+        "n_train": int(n_train),
+        "n_heldout": int(n_heldout),
+        "files": files,
+        "tasks": dict(sorted(tasks.items(), key=lambda kv: int(kv[0]))),
+        "packages": package_versions(),
+        "notes": notes,
+    }
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def load_manifest(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: manifest not found")
+    try:
+        m = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: not valid JSON ({err})") from None
+    for key in ("version", "files", "tasks"):
+        if key not in m:
+            raise InputError(f"{path}: missing field {key!r}")
+    if m["version"] != MANIFEST_VERSION:
+        raise InputError(f"{path}: field 'version' is {m['version']!r}, expected {MANIFEST_VERSION}")
+    return m
+
+
+def _resolve(p: str, root: str | Path | None) -> Path:
+    q = Path(p)
+    return q if q.is_absolute() or root is None else Path(root) / q
+
+
+def verify_manifest(path: str | Path, root: str | Path | None = None) -> None:
+    """Raise InputError when a listed file is missing or changed, or an unlisted .hdf5 sits
+    beside the listed ones. Returns None when everything matches."""
+    m = load_manifest(path)
+    listed = set()
+    folders = set()
+    for entry in m["files"]:
+        f = _resolve(entry["path"], root)
+        listed.add(f.resolve())
+        folders.add(f.resolve().parent)
+        if not f.is_file():
+            raise InputError(
+                f"{path}: listed file {f} is missing (expected sha256 {entry['sha256']}, found none)"
+            )
+        actual = sha256_file(f)
+        if actual != entry["sha256"]:
+            raise InputError(
+                f"{path}: file {f} changed: manifest sha256 {entry['sha256']}, file sha256 {actual}"
+            )
+    for folder in sorted(folders):
+        for extra in sorted(folder.glob("*.hdf5")):
+            if extra.resolve() not in listed:
+                raise InputError(
+                    f"{path}: extra file {extra} in demos folder {folder} is not listed "
+                    f"(manifest sha256 none, file sha256 {sha256_file(extra)})"
+                )
+
+
+def training_split(manifest: dict, task: int) -> dict:
+    """The manifest's entry for one task (KeyError-free, InputError on absence)."""
+    try:
+        return manifest["tasks"][str(int(task))]
+    except KeyError:
+        raise InputError(f"manifest: no entry for task {task} (has {sorted(manifest['tasks'])})") from None
