@@ -1,0 +1,215 @@
+"""The policy on the tiny host (same transformers classes as Qwen3.5-0.8B, random weights), CPU."""
+
+import pytest
+import torch
+
+from geocond.conditions import CONDITIONS, FEATURE_DIMS
+from geocond.errors import InputError
+from geocond.model.backbone import BackboneConfig, load_backbone
+from geocond.model.policy import FORBIDDEN_LORA_TARGETS, GeocondPolicy, PolicyConfig, PolicyInputs, build_policy
+from geocond.model.tokenizer import load_tokenizer
+
+torch.set_num_threads(1)
+
+TINY = BackboneConfig("tiny")
+D_V = 32  # tiny vision hidden size
+
+
+def make_inputs(B=2, T=6, L=5, seed=0, prev_steps=1, with_ids=True):
+    g = torch.Generator().manual_seed(seed)
+    return PolicyInputs(
+        instruction_ids=torch.randint(3, 250, (B, L), generator=g) if with_ids else None,
+        vision=torch.randn(B, T, 2 * D_V, generator=g),
+        proprio=torch.randn(B, T, 8, generator=g),
+        prev_action=torch.randn(B, T, 7 * prev_steps, generator=g),
+        features={f: torch.randn(B, T, d, generator=g) for f, d in FEATURE_DIMS.items()},
+    )
+
+
+def slice_step(inp, b, t):
+    return PolicyInputs(
+        instruction_ids=None,
+        vision=inp.vision[b:b + 1, t:t + 1],
+        proprio=inp.proprio[b:b + 1, t:t + 1],
+        prev_action=inp.prev_action[b:b + 1, t:t + 1],
+        features={k: v[b:b + 1, t:t + 1] for k, v in inp.features.items()},
+    )
+
+
+def perturb(policy, seed=1):
+    """Make every trainable part non-trivial (LoRA B and the gate start at zero)."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for n, p in policy.named_parameters():
+            if p.requires_grad:
+                p.add_(torch.randn(p.shape, generator=g) * 0.2)
+
+
+@pytest.mark.parametrize("condition", list(CONDITIONS))
+def test_forward_shape_for_every_condition(condition):
+    policy = build_policy(PolicyConfig(condition=condition), TINY)
+    out = policy(make_inputs())
+    assert out.shape == (2, 6, 8, 7)
+    assert torch.isfinite(out).all()
+
+
+def test_missing_feature_family_is_a_clear_error():
+    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    inp = make_inputs()
+    inp.features.pop("g")
+    with pytest.raises(InputError, match="'f0' needs feature family 'g'"):
+        policy(inp)
+    inp = make_inputs()
+    inp.proprio = inp.proprio[..., :5]
+    with pytest.raises(InputError, match="proprio"):
+        policy(inp)
+
+
+def test_condition_registry_drives_the_modules():
+    for name, cond in CONDITIONS.items():
+        p = build_policy(PolicyConfig(condition=name), TINY)
+        assert (p.gate is not None) == cond.uses_gate
+        assert (p.token_embed is not None) == (cond.token_embed_dim is not None)
+        extra = 0 if cond.token_features is None else (cond.token_embed_dim or FEATURE_DIMS[cond.token_features])
+        assert p.input_proj.in_features == 2 * D_V + 8 + 7 + extra
+
+
+def test_lora_never_touches_decay_projections_or_vision():
+    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    lora_names = [n for n, p in policy.named_parameters() if "lora_" in n]
+    assert lora_names
+    for n in lora_names:
+        assert not any(f".{f}." in n for f in FORBIDDEN_LORA_TARGETS), n
+        assert "visual" not in n
+    gdn = policy.base_text.layers[0].linear_attn
+    assert type(gdn.in_proj_a) is torch.nn.Linear and type(gdn.in_proj_b) is torch.nn.Linear
+    assert not gdn.A_log.requires_grad and not gdn.dt_bias.requires_grad
+    assert hasattr(gdn.in_proj_qkv, "lora_A") and hasattr(gdn.in_proj_z, "lora_A")
+    assert not hasattr(gdn.out_proj, "lora_A")
+    # the vision tower stays frozen and unadapted
+    bb = load_backbone(TINY)
+    assert not any(p.requires_grad for p in bb.visual.parameters())
+
+
+def test_training_steps_change_no_base_parameter():
+    policy = build_policy(PolicyConfig(condition="c1"), TINY)
+    frozen = {n: p.detach().clone() for n, p in policy.named_parameters() if not p.requires_grad}
+    trainable = {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
+    assert len(frozen) > 20 and all("lora_" in n or n.split(".")[0] in policy.own_modules() for n in trainable)
+    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-2, weight_decay=0.1)
+    inp = make_inputs()
+    target = torch.zeros(2, 6, 8, 7)
+    policy.train()
+    for _ in range(3):
+        opt.zero_grad()
+        loss = (policy(inp) - target).abs().mean()
+        loss.backward()
+        opt.step()
+    for n, p in policy.named_parameters():
+        if n in frozen:
+            assert torch.equal(p, frozen[n]), n
+    changed = [n for n, p in policy.named_parameters() if n in trainable and not torch.equal(p, trainable[n])]
+    assert any("lora_B" in n for n in changed) and any(n.startswith("head.") for n in changed)
+
+
+def test_outputs_are_causal_over_steps():
+    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    perturb(policy)
+    a = make_inputs(seed=0)
+    b = make_inputs(seed=0)
+    b.vision[:, 4:] += 1.0
+    b.features["g"][:, 4:] -= 1.0
+    with torch.no_grad():
+        oa, ob = policy(a), policy(b)
+    assert torch.equal(oa[:, :4], ob[:, :4])
+    assert not torch.allclose(oa[:, 4:], ob[:, 4:])
+
+
+@pytest.mark.parametrize("condition", ["f0", "c1"])
+def test_streaming_equals_full_sequence(condition):
+    policy = build_policy(PolicyConfig(condition=condition), TINY)
+    perturb(policy)
+    policy.eval()
+    if policy.gate is not None:
+        assert policy.gate.scale.abs().min() > 0  # the gate adapter is exercised in both modes
+    T = 12
+    inp = make_inputs(B=1, T=T, L=6)
+    with torch.no_grad():
+        full = policy(inp)[0]
+        state = policy.start_episode(inp.instruction_ids)
+        chunks = torch.stack([policy.step(state, slice_step(inp, 0, t)) for t in range(T)])
+    assert chunks.shape == (T, 8, 7)
+    assert state.steps == T
+    assert (chunks - full).abs().max() <= 1e-4
+
+
+def test_gate_changes_streamed_actions_once_trained():
+    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    inp = make_inputs(B=1, T=4)
+    with torch.no_grad():
+        before = policy(inp)
+        policy.gate.scale.fill_(1.0)
+        after = policy(inp)
+    assert not torch.allclose(before, after)
+
+
+def test_left_padded_batch_matches_unpadded_rows():
+    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    perturb(policy)
+    tok = load_tokenizer(load_backbone(TINY))
+    ids, mask = tok.encode(["put the bowl on the plate", "pick up the black bowl next to the ramekin"])
+    assert not mask[0].all() and mask[1].all()
+    inp = make_inputs(B=2, T=5)
+    inp.instruction_ids, inp.instruction_mask = ids, mask
+    with torch.no_grad():
+        batched = policy(inp)
+        for b in range(2):
+            row_ids = ids[b:b + 1, mask[b]]
+            single = PolicyInputs(row_ids, inp.vision[b:b + 1], inp.proprio[b:b + 1], inp.prev_action[b:b + 1],
+                                  {k: v[b:b + 1] for k, v in inp.features.items()})
+            assert (policy(single) - batched[b:b + 1]).abs().max() < 1e-4
+        # streaming with a padded prefix too
+        state = policy.start_episode(ids, mask)
+        streamed = torch.stack([policy.step_batch(state, PolicyInputs(
+            None, inp.vision[:, t:t + 1], inp.proprio[:, t:t + 1], inp.prev_action[:, t:t + 1],
+            {k: v[:, t:t + 1] for k, v in inp.features.items()}))[:, 0] for t in range(5)], dim=1)
+    assert (streamed - batched).abs().max() < 1e-4
+
+
+def test_save_and_reload_give_identical_actions(tmp_path):
+    cfg = PolicyConfig(condition="c1", seed=3)
+    policy = build_policy(cfg, TINY)
+    perturb(policy)
+    inp = make_inputs()
+    with torch.no_grad():
+        want = policy(inp)
+    policy.save_pretrained(tmp_path / "pol")
+    assert (tmp_path / "pol" / "lora" / "adapter_model.safetensors").is_file()
+    again = GeocondPolicy.from_pretrained(tmp_path / "pol", TINY)
+    assert again.config == policy.config
+    assert again.trainable_parameters() == policy.trainable_parameters()
+    with torch.no_grad():
+        assert torch.equal(again(inp), want)
+
+
+def test_from_pretrained_reports_a_missing_folder(tmp_path):
+    with pytest.raises(InputError, match="policy_config.json"):
+        GeocondPolicy.from_pretrained(tmp_path, TINY)
+
+
+def test_tiny_host_is_deterministic_and_seeded():
+    a = build_policy(PolicyConfig(), TINY)
+    b = build_policy(PolicyConfig(), TINY)
+    inp = make_inputs()
+    with torch.no_grad():
+        assert torch.equal(a(inp), b(inp))
+    c = build_policy(PolicyConfig(), BackboneConfig("tiny", seed=1))
+    with torch.no_grad():
+        assert not torch.equal(a(inp), c(inp))
+
+
+def test_prev_action_steps_sets_the_prev_action_width():
+    policy = build_policy(PolicyConfig(prev_action_steps=8), TINY)
+    assert policy(make_inputs(prev_steps=8)).shape == (2, 6, 8, 7)
+    with pytest.raises(InputError, match="prev_action"):
+        policy(make_inputs(prev_steps=1))
