@@ -87,10 +87,11 @@ class PolicyConfig:
                 f"policy config: field 'lora_targets' includes GDN decay projections {bad}; these are never "
                 "adapted (decay-gate conditioning must exist only through the gate adapter)"
             )
-        for name in ("chunk", "action_dim", "num_cameras", "lora_rank", "head_hidden"):
+        for name in ("chunk", "action_dim", "lora_rank", "head_hidden"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"policy config: field {name!r} must be >= 1; got {getattr(self, name)}")
-        for name in ("proprio_dim", "prev_action_steps"):
+        # num_cameras = 0: state-only policies (frame diagnostic, Sec. 3.3) with a (B, T, 0) vision input.
+        for name in ("num_cameras", "proprio_dim", "prev_action_steps"):
             if int(getattr(self, name)) < 0:
                 raise InputError(f"policy config: field {name!r} must be >= 0; got {getattr(self, name)}")
 
