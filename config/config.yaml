@@ -1,13 +1,88 @@
-# Embedded default profile: runs on a 2-core CPU machine with nothing downloaded.
+# Embedded default profile: the whole study on a 2-core CPU machine with nothing downloaded.
+# Demonstrations come from the scripted expert in the real LIBERO-Spatial simulator; the host is a
+# tiny random-init model of the Qwen3.5 classes. Only sizes shrink (see README, "Profiles").
 # Every key is described in workflow/schemas/config.schema.yaml.
 
-# Analysis of episode records (geocond analyze).
+study:
+  conditions: [c0, c1, c2, f0, f0-shuffled, b1]
+  seeds: [0, 1, 2]
+  tasks: [0, 4, 8]
+
+data:
+  source: scripted        # scripted (geocond demos) | official (LIBERO-Spatial HDF5 in official_dir)
+  official_dir: null
+  demos_per_task: 4       # scripted demonstrations generated per task
+  n_train: 3              # training demonstrations per task (paper: 35)
+  n_heldout: 2            # held-out initial states per task (paper: 10)
+  split_seed: 0
+
+sim:
+  camera_size: 32
+  multisample: false
+  reflections: false
+  settle_steps: 10
+  max_steps: 120          # paper profile: 220 (openvla-oft's libero_spatial limit)
+  hard_reset: false
+
+backbone:
+  source: tiny            # shipped random-init architecture, or a local checkpoint folder
+  seed: 0
+  dtype: float32
+
+policy: {}                # geocond.model.policy.PolicyConfig fields shared by every condition
+
+train:
+  steps: 150
+  batch_size: 4
+  lr: 0.001
+  warmup_steps: 10
+  log_every: 10
+  checkpoint_every: 50
+  threads: 1
+
+# Per-condition overrides of the policy/train sections: changing one reruns only that condition.
+condition_overrides: {}
+
+evaluate:
+  threads: 1
+
+frame:
+  task: 0
+  policies: [state-abs, state-rel, state-abs-mlp]
+  angles: [0, 45, 90]
+  n_states: 2             # training initial states per angle (paper: 10)
+  seed: 0
+  train:
+    steps: 150
+    batch_size: 4
+    lr: 0.001
+    warmup_steps: 10
+    log_every: 10
+    checkpoint_every: 50
+    threads: 1
+
+layout:
+  conditions: [c0, c2, f0, f0-shuffled]
+  seed: 0
+  tasks: [0, 4]
+  shifts_cm: [0, 5, 10]
+
+knockout:
+  conditions: [f0, f0-shuffled]
+  seeds: [0]
+  modes: [zero, shuffle]
+
+resources:
+  gpu: 0                  # GPUs per training/evaluation job (paper profile on a cluster: 1)
+  train_mem_mb: 4000
+  evaluate_mem_mb: 3000
+
 analysis:
-  # Point at a folder of supplied .jsonl records (e.g. a study's supplement) to run only the
-  # analysis on them; null analyses the records this workflow produces.
+  # A folder of supplied .jsonl records (e.g. a study's supplement): analyse only those, and run
+  # nothing else. null: analyse the records this workflow produces.
   records_dir: null
   baseline: c0
-  # Extra paired contrasts beyond "every condition vs the baseline"; each is [a, b].
+  # Paired contrasts beyond "every condition vs the baseline"; each is [a, b].
   contrasts:
     - [c1, f0]
     - [c2, f0]

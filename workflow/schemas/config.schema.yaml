@@ -1,8 +1,149 @@
 $schema: "https://json-schema.org/draft/2020-12/schema"
-description: geocond workflow configuration
+description: geocond workflow configuration (validated when the workflow starts)
 type: object
 additionalProperties: false
+
+definitions:
+  condition:
+    type: string
+    enum: [c0, c1, c2, f0, f0-shuffled, b1]
+  train:
+    description: geocond.train.trainer.TrainConfig fields
+    type: object
+    additionalProperties: false
+    properties:
+      steps: {type: integer, minimum: 1, description: optimizer steps}
+      batch_size: {type: integer, minimum: 1, description: demonstrations per batch}
+      lr: {type: number, exclusiveMinimum: 0}
+      weight_decay: {type: number, minimum: 0}
+      warmup_steps: {type: integer, minimum: 0}
+      grad_clip: {type: number, minimum: 0}
+      prev_action_noise_std: {type: number, minimum: 0, description: Gaussian noise on the previous-action input}
+      event_weight: {type: number, minimum: 0, description: gripper-event proximity weight (trainer docstring)}
+      event_tau: {type: number, exclusiveMinimum: 0, description: its decay in steps}
+      log_every: {type: integer, minimum: 1}
+      checkpoint_every: {type: integer, minimum: 1, description: a multiple of log_every}
+      converged_max_l1: {type: number, description: final L1 at or below which a run counts as converged}
+      shuffle_seed: {type: integer, description: seed of f0-shuffled's training-time permutation}
+      threads: {type: integer, minimum: 1, description: torch threads per training job}
+  policy:
+    description: geocond.model.policy.PolicyConfig fields shared by every condition
+    type: object
+    additionalProperties: false
+    properties:
+      chunk: {type: integer, minimum: 1, description: actions predicted per step (K)}
+      action_dim: {type: integer, minimum: 1}
+      prev_action_steps: {type: integer, minimum: 0}
+      num_cameras: {type: integer, minimum: 0}
+      vision_scale: {type: number}
+      lora_rank: {type: integer, minimum: 1}
+      lora_alpha: {type: number}
+      lora_dropout: {type: number, minimum: 0, maximum: 1}
+      lora_targets: {type: array, items: {type: string}}
+      head_hidden: {type: integer, minimum: 1}
+      input_proj_bias: {type: boolean}
+      gate_init_std: {type: number, minimum: 0}
+
 properties:
+  study:
+    type: object
+    additionalProperties: false
+    properties:
+      conditions: {type: array, items: {$ref: "#/definitions/condition"}, minItems: 1, uniqueItems: true}
+      seeds: {type: array, items: {type: integer, minimum: 0}, minItems: 1, uniqueItems: true}
+      tasks: {type: array, items: {type: integer, minimum: 0, maximum: 9}, minItems: 1, uniqueItems: true}
+    required: [conditions, seeds, tasks]
+  data:
+    type: object
+    additionalProperties: false
+    properties:
+      source: {type: string, enum: [scripted, official], description: scripted expert demos or the official LIBERO-Spatial HDF5 files}
+      official_dir: {type: ["string", "null"], description: folder of the official libero_spatial *_demo.hdf5 files (source official)}
+      demos_per_task: {type: integer, minimum: 1, description: scripted demonstrations per task}
+      n_train: {type: integer, minimum: 1, description: training demonstrations per task}
+      n_heldout: {type: integer, minimum: 1, description: held-out initial states per task}
+      split_seed: {type: integer}
+    required: [source, official_dir, demos_per_task, n_train, n_heldout, split_seed]
+  sim:
+    description: geocond.sim.env.SimConfig fields
+    type: object
+    additionalProperties: false
+    properties:
+      camera_size: {type: integer, minimum: 8, description: square render size of both cameras}
+      multisample: {type: boolean, description: MSAA (costly on CPU)}
+      reflections: {type: boolean, description: floor reflections (costly on CPU)}
+      shadows: {type: boolean}
+      settle_steps: {type: integer, minimum: 0, description: no-op steps after reset}
+      max_steps: {type: integer, minimum: 1, description: step limit of a rollout}
+      hard_reset: {type: boolean}
+    required: [camera_size, max_steps]
+  backbone:
+    description: geocond.model.backbone.BackboneConfig fields
+    type: object
+    additionalProperties: false
+    properties:
+      source: {type: string, description: "'tiny', 'qwen3.5-0.8b' (random init), a checkpoint folder, or a cached HF repo id"}
+      seed: {type: integer}
+      dtype: {type: string, enum: [float32, bfloat16, float16]}
+      attn_implementation: {type: string, enum: [sdpa, eager]}
+    required: [source]
+  policy: {$ref: "#/definitions/policy"}
+  train: {$ref: "#/definitions/train"}
+  condition_overrides:
+    description: per-condition overrides of the policy and train sections
+    type: object
+    propertyNames: {$ref: "#/definitions/condition"}
+    additionalProperties:
+      type: object
+      additionalProperties: false
+      properties:
+        policy: {$ref: "#/definitions/policy"}
+        train: {$ref: "#/definitions/train"}
+  evaluate:
+    type: object
+    additionalProperties: false
+    properties:
+      threads: {type: integer, minimum: 1}
+    required: [threads]
+  frame:
+    description: frame-relabeling diagnostic (Sec. 3.3), state-only policies
+    type: object
+    additionalProperties: false
+    properties:
+      task: {type: integer, minimum: 0}
+      policies: {type: array, items: {type: string, enum: [state-abs, state-rel, state-abs-mlp]}, uniqueItems: true}
+      angles: {type: array, items: {type: number}, minItems: 1}
+      n_states: {type: integer, minimum: 1, description: training initial states evaluated per angle}
+      seed: {type: integer, minimum: 0}
+      train: {$ref: "#/definitions/train"}
+    required: [task, policies, angles, n_states, seed, train]
+  layout:
+    description: layout-shift diagnostic (Sec. 3.4)
+    type: object
+    additionalProperties: false
+    properties:
+      conditions: {type: array, items: {$ref: "#/definitions/condition"}, uniqueItems: true}
+      seed: {type: integer, minimum: 0}
+      tasks: {type: array, items: {type: integer, minimum: 0}}
+      shifts_cm: {type: array, items: {type: number, minimum: 0}, minItems: 1}
+    required: [conditions, seed, tasks, shifts_cm]
+  knockout:
+    description: test-time gate knockout (beyond the paper)
+    type: object
+    additionalProperties: false
+    properties:
+      conditions: {type: array, items: {$ref: "#/definitions/condition"}, uniqueItems: true}
+      seeds: {type: array, items: {type: integer, minimum: 0}}
+      modes: {type: array, items: {type: string, enum: [zero, shuffle]}, uniqueItems: true}
+    required: [conditions, seeds, modes]
+  resources:
+    type: object
+    additionalProperties: false
+    properties:
+      gpu: {type: integer, minimum: 0, description: GPUs per training/evaluation job}
+      train_mem_mb: {type: integer, minimum: 1}
+      evaluate_mem_mb: {type: integer, minimum: 1}
+    required: [gpu, train_mem_mb, evaluate_mem_mb]
   analysis:
     type: object
     additionalProperties: false
@@ -22,4 +163,4 @@ properties:
           minItems: 2
           maxItems: 2
     required: [records_dir, baseline, contrasts]
-required: [analysis]
+required: [study, data, sim, backbone, policy, train, condition_overrides, evaluate, frame, layout, knockout, resources, analysis]

@@ -61,7 +61,7 @@ class PolicyRunner:
         self.policy = policy.eval()
         self.tokenizer = tokenizer
         self.vision = vision_encoder
-        self.cond = policy.config.condition and policy.condition
+        self.cond = policy.condition
         self.features = OnlineFeatures(max_steps=max_steps)
         self.knockout: str | None = None
         self._rng: np.random.Generator | None = None

@@ -1,0 +1,96 @@
+# Demonstrations -> split manifest (SHA-256) -> verification -> per-frame cache -> vision features.
+
+
+rule demos:
+    output:
+        f"{RESULTS}/data/demos/task{{task}}.hdf5",
+    params:
+        n=config["data"]["demos_per_task"],
+        camera_size=config["sim"]["camera_size"],
+    log:
+        f"{RESULTS}/logs/data/demos_task{{task}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/data/demos_task{{task}}.tsv"
+    threads: 1
+    conda:
+        "../envs/geocond.yaml"
+    shell:
+        "geocond demos --task {wildcards.task} --n {params.n} --camera-size {params.camera_size} "
+        "--out {output} > {log} 2>&1"
+
+
+rule manifest:
+    input:
+        demo_files(),
+    output:
+        MANIFEST,
+    params:
+        n_train=config["data"]["n_train"],
+        n_heldout=config["data"]["n_heldout"],
+        seed=config["data"]["split_seed"],
+    log:
+        f"{RESULTS}/logs/data/manifest.log",
+    conda:
+        "../envs/geocond.yaml"
+    shell:
+        "geocond manifest make --demos {input} --n-train {params.n_train} --n-heldout {params.n_heldout} "
+        "--seed {params.seed} --out {output} > {log} 2>&1"
+
+
+# Runs before anything is trained: a changed, missing or extra demo file stops the workflow here.
+rule verify_manifest:
+    input:
+        manifest=MANIFEST,
+        demos=demo_files(),
+    output:
+        touch(VERIFIED),
+    log:
+        f"{RESULTS}/logs/data/verify_manifest.log",
+    conda:
+        "../envs/geocond.yaml"
+    shell:
+        "geocond manifest verify {input.manifest} > {log} 2>&1"
+
+
+rule cache:
+    input:
+        demos=demo_files(),
+        manifest=MANIFEST,
+        verified=VERIFIED,
+    output:
+        cache_file("{task}"),
+    params:
+        camera_size=config["sim"]["camera_size"],
+    log:
+        f"{RESULTS}/logs/data/cache_task{{task}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/data/cache_task{{task}}.tsv"
+    threads: 1
+    conda:
+        "../envs/geocond.yaml"
+    shell:
+        "geocond cache --demos {input.demos} --manifest {input.manifest} --task {wildcards.task} "
+        "--camera-size {params.camera_size} --out {output} > {log} 2>&1"
+
+
+# Frozen vision-tower features, once per cached frame, shared by every condition and seed.
+rule vision_features:
+    input:
+        cache_file("{task}"),
+    output:
+        vision_file("{task}"),
+    params:
+        backbone=config["backbone"]["source"],
+        dtype=config["backbone"]["dtype"],
+    log:
+        f"{RESULTS}/logs/data/vision_task{{task}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/data/vision_task{{task}}.tsv"
+    threads: 1
+    resources:
+        gpu=config["resources"]["gpu"],
+    conda:
+        "../envs/geocond.yaml"
+    shell:
+        "geocond vision-features --cache {input} --backbone {params.backbone} --dtype {params.dtype} "
+        "--threads {threads} --out {output} > {log} 2>&1"
