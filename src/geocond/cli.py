@@ -14,6 +14,9 @@ from geocond.errors import GeocondError
 COMMAND_MODULES = [
     "geocond.analysis.commands",
     "geocond.model.commands",
+    "geocond.data.commands",
+    "geocond.train.commands",
+    "geocond.evaluate.commands",
 ]
 
 
