@@ -213,3 +213,23 @@ def test_prev_action_steps_sets_the_prev_action_width():
     assert policy(make_inputs(prev_steps=8)).shape == (2, 6, 8, 7)
     with pytest.raises(InputError, match="prev_action"):
         policy(make_inputs(prev_steps=1))
+
+
+def test_state_only_policy_without_cameras():
+    policy = build_policy(PolicyConfig(condition="c2", num_cameras=0), TINY)
+    inp = make_inputs(B=1, T=4)
+    inp.vision = inp.vision[..., :0]
+    assert policy.input_proj.in_features == 8 + 7 + 14
+    with torch.no_grad():
+        full = policy(inp)[0]
+        state = policy.start_episode(inp.instruction_ids)
+        streamed = torch.stack([policy.step(state, slice_step(inp, 0, t)) for t in range(4)])
+    assert (streamed - full).abs().max() <= 1e-4
+
+
+def test_bfloat16_host_runs():
+    policy = build_policy(PolicyConfig(condition="f0"), BackboneConfig("tiny", dtype="bfloat16"))
+    assert policy.embed_tokens.weight.dtype == torch.bfloat16
+    assert policy.input_proj.weight.dtype == torch.float32
+    out = policy(make_inputs())
+    assert out.dtype == torch.float32 and torch.isfinite(out).all()

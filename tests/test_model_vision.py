@@ -82,3 +82,17 @@ def test_vision_features_names_a_missing_camera(tmp_path, capsys):
     assert rc == 2
     assert "episodes/7/images/wrist" in capsys.readouterr().err
     assert not (tmp_path / "vision.h5").exists()
+
+
+def test_vision_features_reads_top_level_demo_groups(tmp_path):
+    rng = np.random.default_rng(3)
+    with h5py.File(tmp_path / "cache.h5", "w") as f:
+        for name, T in (("demo_10", 2), ("demo_2", 3)):
+            for cam in ("agentview", "wrist"):
+                f.create_dataset(f"{name}/images/{cam}", data=rng.integers(0, 256, (T, 32, 32, 3), dtype=np.uint8))
+            f.create_dataset(f"{name}/actions", data=np.zeros((T, 7), np.float32))
+    assert main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--backbone", "tiny",
+                 "--out", str(tmp_path / "vision.h5")]) == 0
+    with h5py.File(tmp_path / "vision.h5") as out:
+        assert list(out["episodes"]) == ["demo_10", "demo_2"]
+        assert out["episodes/demo_2/vision"].shape == (3, 64)

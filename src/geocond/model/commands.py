@@ -66,10 +66,24 @@ def cmd_params(args) -> int:
     return 0
 
 
-def _episode_ids(h5, path: Path) -> list[str]:
-    if "episodes" not in h5:
-        raise InputError(f"{path}: no group 'episodes' (expected episodes/<id>/images/{{agentview,wrist}})")
-    return sorted(h5["episodes"].keys(), key=lambda s: (len(s), s))
+def _natural(name: str):
+    import re
+
+    return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", name)]
+
+
+def _episode_groups(h5, path: Path) -> list[tuple[str, str]]:
+    """(episode id, group path) of every episode: ``episodes/<id>`` (the agreed layout), or, when there
+    is no ``episodes`` group, every top-level group holding ``images/`` (``demo_<N>`` caches)."""
+    if "episodes" in h5:
+        return [(eid, f"episodes/{eid}") for eid in sorted(h5["episodes"].keys(), key=_natural)]
+    ids = [name for name in h5.keys() if hasattr(h5[name], "keys") and "images" in h5[name]]
+    if not ids:
+        raise InputError(
+            f"{path}: no group 'episodes' and no top-level group with 'images' "
+            "(expected episodes/<id>/images/{agentview,wrist} uint8 (T, H, W, 3))"
+        )
+    return [(eid, eid) for eid in sorted(ids, key=_natural)]
 
 
 def cmd_vision_features(args) -> int:
@@ -94,18 +108,18 @@ def cmd_vision_features(args) -> int:
     tmp = out.with_name(out.name + f".tmp{os.getpid()}")
     try:
         with h5py.File(cache, "r") as src, h5py.File(tmp, "w") as dst:
-            ids = _episode_ids(src, cache)
+            groups = _episode_groups(src, cache)
             dst.attrs["backbone"] = args.backbone
             dst.attrs["vision_dim"] = encoder.dim
             dst.attrs["cameras"] = json.dumps(["agentview", "wrist"])
             dst.attrs["image_size"] = -1 if args.image_size is None else args.image_size
             dst.attrs["pooling"] = "mean of pre-merger vision-block states per image"
             grp = dst.create_group("episodes")
-            for k, eid in enumerate(ids):
+            for k, (eid, gpath) in enumerate(groups):
                 t0 = time.time()
                 frames = {}
                 for cam in ("agentview", "wrist"):
-                    key = f"episodes/{eid}/images/{cam}"
+                    key = f"{gpath}/images/{cam}"
                     if key not in src:
                         raise InputError(f"{cache}: dataset {key} missing (expected uint8 (T, H, W, 3))")
                     arr = src[key][()]
@@ -116,7 +130,7 @@ def cmd_vision_features(args) -> int:
                 g = grp.create_group(eid)
                 g.create_dataset("vision", data=feats)
                 print(
-                    f"vision-features: episode {eid} ({k + 1}/{len(ids)}): {len(feats)} steps, "
+                    f"vision-features: episode {eid} ({k + 1}/{len(groups)}): {len(feats)} steps, "
                     f"{time.time() - t0:.1f} s",
                     file=sys.stderr,
                     flush=True,
@@ -140,7 +154,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_params)
 
     v = subparsers.add_parser("vision-features", help="frozen, mean-pooled vision features for every cached frame")
-    v.add_argument("--cache", required=True, help="HDF5 with episodes/<id>/images/{agentview,wrist} uint8 (T,H,W,3)")
+    v.add_argument("--cache", required=True, help="HDF5 with episodes/<id>/images/{agentview,wrist} uint8 (T,H,W,3) (or top-level <id>/images/...)")
     v.add_argument("--backbone", required=True, help="tiny | qwen3.5-0.8b (random) | checkpoint folder | cached repo id")
     v.add_argument("--out", required=True, help="HDF5 written with episodes/<id>/vision (T, 2*D_v) float32")
     v.add_argument("--batch", type=int, default=64, help="images per vision-tower call")
