@@ -288,7 +288,7 @@ def train_policy(
         optimizer.step()
         scheduler.step()
         step += 1
-        interval.append(float(plain))
+        interval.append(float(plain.detach()))
         if step % cfg.log_every == 0 or step == cfg.steps:
             mean_l1 = float(np.mean(interval))
             history.append([step, mean_l1])

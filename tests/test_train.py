@@ -1,0 +1,137 @@
+"""Trainer behaviour on the tiny host with synthetic demonstrations (no simulator)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from geocond.conditions import FEATURE_DIMS
+from geocond.model.backbone import BackboneConfig, load_backbone
+from geocond.model.policy import GeocondPolicy, PolicyConfig
+from geocond.model.tokenizer import load_tokenizer
+from geocond.train.trainer import (
+    EpisodeBatcher,
+    TrainConfig,
+    TrainingEpisode,
+    chunk_targets,
+    event_weights,
+    train_policy,
+    write_outputs,
+)
+
+torch.set_num_threads(1)
+
+
+def synthetic_episodes(n=3, T=12, vision_width=64):
+    rng = np.random.default_rng(0)
+    episodes = []
+    for i in range(n):
+        actions = rng.uniform(-1, 1, (T, 7)).astype(np.float32)
+        actions[:, -1] = np.where(np.arange(T) < T // 2, -1.0, 1.0)
+        valid = np.ones(T, dtype=bool)
+        valid[0] = False
+        episodes.append(TrainingEpisode(
+            episode_id=f"ep{i}", task=i % 2, instruction=f"put the bowl {i} on the plate",
+            actions=actions, proprio=rng.normal(size=(T, 8)).astype(np.float32),
+            vision=rng.normal(size=(T, vision_width)).astype(np.float32),
+            features={f: rng.normal(size=(T, d)).astype(np.float32) for f, d in FEATURE_DIMS.items()},
+            valid=valid,
+        ))
+    return episodes
+
+
+def make(condition, seed=0):
+    backbone = load_backbone(BackboneConfig(source="tiny"))
+    policy = GeocondPolicy(PolicyConfig(condition=condition, seed=seed, vision_dim=backbone.vision_dim), backbone)
+    return policy, load_tokenizer(backbone)
+
+
+CFG = dict(steps=6, batch_size=2, lr=1e-3, warmup_steps=1, log_every=2, checkpoint_every=2)
+
+
+def trainable_state(policy):
+    return {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
+
+
+def run(tmp_path, condition="f0", seed=0, stop_after=None, workdir="w"):
+    policy, tok = make(condition, seed)
+    eps = synthetic_episodes(vision_width=2 * policy.config.vision_dim)
+    result = train_policy(policy, eps, tok, TrainConfig(**CFG), seed, tmp_path / workdir,
+                          log=lambda s: None, stop_after=stop_after)
+    return policy, result
+
+
+def test_chunk_targets_repeat_nothing_past_the_end_and_mask_it():
+    actions = np.arange(5 * 7, dtype=np.float32).reshape(5, 7)
+    targets, mask = chunk_targets(actions, 3)
+    assert targets.shape == (5, 3, 7)
+    np.testing.assert_array_equal(targets[1, 2], actions[3])
+    assert mask[3].tolist() == [True, True, False] and mask[4].tolist() == [True, False, False]
+
+
+def test_event_weights_peak_at_gripper_changes():
+    actions = np.zeros((10, 7), dtype=np.float32)
+    actions[:, -1] = -1
+    actions[5:, -1] = 1
+    w = event_weights(actions, weight=2.0, tau=3.0)
+    assert w[5] == pytest.approx(3.0)
+    assert w.argmax() == 5 and w[0] < w[3] < w[5]
+
+
+def test_shuffled_condition_permutes_gate_features_only_over_valid_steps():
+    policy, tok = make("f0-shuffled")
+    eps = synthetic_episodes(vision_width=2 * policy.config.vision_dim)
+    batcher = EpisodeBatcher(eps, "f0-shuffled", 8, tok, TrainConfig(**CFG), torch.Generator().manual_seed(0))
+    shuffled, original = batcher.features_of(0, "g"), eps[0].features["g"]
+    np.testing.assert_array_equal(shuffled[0], original[0])  # invalid step stays put
+    assert not np.array_equal(shuffled[1:], original[1:])
+    np.testing.assert_array_equal(np.sort(shuffled[1:], axis=0), np.sort(original[1:], axis=0))
+    plain = EpisodeBatcher(eps, "f0", 8, tok, TrainConfig(**CFG), torch.Generator().manual_seed(0))
+    np.testing.assert_array_equal(plain.features_of(0, "g"), original)
+
+
+def test_training_changes_trainable_but_no_base_parameters(tmp_path):
+    policy, tok = make("f0")
+    base = {n: p.detach().clone() for n, p in policy.named_parameters() if not p.requires_grad}
+    before = trainable_state(policy)
+    eps = synthetic_episodes(vision_width=2 * policy.config.vision_dim)
+    train_policy(policy, eps, tok, TrainConfig(**CFG), 0, tmp_path / "w", log=lambda s: None)
+    for n, p in policy.named_parameters():
+        if not p.requires_grad:
+            assert torch.equal(p, base[n]), n
+    assert any(not torch.equal(p, before[n]) for n, p in trainable_state(policy).items())
+
+
+def test_same_seed_gives_the_same_adapter_and_summary(tmp_path):
+    a, ra = run(tmp_path, workdir="a")
+    b, rb = run(tmp_path, workdir="b")
+    for n, p in trainable_state(a).items():
+        assert torch.equal(p, trainable_state(b)[n]), n
+    strip = lambda s: {k: v for k, v in s.items() if k != "wall_s"}  # noqa: E731
+    assert strip(ra.summary) == strip(rb.summary)
+    c, _ = run(tmp_path, seed=1, workdir="c")
+    assert any(not torch.equal(p, trainable_state(c)[n]) for n, p in trainable_state(a).items())
+
+
+def test_killed_run_resumes_from_its_checkpoint_to_the_same_adapter(tmp_path):
+    full, full_result = run(tmp_path, workdir="full")
+    _, partial = run(tmp_path, workdir="resumed", stop_after=4)
+    assert partial.summary == {} and (tmp_path / "resumed" / "checkpoint.pt").is_file()
+    resumed, resumed_result = run(tmp_path, workdir="resumed")
+    for n, p in trainable_state(full).items():
+        assert torch.equal(p, trainable_state(resumed)[n]), n
+    assert resumed_result.curve == full_result.curve
+
+
+def test_outputs_hold_adapter_summary_and_curve(tmp_path):
+    policy, result = run(tmp_path, condition="c1")
+    write_outputs(result, policy, tmp_path / "adapter", tmp_path / "summary.json", tmp_path / "curve.tsv")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps"] == 6 and summary["trainable_parameters"] == policy.trainable_parameters()
+    assert summary["converged"] == (summary["final_l1"] <= summary["converged_max_l1"])
+    lines = (tmp_path / "curve.tsv").read_text().splitlines()
+    assert lines[0] == "step\tl1" and len(lines) == 1 + 3
+    assert (tmp_path / "adapter" / "lora" / "adapter_model.safetensors").is_file()
