@@ -194,4 +194,72 @@ def run_expert(env, init_state_id: int, seed: int = 0, params: ExpertParams | No
     )
 
 
+def rollout_to_demo(env, r: Rollout, init_state_id: int, seed: int):
+    """A :class:`geocond.data.hdf5.Demo` from an expert rollout."""
+    from geocond.data.hdf5 import Demo
+
+    obs = r.observations
+    ee_pos = np.stack([o.ee_pos for o in obs])
+    ee_ori = quat_to_axisangle(np.stack([o.ee_quat for o in obs]))
+    grip = np.stack([o.gripper_qpos for o in obs])
+    joints = np.stack([o.joint_qpos for o in obs])
+    images = {k: np.stack([o.images[k] for o in obs]) for k in (obs[0].images if obs else {})}
+    return Demo(
+        actions=r.actions,
+        states=r.states,
+        rewards=None,
+        dones=None,
+        obs={"ee_pos": ee_pos, "ee_ori": ee_ori, "ee_states": np.hstack([ee_pos, ee_ori]),
+             "gripper_states": grip, "joint_states": joints},
+        images=images,
+        robot_states=np.hstack([grip, ee_pos, np.stack([o.ee_quat for o in obs])]),
+        poses=np.stack([o.poses() for o in obs]),
+        init_state=r.states[0] if len(r.states) else None,
+        init_state_id=int(init_state_id),
+        seed=int(seed),
+        model_file=env.model_xml(),
+    )
+
+
+def collect_demos(task_id: int, n: int, out, camera_size: int = 128, seed: int = 0,
+                  max_steps: int = 220, log=None) -> tuple[int, int]:
+    """Write ``n`` successful expert demos of ``task_id`` to ``out``, trying init states
+    0, 1, 2, ... in order (episode seed = ``seed + init_state_id``); returns (successes, attempts).
+    ``camera_size=0`` stores no images."""
+    import sys
+
+    from geocond.data.hdf5 import write_demos
+    from geocond.errors import InputError
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    log = log or sys.stderr
+    cams = ("agentview", "robot0_eye_in_hand") if camera_size > 0 else ()
+    env = LiberoTaskEnv(task_id, SimConfig(camera_size=max(camera_size, 1), cameras=cams, max_steps=max_steps))
+    demos, attempts = [], 0
+    try:
+        for init_id in range(env.n_init_states):
+            if len(demos) >= n:
+                break
+            attempts += 1
+            r = run_expert(env, init_id, seed + init_id)
+            print(f"demos: task {task_id} init state {init_id}: "
+                  f"{'success' if r.success else 'failure'} in {r.steps} steps "
+                  f"({len(demos) + int(r.success)}/{n} kept)", file=log, flush=True)
+            if r.success:
+                demos.append(rollout_to_demo(env, r, init_id, seed + init_id))
+        if len(demos) < n:
+            raise InputError(
+                f"task {task_id}: only {len(demos)} of {n} requested demos succeeded after trying all "
+                f"{env.n_init_states} initial states (--n asks for too many)"
+            )
+        write_demos(out, demos, task_id=task_id, instruction=env.instruction,
+                    problem_name=env.problem_name,
+                    bddl_file_name=env.bddl_file, n_init_states=env.n_init_states,
+                    camera_size=camera_size or None,
+                    env_kwargs={k: v for k, v in env.env_kwargs.items() if isinstance(v, (int, float, str, bool))})
+    finally:
+        env.close()
+    return len(demos), attempts
+
+
 __all__ = ["ExpertParams", "TASK_PARAMS", "WaypointExpert", "Rollout", "run_expert", "replace"]

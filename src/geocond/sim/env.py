@@ -85,6 +85,7 @@ class Observation:
     gripper_qpos: np.ndarray
     success: bool
     t: int
+    joint_qpos: np.ndarray | None = None  # arm joint positions (7), for LIBERO's joint_states
 
     def poses(self) -> np.ndarray:
         """(21,) = ee_pos, ee_quat, obj_pos, obj_quat, goal_pos, goal_quat (the cache's layout)."""
@@ -123,6 +124,25 @@ def task_info(task_id: int, suite: str = "libero_spatial") -> dict[str, Any]:
     }
 
 
+def _rewrite_libero_assets(xml: str) -> str:
+    """Point mesh/texture files under a foreign ``.../assets/...`` LIBERO folder at ours."""
+    import xml.etree.ElementTree as ET
+
+    from geocond.sim.libero_setup import assets_dir
+
+    root = ET.fromstring(xml)
+    ours = str(assets_dir())
+    for elem in root.iter():
+        if elem.tag not in ("mesh", "texture", "hfield", "skin") or not elem.get("file"):
+            continue
+        parts = elem.get("file").split("/")
+        if "robosuite" in parts or "assets" not in parts or elem.get("file").startswith(ours):
+            continue
+        i = max(k for k, v in enumerate(parts) if v == "assets")
+        elem.set("file", "/".join([ours] + parts[i + 1 :]))
+    return ET.tostring(root, encoding="unicode")
+
+
 class LiberoTaskEnv:
     """One LIBERO task. See the module docstring for reset/rendering semantics."""
 
@@ -151,6 +171,7 @@ class LiberoTaskEnv:
             camera_widths=self.cfg.camera_size,
         )
         self._ctl = ControlEnv(**self.env_kwargs)
+        self.problem_name: str = self._ctl.problem_name
         self._renderer = None
         self._renderer_model = None
         self.t = 0
@@ -174,6 +195,7 @@ class LiberoTaskEnv:
         self._eef_site = robot.eef_site_id
         self._eef_body = env.sim.model.body_name2id(robot.robot_model.eef_name)
         self._grip_qpos_idx = list(robot._ref_gripper_joint_pos_indexes)
+        self._joint_qpos_idx = list(robot._ref_joint_pos_indexes)
         self.obj_name, self.goal_name = env.obj_of_interest[0], env.obj_of_interest[1]
         self._obj_body = env.obj_body_id[self.obj_name]
         self._goal_body = env.obj_body_id[self.goal_name]
@@ -235,6 +257,7 @@ class LiberoTaskEnv:
             gripper_qpos=grip,
             success=bool(self._ctl.check_success()),
             t=self.t,
+            joint_qpos=np.array(d.qpos[self._joint_qpos_idx], dtype=np.float64),
         )
 
     # ---- episode API -------------------------------------------------------------------
@@ -289,6 +312,15 @@ class LiberoTaskEnv:
 
     def model_xml(self) -> str:
         return self.sim.model.get_xml()
+
+    def load_model_xml(self, xml: str) -> None:
+        """Rebuild the simulator from a stored MuJoCo XML (LIBERO's per-demo ``model_file``;
+        asset paths are rewritten to this machine's LIBERO assets), as LIBERO's own replay does."""
+        from libero.libero.utils.utils import postprocess_model_xml
+
+        self._ctl.reset_from_xml_string(_rewrite_libero_assets(postprocess_model_xml(xml, {})))
+        self._ctl.env.sim.reset()
+        self._bind()
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -1,0 +1,180 @@
+"""Per-frame feature/image cache: replay training demos once so training renders nothing.
+
+``build_cache(demos_file, manifest, task, out, camera_size)`` replays each training demo of
+``task`` listed in the manifest: for every frame it sets the stored simulator state
+(``states[t]``), reads EE/object/goal poses, renders both cameras once at ``camera_size``, and
+computes the features of :mod:`geocond.features`. The simulator scene is rebuilt like the
+recording: for our demos with ``init_state_id``/``seed`` attrs by ``env.reset(init_state_id,
+seed)`` (LIBERO's fixture placement is seeded); for official demos from their ``model_file``
+XML.
+
+Cache layout (HDF5)::
+
+    /                      attrs: geocond_cache_version, task_id, instruction, camera_size,
+                                  demos_file, demos_sha256, max_steps
+    /demo_<N>/             attrs: demo_id, init_state_id (-1 if unknown), task_id, instruction,
+                                  num_samples
+      actions   (T, 7)  float32      stored demo actions (world frame)
+      proprio   (T, 8)  float32      EE pos, EE axis-angle, gripper qpos
+      poses     (T, 21) float64      geocond.features layout (ee, obj, goal; pos + quat xyzw)
+      g         (T, 6)  float32
+      rel14     (T, 14) float32
+      clock     (T, 6)  float32
+      valid     (T,)    bool
+      images/agentview, images/wrist  (T, S, S, 3) uint8, upright
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from geocond.errors import InputError
+
+CACHE_VERSION = 1
+
+
+@dataclass
+class EpisodeFeatures:
+    task_id: int
+    demo_id: int
+    instruction: str
+    actions: np.ndarray
+    proprio: np.ndarray
+    poses: np.ndarray
+    g: np.ndarray
+    rel14: np.ndarray
+    clock: np.ndarray
+    valid: np.ndarray
+    images: dict[str, np.ndarray] = field(default_factory=dict)
+    init_state_id: int | None = None
+
+    def feature(self, family: str) -> np.ndarray:
+        """The (T, d) array of a feature family of geocond.conditions.FEATURE_DIMS."""
+        return getattr(self, family)
+
+    def __len__(self) -> int:
+        return int(len(self.actions))
+
+
+def poses_valid(poses: np.ndarray) -> np.ndarray:
+    p = np.asarray(poses)
+    ok = np.all(np.isfinite(p), axis=1)
+    for o in (3, 10, 17):
+        ok &= np.linalg.norm(np.nan_to_num(p[:, o : o + 4]), axis=1) > 0.5
+    return ok
+
+
+def replay_demo(env, demo, render: bool = True):
+    """Replay one demo's stored states; returns (proprio, poses, images dict)."""
+    if demo.init_state_id is not None and demo.seed is not None:
+        env.reset(demo.init_state_id, demo.seed, settle=False)
+    elif demo.model_file:
+        env.load_model_xml(demo.model_file)
+    else:
+        raise InputError(
+            f"{demo.source}: demo_{demo.demo_id} has neither init_state_id/seed nor model_file; cannot rebuild its scene"
+        )
+    T = len(demo.states)
+    proprio = np.zeros((T, 8), np.float32)
+    poses = np.zeros((T, 21))
+    imgs: dict[str, list] = {}
+    for t in range(T):
+        obs = env.set_state(demo.states[t], render=render)
+        proprio[t] = obs.proprio
+        poses[t] = obs.poses()
+        for k, v in obs.images.items():
+            imgs.setdefault(k, []).append(v)
+    return proprio, poses, {k: np.stack(v) for k, v in imgs.items()}
+
+
+def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64,
+                max_steps: int = 220, log=sys.stderr) -> Path:
+    import h5py
+
+    from geocond.data.hdf5 import read_demos
+    from geocond.data.manifest import load_manifest, sha256_file, training_split
+    from geocond.features import compute_features, prev_gripper_commands
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    m = load_manifest(manifest_path)
+    split = training_split(m, task)
+    sha = sha256_file(demos_file)
+    listed = {Path(e["path"]).name: e["sha256"] for e in m["files"]}
+    if Path(demos_file).name in listed and listed[Path(demos_file).name] != sha:
+        raise InputError(
+            f"{demos_file}: sha256 {sha} differs from manifest {manifest_path} ({listed[Path(demos_file).name]})"
+        )
+    demos = read_demos(demos_file, images=False, demo_ids=split["train_demos"])
+    if demos and demos[0].task_id != int(task):
+        raise InputError(f"{demos_file}: holds task {demos[0].task_id}, --task is {task}")
+    env = LiberoTaskEnv(int(task), SimConfig(camera_size=int(camera_size), max_steps=max_steps))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs.update(
+                geocond_cache_version=CACHE_VERSION, task_id=int(task), instruction=env.instruction,
+                camera_size=int(camera_size), demos_file=str(demos_file), demos_sha256=sha,
+                max_steps=int(max_steps),
+            )
+            for k, demo in enumerate(demos):
+                proprio, poses, imgs = replay_demo(env, demo)
+                valid = poses_valid(poses)
+                feats = compute_features(poses, prev_gripper_commands(demo.actions), valid,
+                                         max_steps=max_steps)
+                g = f.create_group(f"demo_{demo.demo_id}")
+                g.attrs.update(
+                    demo_id=int(demo.demo_id),
+                    init_state_id=-1 if demo.init_state_id is None else int(demo.init_state_id),
+                    task_id=int(task), instruction=env.instruction, num_samples=len(demo.actions),
+                )
+                g.create_dataset("actions", data=demo.actions.astype(np.float32))
+                g.create_dataset("proprio", data=proprio)
+                g.create_dataset("poses", data=poses)
+                for fam, arr in feats.items():
+                    g.create_dataset(fam, data=arr.astype(np.float32))
+                g.create_dataset("valid", data=valid)
+                ig = g.create_group("images")
+                for name, arr in imgs.items():
+                    ig.create_dataset(name, data=arr, compression="gzip", compression_opts=1)
+                print(f"cache: task {task} demo_{demo.demo_id} ({k + 1}/{len(demos)}): "
+                      f"{len(demo.actions)} frames", file=log, flush=True)
+        tmp.replace(out)
+    finally:
+        env.close()
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
+def load_cache(path, *, images: bool = True) -> list[EpisodeFeatures]:
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: cache file not found")
+    out = []
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("geocond_cache_version") != CACHE_VERSION:
+            raise InputError(f"{path}: attr geocond_cache_version is {f.attrs.get('geocond_cache_version')}, "
+                             f"expected {CACHE_VERSION}")
+        names = sorted((k for k in f if k.startswith("demo_")), key=lambda n: int(n.split("_")[1]))
+        for n in names:
+            g = f[n]
+            init = int(g.attrs["init_state_id"])
+            out.append(
+                EpisodeFeatures(
+                    task_id=int(g.attrs["task_id"]), demo_id=int(g.attrs["demo_id"]),
+                    instruction=str(g.attrs["instruction"]),
+                    actions=g["actions"][()], proprio=g["proprio"][()], poses=g["poses"][()],
+                    g=g["g"][()], rel14=g["rel14"][()], clock=g["clock"][()], valid=g["valid"][()],
+                    images={k: g["images"][k][()] for k in g["images"]} if images else {},
+                    init_state_id=None if init < 0 else init,
+                )
+            )
+    return out

@@ -1,0 +1,76 @@
+"""CLI: ``geocond demos``, ``geocond manifest make|verify``, ``geocond cache``."""
+
+from __future__ import annotations
+
+import sys
+
+
+def _demos(args) -> int:
+    from geocond.data.expert import collect_demos
+
+    ok, attempts = collect_demos(args.task, args.n, args.out, camera_size=args.camera_size,
+                                 seed=args.seed, max_steps=args.max_steps)
+    print(f"success {ok}/{attempts}")
+    return 0
+
+
+def _manifest_make(args) -> int:
+    from geocond.data.manifest import make_manifest
+
+    m = make_manifest(args.demos, args.n_train, args.n_heldout, args.seed, out=args.out)
+    for t, e in m["tasks"].items():
+        print(f"task {t}: {len(e['train_demos'])} training demos, "
+              f"held-out init states {e['heldout_init_states']}", file=sys.stderr)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _manifest_verify(args) -> int:
+    from geocond.data.manifest import verify_manifest
+
+    verify_manifest(args.manifest, root=args.root)
+    print("manifest ok")
+    return 0
+
+
+def _cache(args) -> int:
+    from geocond.data.cache import build_cache
+
+    out = build_cache(args.demos, args.manifest, args.task, args.out, camera_size=args.camera_size,
+                      max_steps=args.max_steps)
+    print(f"wrote {out}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("demos", help="write N successful scripted-expert demos (LIBERO HDF5 layout)")
+    p.add_argument("--task", type=int, required=True, help="LIBERO-Spatial task index (0-9)")
+    p.add_argument("--n", type=int, required=True, help="number of successful demos to keep")
+    p.add_argument("--out", required=True, help="output .hdf5")
+    p.add_argument("--camera-size", type=int, default=128, help="stored image size (0: no images)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed = SEED + init state id")
+    p.add_argument("--max-steps", type=int, default=220)
+    p.set_defaults(func=_demos)
+
+    m = subparsers.add_parser("manifest", help="make or verify the split manifest")
+    ms = m.add_subparsers(dest="manifest_command", required=True)
+    mk = ms.add_parser("make", help="choose training demos and held-out initial states per task")
+    mk.add_argument("--demos", nargs="+", required=True, help="demonstration files, one per task")
+    mk.add_argument("--n-train", type=int, required=True)
+    mk.add_argument("--n-heldout", type=int, required=True)
+    mk.add_argument("--seed", type=int, required=True)
+    mk.add_argument("--out", required=True)
+    mk.set_defaults(func=_manifest_make)
+    vf = ms.add_parser("verify", help="check every listed file's SHA-256; exit 2 on any difference")
+    vf.add_argument("manifest")
+    vf.add_argument("--root", default=None, help="folder that relative paths are relative to (default: cwd)")
+    vf.set_defaults(func=_manifest_verify)
+
+    c = subparsers.add_parser("cache", help="replay training demos into a per-frame feature/image cache")
+    c.add_argument("--demos", required=True)
+    c.add_argument("--manifest", required=True)
+    c.add_argument("--task", type=int, required=True)
+    c.add_argument("--out", required=True)
+    c.add_argument("--camera-size", type=int, default=64)
+    c.add_argument("--max-steps", type=int, default=220, help="horizon used by the clock channels")
+    c.set_defaults(func=_cache)
