@@ -204,6 +204,10 @@ class GeocondPolicy(nn.Module):
         self.backbone_source = backbone.source
         self.hidden_size = backbone.hidden_size
         text = backbone.text
+        if any("lora_" in n for n, _ in text.named_parameters()):
+            raise InputError(
+                f"backbone {backbone.source!r} already carries a policy's LoRA: load a fresh backbone per policy"
+            )
         self.backbone_dtype = next(text.parameters()).dtype
         cond = self.condition
 
@@ -436,7 +440,9 @@ class GeocondPolicy(nn.Module):
         return directory
 
     @classmethod
-    def from_pretrained(cls, directory, backbone_cfg: BackboneConfig) -> "GeocondPolicy":
+    def from_pretrained(cls, directory, backbone_cfg: BackboneConfig, backbone: Backbone | None = None) -> "GeocondPolicy":
+        """Rebuild a saved policy on the host ``backbone_cfg`` describes (or on ``backbone``, an already
+        loaded, not yet wrapped host of that config: lets a caller reuse its vision tower/tokenizer)."""
         from peft.utils import set_peft_model_state_dict
         from safetensors.torch import load_file
 
@@ -449,7 +455,7 @@ class GeocondPolicy(nn.Module):
             pcfg = PolicyConfig.from_dict(meta["policy_config"], where=str(cfg_path))
         except (json.JSONDecodeError, KeyError, TypeError) as err:
             raise InputError(f"{cfg_path}: field 'policy_config' unreadable ({err})") from None
-        policy = build_policy(pcfg, backbone_cfg)
+        policy = GeocondPolicy(pcfg, backbone) if backbone is not None else build_policy(pcfg, backbone_cfg)
         lora_file = directory / LORA_DIR / "adapter_model.safetensors"
         if not lora_file.is_file():
             raise InputError(f"{lora_file}: missing LoRA weights")

@@ -1,0 +1,53 @@
+"""Host loading: shipped architectures, checkpoint folders, clear errors."""
+
+import pytest
+import torch
+
+from geocond.errors import InputError
+from geocond.model.backbone import BackboneConfig, architecture_config, load_backbone
+from geocond.model.policy import GeocondPolicy, PolicyConfig, build_policy
+
+torch.set_num_threads(1)
+
+
+def test_tiny_host_has_the_hybrid_pattern_and_is_frozen():
+    bb = load_backbone(BackboneConfig("tiny"))
+    assert type(bb.text).__name__ == "Qwen3_5TextModel" and type(bb.visual).__name__ == "Qwen3_5VisionModel"
+    assert bb.text_config.layer_types == ["linear_attention"] * 3 + ["full_attention"]
+    assert not any(p.requires_grad for p in bb.model.parameters())
+    assert bb.folder is None
+
+
+def test_checkpoint_folder_loads_text_and_vision_from_the_same_weights(tmp_path):
+    from transformers import Qwen3_5ForConditionalGeneration
+
+    torch.manual_seed(5)
+    full = Qwen3_5ForConditionalGeneration._from_config(architecture_config("tiny"))
+    full.save_pretrained(tmp_path / "ckpt")
+    bb = load_backbone(BackboneConfig(str(tmp_path / "ckpt")))
+    assert bb.folder == tmp_path / "ckpt"
+    saved = dict(full.model.named_parameters())
+    for name, p in bb.model.named_parameters():
+        assert torch.equal(p, saved[name]), name
+        assert not p.requires_grad
+
+
+def test_unknown_sources_are_clear_errors(tmp_path):
+    with pytest.raises(InputError, match="not a shipped architecture"):
+        load_backbone(BackboneConfig("no-such-org/no-such-model"))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="config.json"):
+        load_backbone(BackboneConfig(str(tmp_path / "empty")))
+    with pytest.raises(InputError, match="dtype"):
+        BackboneConfig("tiny", dtype="int8")
+
+
+def test_a_backbone_wraps_one_policy_only_and_can_be_reused_for_loading(tmp_path):
+    bb = load_backbone(BackboneConfig("tiny"))
+    policy = GeocondPolicy(PolicyConfig(), bb)
+    with pytest.raises(InputError, match="fresh backbone"):
+        GeocondPolicy(PolicyConfig(), bb)
+    policy.save_pretrained(tmp_path / "p")
+    bb2 = load_backbone(BackboneConfig("tiny"))
+    again = GeocondPolicy.from_pretrained(tmp_path / "p", BackboneConfig("tiny"), backbone=bb2)
+    assert again.trainable_parameters() == build_policy(PolicyConfig(), BackboneConfig("tiny")).trainable_parameters()
