@@ -233,3 +233,13 @@ def test_bfloat16_host_runs():
     assert policy.input_proj.weight.dtype == torch.float32
     out = policy(make_inputs())
     assert out.dtype == torch.float32 and torch.isfinite(out).all()
+
+
+def test_padded_batch_gradients_are_finite():
+    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    ids, mask = load_tokenizer(load_backbone(TINY)).encode(["a", "pick up the black bowl"])
+    inp = make_inputs(B=2, T=4)
+    inp.instruction_ids, inp.instruction_mask = ids, mask
+    policy(inp).abs().mean().backward()
+    grads = [p.grad for p in policy.parameters() if p.requires_grad and p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
