@@ -241,6 +241,11 @@ class LiberoTaskEnv:
 
     # ---- observations ------------------------------------------------------------------
     def observe(self, render: bool = True) -> Observation:
+        """Observe the current state. ``mj_forward`` first: after ``mj_step`` MuJoCo's positions
+        (xpos, site_xpos, contacts) still describe the previous substep, so robosuite's own
+        observables lag the state by 2 ms; forwarding makes every observation a pure function
+        of ``get_state()`` (what the cache replays) and does not alter the dynamics."""
+        self.sim.forward()
         d = self.sim.data
         ee_pos = np.array(d.site_xpos[self._eef_site], dtype=np.float64)
         ee_quat = _wxyz_to_xyzw(d.body_xquat[self._eef_body])
@@ -301,7 +306,6 @@ class LiberoTaskEnv:
     def set_state(self, state: np.ndarray, render: bool = True) -> Observation:
         """Set a flattened state (e.g. a stored demo frame), forward, observe."""
         self._ctl.set_state(np.asarray(state, dtype=np.float64))
-        self.sim.forward()
         return self.observe(render=render)
 
     def refresh(self) -> None:
