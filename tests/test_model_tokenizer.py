@@ -3,6 +3,8 @@ import torch
 from geocond.model.backbone import BackboneConfig, load_backbone
 from geocond.model.tokenizer import ByteTokenizer, load_tokenizer
 
+torch.set_num_threads(1)
+
 
 def test_byte_tokenizer_left_pads_into_the_tiny_vocab():
     tok = load_tokenizer(load_backbone(BackboneConfig("tiny")))
