@@ -1,0 +1,147 @@
+"""HDF5 round trip and split manifest (synthetic files, no simulator)."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from geocond.cli import main as cli_main
+from geocond.data.hdf5 import Demo, read_demos, read_info, write_demos
+from geocond.data.manifest import make_manifest, sha256_file, verify_manifest
+from geocond.errors import InputError
+
+
+def fake_demo(rng, T, init_id, size=8):
+    ee = rng.normal(size=(T, 3))
+    ori = rng.normal(size=(T, 3))
+    return Demo(
+        actions=rng.uniform(-1, 1, (T, 7)),
+        states=rng.normal(size=(T, 92)),
+        rewards=None,
+        dones=None,
+        obs={"ee_pos": ee, "ee_ori": ori, "ee_states": np.hstack([ee, ori]),
+             "gripper_states": rng.normal(size=(T, 2)), "joint_states": rng.normal(size=(T, 7))},
+        images={"agentview": rng.integers(0, 255, (T, size, size, 3), dtype=np.uint8),
+                "wrist": rng.integers(0, 255, (T, size, size, 3), dtype=np.uint8)},
+        robot_states=rng.normal(size=(T, 9)),
+        poses=rng.normal(size=(T, 21)),
+        init_state=rng.normal(size=92),
+        init_state_id=init_id,
+        seed=init_id,
+        model_file="<mujoco/>",
+    )
+
+
+def write_fake(path, task, n, rng):
+    demos = [fake_demo(rng, 5 + i, i) for i in range(n)]
+    write_demos(path, demos, task_id=task, instruction=f"task {task}", problem_name="libero_tabletop_manipulation",
+                bddl_file_name=f"/nonexistent/task{task}.bddl", n_init_states=50)
+    return demos
+
+
+def test_hdf5_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    demos = write_fake(tmp_path / "t0.hdf5", 0, 3, rng)
+    back = read_demos(tmp_path / "t0.hdf5")
+    assert [d.demo_id for d in back] == [0, 1, 2]
+    for a, b in zip(demos, back):
+        assert np.array_equal(a.actions, b.actions) and np.array_equal(a.states, b.states)
+        for k in a.obs:
+            assert np.array_equal(a.obs[k], b.obs[k])
+        for k in a.images:
+            assert np.array_equal(a.images[k], b.images[k])  # upright in, upright out
+        assert np.array_equal(a.poses, b.poses) and b.init_state_id == a.init_state_id
+        assert b.rewards[-1] == 1 and b.dones[-1] == 1 and b.dones[:-1].sum() == 0
+        assert b.task_id == 0 and b.instruction == "task 0" and b.model_file == "<mujoco/>"
+    with h5py.File(tmp_path / "t0.hdf5", "r") as f:
+        attrs = f["data"].attrs
+        assert attrs["num_demos"] == 3 and attrs["total"] == 5 + 6 + 7
+        assert json.loads(attrs["problem_info"])["language_instruction"] == "task 0"
+        assert json.loads(attrs["env_args"])["problem_name"] == "libero_tabletop_manipulation"
+        assert f["data/demo_1"].attrs["num_samples"] == 6
+        # stored in LIBERO's raw orientation
+        assert np.array_equal(f["data/demo_0/obs/agentview_rgb"][()], demos[0].images["agentview"][:, ::-1, ::-1])
+
+
+def test_reads_official_layout_without_our_attrs(tmp_path):
+    """An official-style file (no geocond attrs, no init_state_id) is read; task from bddl name."""
+    p = tmp_path / "official_demo.hdf5"
+    with h5py.File(p, "w") as f:
+        g = f.create_group("data")
+        g.attrs["problem_info"] = json.dumps({"language_instruction": "pick it"})
+        g.attrs["bddl_file_name"] = ("libero/bddl_files/libero_spatial/pick_up_the_black_bowl_next_to_the_"
+                                     "plate_and_place_it_on_the_plate.bddl")
+        g.attrs["env_args"] = "{}"
+        d = g.create_group("demo_3")
+        d.create_dataset("actions", data=np.zeros((4, 7)))
+        d.create_dataset("states", data=np.zeros((4, 92)))
+        d.create_group("obs").create_dataset("agentview_rgb", data=np.zeros((4, 8, 8, 3), np.uint8))
+        d.attrs["model_file"] = "<mujoco/>"
+    pytest.importorskip("libero")
+    info = read_info(p)
+    assert info.task_id == 8 and info.init_state_ids == {3: None} and not info.ours
+    (demo,) = read_demos(p)
+    assert demo.demo_id == 3 and demo.init_state_id is None and demo.images["agentview"].shape == (4, 8, 8, 3)
+
+
+@pytest.fixture
+def demo_dir(tmp_path):
+    rng = np.random.default_rng(1)
+    d = tmp_path / "demos"
+    for t in (0, 4):
+        write_fake(d / f"task{t}.hdf5", t, 6, rng)
+    return d
+
+
+def test_manifest_make_is_deterministic_and_disjoint(demo_dir, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    files = ["demos/task0.hdf5", "demos/task4.hdf5"]
+    m1 = make_manifest(files, 4, 10, seed=7, out="m.json")
+    m2 = make_manifest(files, 4, 10, seed=7)
+    assert m1["tasks"] == m2["tasks"]
+    assert m1["tasks"] != make_manifest(files, 4, 10, seed=8)["tasks"]
+    for t in ("0", "4"):
+        e = m1["tasks"][t]
+        assert len(e["train_demos"]) == 4 and len(e["heldout_init_states"]) == 10
+        assert not set(e["heldout_init_states"]) & set(e["train_init_states"])
+    assert m1["files"][0]["sha256"] == sha256_file("demos/task0.hdf5")
+    assert {"hf-libero", "robosuite", "mujoco", "geocond"} <= set(m1["packages"])
+    assert m1["files"][0]["produced_by"]["mujoco"]
+    verify_manifest("m.json")
+    with pytest.raises(InputError, match="asks for 7"):
+        make_manifest(files, 7, 10, seed=0)
+
+
+def test_manifest_verify_detects_tamper_missing_extra(demo_dir, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    make_manifest(["demos/task0.hdf5", "demos/task4.hdf5"], 3, 5, seed=0, out="m.json")
+    assert cli_main(["manifest", "verify", "m.json"]) == 0
+    assert capsys.readouterr().out.strip().endswith("manifest ok")
+    old = sha256_file("demos/task0.hdf5")
+    # tamper: change one action value
+    with h5py.File("demos/task0.hdf5", "r+") as f:
+        f["data/demo_0/actions"][0, 0] += 0.5
+    new = sha256_file("demos/task0.hdf5")
+    with pytest.raises(InputError) as err:
+        verify_manifest("m.json")
+    assert "task0.hdf5" in str(err.value) and old in str(err.value) and new in str(err.value)
+    assert cli_main(["manifest", "verify", "m.json"]) == 2
+    assert old in capsys.readouterr().err
+    # missing
+    (demo_dir / "task0.hdf5").rename(tmp_path / "elsewhere.hdf5")
+    with pytest.raises(InputError, match="missing"):
+        verify_manifest("m.json")
+    (tmp_path / "elsewhere.hdf5").rename(demo_dir / "task0.hdf5")
+    with h5py.File("demos/task0.hdf5", "r+") as f:
+        f["data/demo_0/actions"][0, 0] -= 0.5
+    # HDF5 writes may not restore bytes exactly; rebuild the manifest for the extra-file check
+    make_manifest(["demos/task0.hdf5", "demos/task4.hdf5"], 3, 5, seed=0, out="m.json")
+    verify_manifest("m.json")
+    (demo_dir / "task9.hdf5").write_bytes(b"x")
+    with pytest.raises(InputError, match="extra file .*task9.hdf5"):
+        verify_manifest("m.json")
+    # --root makes relative paths relative to another folder
+    (demo_dir / "task9.hdf5").unlink()
+    monkeypatch.chdir(demo_dir)
+    assert cli_main(["manifest", "verify", str(tmp_path / "m.json"), "--root", str(tmp_path)]) == 0

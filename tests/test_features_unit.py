@@ -1,0 +1,114 @@
+"""Pure-NumPy feature tests (no simulator)."""
+
+import numpy as np
+import pytest
+
+from geocond.conditions import FEATURE_DIMS
+from geocond.features import (
+    OnlineFeatures,
+    axisangle_to_quat,
+    compute_features,
+    event_flags,
+    mat_to_quat,
+    prev_gripper_commands,
+    quat_mul,
+    quat_to_axisangle,
+    quat_to_mat,
+    shuffle_valid,
+)
+from geocond.sim.frame import FrameRelabel
+
+
+def random_quats(rng, n):
+    q = rng.normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def random_episode(rng, T=40):
+    poses = np.zeros((T, 21))
+    for o in (0, 7, 14):
+        poses[:, o : o + 3] = np.cumsum(rng.normal(scale=0.01, size=(T, 3)), axis=0) + rng.normal(size=3)
+        poses[:, o + 3 : o + 7] = random_quats(rng, T)
+    actions = rng.uniform(-1, 1, size=(T, 7))
+    actions[:, 6] = np.where(np.arange(T) % 13 < 6, -1.0, 1.0)
+    return poses, actions
+
+
+def test_quaternion_helpers_round_trip():
+    rng = np.random.default_rng(0)
+    q = random_quats(rng, 50)
+    q2 = mat_to_quat(quat_to_mat(q))
+    assert np.allclose(np.abs(np.sum(q * q2, axis=1)), 1.0, atol=1e-9)
+    v = quat_to_axisangle(q)
+    assert np.allclose(quat_to_mat(axisangle_to_quat(v)), quat_to_mat(q), atol=1e-9)
+    assert np.allclose(quat_to_mat(quat_mul(q[:5], q[5:10])), quat_to_mat(q[:5]) @ quat_to_mat(q[5:10]))
+
+
+def test_shapes_match_registry():
+    rng = np.random.default_rng(1)
+    poses, actions = random_episode(rng)
+    f = compute_features(poses, prev_gripper_commands(actions), max_steps=220)
+    for fam, dim in FEATURE_DIMS.items():
+        assert f[fam].shape == (len(poses), dim)
+    assert np.all(f["g"][0, :4] == 0) and f["g"][0, 4] == 0
+    assert np.allclose(f["g"][1:, 4], np.log(2.0))
+
+
+def test_event_flags_are_causal_sign_changes():
+    cmd = prev_gripper_commands(np.array([[0] * 6 + [g] for g in (-1, -1, 1, 1, -1)], float))
+    assert cmd.tolist() == [-1, -1, -1, 1, 1]
+    assert event_flags(cmd).tolist() == [0, 0, 0, 1, 0]
+
+
+@pytest.mark.parametrize("angle", [45.0, 90.0, -30.0])
+def test_relative_features_invariant_absolute_changed(angle):
+    rng = np.random.default_rng(2)
+    poses, actions = random_episode(rng)
+    fr = FrameRelabel(angle, pivot=(0.1, -0.2, 0.0))
+    rel = fr.poses(poses)
+    cmd = prev_gripper_commands(actions)
+    a, b = compute_features(poses, cmd), compute_features(rel, cmd)
+    for fam in ("g", "rel14", "clock"):
+        assert np.allclose(a[fam], b[fam], atol=1e-9), fam
+    assert np.abs(rel[:, 0:3] - poses[:, 0:3]).max() > 0.05  # absolute positions change
+    assert np.abs(rel[:, 3:7] - poses[:, 3:7]).max() > 0.05  # and orientations
+
+
+def test_online_equals_offline_with_invalid_frames():
+    rng = np.random.default_rng(3)
+    poses, actions = random_episode(rng, T=60)
+    valid = np.ones(60, bool)
+    valid[[5, 6, 30]] = False
+    cmd = prev_gripper_commands(actions)
+    off = compute_features(poses, cmd, valid, max_steps=100)
+    on = OnlineFeatures(max_steps=100)
+    rows = [on.update(poses[t], cmd[t], bool(valid[t])) for t in range(60)]
+    for fam in ("g", "rel14", "clock"):
+        assert np.allclose(np.stack([r[fam] for r in rows]), off[fam], atol=1e-12), fam
+    assert np.all(off["g"][[5, 6, 30]] == 0) and np.all(off["g"][[7, 31], :4] == 0)
+    assert np.all(off["rel14"][[5, 6, 30]] == 0)
+
+
+def test_shuffle_valid_keeps_invalid_rows():
+    f = np.arange(20, dtype=float).reshape(10, 2)
+    valid = np.ones(10, bool)
+    valid[[2, 7]] = False
+    f[~valid] = 0
+    s = shuffle_valid(f, valid, np.random.default_rng(0))
+    assert np.all(s[~valid] == 0)
+    assert sorted(map(tuple, s[valid])) == sorted(map(tuple, f[valid]))
+
+
+def test_frame_action_mapping():
+    fr = FrameRelabel(90.0)
+    a = np.array([1.0, 0.0, 0.2, 0.0, 0.0, 0.3, 1.0])
+    w = fr.action_to_world(a)
+    # +x in a frame rotated by +90 deg is -y... in the world: world = R^T policy
+    assert np.allclose(w[:3], [0.0, -1.0, 0.2]) and np.allclose(w[3:6], [0, 0, 0.3]) and w[6] == 1.0
+    assert np.allclose(fr.action_to_policy(w), a)
+    # A world displacement relabeled equals the relabeled policy action
+    assert np.allclose(fr.position(w[:3]), a[:3])
+    p = np.array([0.1, 0.2, 0.3, *quat_to_axisangle(np.array([0, 0, np.sin(0.2), np.cos(0.2)])), 0.04, -0.04])
+    rp = fr.proprio(p)
+    assert np.allclose(rp[:3], [-0.2, 0.1, 0.3]) and np.allclose(rp[6:], p[6:])
+    assert np.isclose(rp[5], 0.4 + np.pi / 2)
