@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     "geocond.data.commands",
     "geocond.train.commands",
     "geocond.evaluate.commands",
+    "geocond.diagnostics.commands",
 ]
 
 
