@@ -66,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
     if task_entry is None:
         raise InputError(f"{args.manifest}: field 'tasks' has no task {args.task} (has {sorted(manifest['tasks'])})")
     init_states = task_entry["heldout_init_states"][: args.episodes]
-    policy = GeocondPolicy.from_pretrained(args.adapter, backbone_cfg)
     backbone = load_backbone(backbone_cfg)
+    policy = GeocondPolicy.from_pretrained(args.adapter, backbone_cfg, backbone=backbone)
     runner = PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone), sim_cfg.max_steps)
     key = {
         "condition": policy.config.condition,
