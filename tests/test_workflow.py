@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,18 +11,6 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = [sys.executable, "-m", "snakemake"]
-
-
-@pytest.fixture
-def workdir(tmp_path):
-    """A copy of the tracked workflow files, so no earlier results/ changes the plan."""
-    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
-    dest = tmp_path / "wf"
-    for rel in files:
-        if rel.startswith(("Snakefile", "workflow/", "config/", "profiles/", "requirements")):
-            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(ROOT / rel, dest / rel)
-    return dest
 
 
 def snakemake(*args, cwd=ROOT, check=True):

@@ -45,15 +45,19 @@ class ExpertParams:
     release_steps: int = 8
     speed: float = 1.0  # max |action| for translation
     slow_speed: float = 0.5  # descend / lower / lift-out speed
-    gain: float = 1.0
+    gain: float = 3.0
     tol_m: float = 0.01
     max_phase_steps: int = 80
+    stall_steps: int = 6
+    stall_m: float = 0.002
+    carry_speed: float | None = None  # default: speed
 
 
 TASK_PARAMS: dict[int, ExpertParams] = {
     0: ExpertParams(),
     8: ExpertParams(),
-    4: ExpertParams(offset_dir=(1.0, 0.0), yaw_deg=90.0, grasp_z_m=0.005, speed=0.6, slow_speed=0.3),
+    4: ExpertParams(offset_dir=(1.0, 0.0), yaw_deg=90.0, grasp_z_m=0.005, hover_m=0.08, speed=0.8,
+                    slow_speed=0.4, carry_speed=1.0),
 }
 
 PHASES = ("hover", "descend", "close", "lift", "carry", "lower", "release", "retreat", "done")
@@ -68,6 +72,7 @@ class WaypointExpert:
     def reset(self) -> None:
         self.phase = "hover"
         self.k = 0  # steps in current phase
+        self._hist = []
         self.R_target = None
         self.grip = -1.0
         self.hold_offset = None
@@ -76,6 +81,13 @@ class WaypointExpert:
 
     def _next(self, phase: str) -> None:
         self.phase, self.k = phase, 0
+        self._hist = []
+
+    def _stalled(self, ee) -> bool:
+        """True when the EE moved less than ``stall_m`` over the last ``stall_steps`` steps."""
+        self._hist.append(np.array(ee))
+        n = self.p.stall_steps
+        return len(self._hist) > n and np.linalg.norm(self._hist[-1] - self._hist[-1 - n]) < self.p.stall_m
 
     def _move(self, ee, target, speed) -> np.ndarray:
         d = (np.asarray(target) - ee) / POS_SCALE_M * self.p.gain
@@ -109,7 +121,7 @@ class WaypointExpert:
         elif ph == "descend":
             tgt = np.array([grasp[0], grasp[1], obj[2] + p.grasp_z_m])
             move = self._move(ee, tgt, p.slow_speed)
-            if np.linalg.norm(tgt - ee) < 0.006 or self.k > p.max_phase_steps:
+            if np.linalg.norm(tgt - ee) < 0.006 or self.k > p.max_phase_steps or self._stalled(ee):
                 self._next("close")
         elif ph == "close":
             self.grip = 1.0
@@ -119,19 +131,20 @@ class WaypointExpert:
         elif ph == "lift":
             tgt = np.array([ee[0], ee[1], self.lift_z])
             move = self._move(ee, tgt, p.slow_speed)
-            if ee[2] > self.lift_z - p.tol_m or self.k > p.max_phase_steps:
+            if ee[2] > self.lift_z - p.tol_m or self.k > p.max_phase_steps or self._stalled(ee):
                 self.hold_offset = ee - obj
                 self._next("carry")
         elif ph == "carry":
             tgt = np.array([goal[0] + self.hold_offset[0], goal[1] + self.hold_offset[1], self.lift_z])
-            move = self._move(ee, tgt, p.speed)
-            if np.linalg.norm((obj - goal)[:2]) < 0.008 or self.k > p.max_phase_steps:
+            move = self._move(ee, tgt, p.carry_speed or p.speed)
+            if np.linalg.norm((obj - goal)[:2]) < 0.008 or self.k > p.max_phase_steps or self._stalled(ee):
                 self._next("lower")
         elif ph == "lower":
             tgt = np.array([goal[0] + self.hold_offset[0], goal[1] + self.hold_offset[1],
                             goal[2] + p.place_z_m])
-            move = self._move(ee, tgt, p.slow_speed)
-            if abs(ee[2] - tgt[2]) < p.tol_m or self.k > p.max_phase_steps:
+            far = ee[2] - tgt[2] > 0.05
+            move = self._move(ee, tgt, (p.carry_speed or p.speed) if far else p.slow_speed)
+            if abs(ee[2] - tgt[2]) < p.tol_m or self.k > p.max_phase_steps or self._stalled(ee):
                 self._next("release")
         elif ph == "release":
             self.grip = -1.0

@@ -1,0 +1,86 @@
+"""The smoke config end to end on the real simulator and the tiny host, then reruns and report."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import copy_workflow
+from test_workflow import job_counts
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+SMOKE = "config/smoke.yaml"
+
+
+def snakemake(workdir, *args, configfiles=(SMOKE,)):
+    # Rules call the `geocond` console script of the interpreter running the tests.
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    proc = subprocess.run([sys.executable, "-m", "snakemake", *args, "--configfile", *configfiles],
+                          cwd=workdir, capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, f"snakemake {' '.join(args)} failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
+    return proc
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    workdir = copy_workflow(tmp_path_factory.mktemp("smoke"))
+    snakemake(workdir, "-j2", "all")
+    return workdir
+
+
+def read_records(folder: Path) -> list[dict]:
+    return [json.loads(line) for p in sorted(folder.rglob("*.jsonl")) for line in p.read_text().splitlines() if line]
+
+
+def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
+    from geocond.analysis.commands import run_analysis
+
+    summary = json.loads((smoke_run / "results/analysis/summary.json").read_text())
+    main = read_records(smoke_run / "results/eval/main")
+    assert main and all(r["experiment"] == "main" for r in main)
+    smoke = yaml.safe_load((smoke_run / SMOKE).read_text())
+    assert len(main) == len(smoke["study"]["conditions"]) * len(smoke["study"]["seeds"]) * len(smoke["study"]["tasks"])
+    for cond, stats in summary["main"]["conditions"].items():
+        mine = [r for r in main if r["condition"] == cond]
+        assert stats["n"] == len(mine) and stats["successes"] == sum(r["success"] for r in mine)
+    assert set(summary["frame"]) == {"state-abs", "state-rel", "state-abs-mlp"}
+    assert set(summary["layout"]) == {"c0", "f0"} and set(summary["knockout"]) == {"f0"}
+    # The same numbers from the records alone, without the workflow.
+    contrasts = [tuple(c) for c in yaml.safe_load((smoke_run / "config/config.yaml").read_text())["analysis"]["contrasts"]]
+    again = run_analysis([smoke_run / "results/eval"], tmp_path / "again", baseline="c0", contrasts=contrasts)
+    assert json.loads((tmp_path / "again/summary.json").read_text()) == summary
+    for table in ("main", "cells", "sensitivity", "layout", "frame", "knockout"):
+        assert (smoke_run / f"results/analysis/tables/{table}.tex").is_file()
+    train = json.loads((smoke_run / "results/train/f0/seed0/summary.json").read_text())
+    assert train["steps"] == smoke["train"]["steps"] and "converged" in train
+
+
+def test_targeted_rerun_recomputes_only_that_cell_and_its_consumers(smoke_run):
+    cell = "results/eval/main/f0/seed0/task0.jsonl"
+    counts = job_counts(snakemake(smoke_run, "-n", "all", "--forcerun", cell).stdout)
+    assert counts == {"evaluate_main": 1, "analyze": 1, "all": 1}
+    before = (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns
+    snakemake(smoke_run, "-j2", cell, "--forcerun", cell)
+    assert (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns == before
+
+
+def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, tmp_path):
+    override = tmp_path / "c1.yaml"
+    override.write_text(yaml.safe_dump({"condition_overrides": {"c1": {"train": {"lr": 0.002}}}}))
+    proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
+    counts = job_counts(proc.stdout)
+    assert counts == {"train": 1, "evaluate_main": 1, "analyze": 1, "all": 1}
+    assert "results/train/c1/seed0" in proc.stdout and "results/train/c0/" not in proc.stdout
+
+
+def test_report_holds_tables_figures_and_training_curves(smoke_run):
+    snakemake(smoke_run, "--report", "report.html")
+    html = (smoke_run / "report.html").read_text(errors="replace")
+    for name in ("stages.png", "frame.png", "main.html", "curve.tsv"):
+        assert name in html, name
