@@ -1,0 +1,54 @@
+"""geocond demos -> manifest -> cache on the real simulator (one short demo, tiny images)."""
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.sim
+
+
+def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
+    from geocond.cli import main
+    from geocond.conditions import FEATURE_DIMS
+    from geocond.data.cache import load_cache
+    from geocond.data.hdf5 import read_demos, read_info
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["demos", "--task", "0", "--n", "1", "--out", "demos/task0.hdf5", "--camera-size", "16"]) == 0
+    out = capsys.readouterr()
+    assert out.out.strip().splitlines()[-1] == "success 1/1"
+    assert "init state 0: success" in out.err
+    info = read_info("demos/task0.hdf5")
+    assert info.task_id == 0 and info.init_state_ids == {0: 0} and info.ours
+    (demo,) = read_demos("demos/task0.hdf5")
+    assert demo.images["agentview"].shape[1:] == (16, 16, 3) and demo.states.shape[1] == 92
+
+    assert main(["manifest", "make", "--demos", "demos/task0.hdf5", "--n-train", "1", "--n-heldout", "10",
+                 "--seed", "0", "--out", "manifest.json"]) == 0
+    assert main(["manifest", "verify", "manifest.json"]) == 0
+    assert main(["cache", "--demos", "demos/task0.hdf5", "--manifest", "manifest.json", "--task", "0",
+                 "--out", "cache/task0.h5", "--camera-size", "16"]) == 0
+    assert "demo_0 (1/1)" in capsys.readouterr().err
+    (ep,) = load_cache("cache/task0.h5")
+    T = len(demo.actions)
+    assert len(ep) == T and ep.instruction == demo.instruction and ep.init_state_id == 0
+    for fam, dim in FEATURE_DIMS.items():
+        assert ep.feature(fam).shape == (T, dim)
+    assert ep.proprio.shape == (T, 8) and ep.valid.all()
+    # replaying stored states reproduces the recorded poses and images exactly
+    assert np.array_equal(ep.poses, demo.poses)
+    assert np.array_equal(ep.images["agentview"], demo.images["agentview"])
+    assert np.array_equal(ep.images["wrist"], demo.images["wrist"])
+    assert np.allclose(ep.actions, demo.actions, atol=1e-6)
+
+
+def test_demos_runs_out_of_init_states(tmp_path, monkeypatch):
+    from geocond.data import expert
+    from geocond.errors import InputError
+
+    class Fail:
+        success = False
+        steps = 1
+
+    monkeypatch.setattr(expert, "run_expert", lambda env, i, s, *a, **k: Fail())
+    with pytest.raises(InputError, match="only 0 of 2 requested demos"):
+        expert.collect_demos(0, 2, tmp_path / "x.hdf5", camera_size=0)

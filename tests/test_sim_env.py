@@ -1,0 +1,160 @@
+"""Real-simulator tests (LIBERO-Spatial through hf-libero, MuJoCo, EGL). Small cameras, few steps."""
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.sim
+
+from geocond.features import compute_features, prev_gripper_commands  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def env0():
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    env = LiberoTaskEnv(0, SimConfig(camera_size=32))
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def expert_rollout0(env0):
+    from geocond.data.expert import run_expert
+
+    return run_expert(env0, 0, seed=0)
+
+
+def test_reset_step_observation(env0):
+    obs = env0.reset(0, seed=0)
+    assert env0.n_init_states == 50 and "akita black bowl" in env0.instruction
+    assert env0.obj_name == "akita_black_bowl_1" and env0.goal_name == "plate_1"
+    assert set(obs.images) == {"agentview", "wrist"}
+    for img in obs.images.values():
+        assert img.shape == (32, 32, 3) and img.dtype == np.uint8 and img.std() > 1
+    assert obs.proprio.shape == (8,) and obs.proprio.dtype == np.float32
+    assert np.allclose(obs.proprio[:3], obs.ee_pos, atol=1e-6)
+    for q in (obs.ee_quat, obs.obj_quat, obs.goal_quat):
+        assert q.shape == (4,) and np.isclose(np.linalg.norm(q), 1.0)
+    assert obs.t == 0 and not obs.success
+    assert 0.85 < obs.obj_pos[2] < 0.95  # settled on the table
+    z0 = obs.ee_pos[2]
+    for _ in range(5):
+        obs = env0.step(np.array([0, 0, -1.0, 0, 0, 0, -1]))
+    assert obs.t == 5 and obs.ee_pos[2] < z0 - 0.05
+
+
+def test_determinism_same_actions_same_poses(env0):
+    actions = np.random.default_rng(0).uniform(-1, 1, (12, 7))
+    runs = []
+    for _ in range(2):
+        env0.reset(3, seed=5)
+        for a in actions:
+            obs = env0.step(a)
+        runs.append((obs.poses(), env0.get_state(), obs.images["agentview"]))
+    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+    assert np.array_equal(runs[0][2], runs[1][2])
+
+
+def test_expert_solves_task0_and_stages(env0, expert_rollout0):
+    from geocond.sim.stages import StageTracker
+
+    r = expert_rollout0
+    assert r.success and r.steps < 200
+    tr = StageTracker()
+    for o in r.observations:
+        tr.update(o)
+    obs = env0.set_state(r.states[-1])
+    env0.step(r.actions[-1])
+    tr.update(env0.observe(render=False))
+    res = tr.result()
+    assert res["reach"] and res["grasp"] and res["transport"] and res["place"]
+    assert res["min_ee_obj_dist"] < 0.05
+
+
+def test_stage_monotonicity_on_idle_episode(env0):
+    from geocond.sim.stages import StageTracker
+
+    tr = StageTracker()
+    tr.update(env0.reset(0, 0))
+    for _ in range(3):
+        tr.update(env0.step(np.array([0, 0, 0, 0, 0, 0, -1.0])))
+    res = tr.result()
+    assert not any(res[k] for k in ("reach", "grasp", "transport", "place"))
+    assert res["min_ee_obj_dist"] > 0.1
+
+
+def test_online_equals_offline_on_expert_demo(expert_rollout0):
+    from geocond.features import OnlineFeatures
+
+    poses = np.stack([o.poses() for o in expert_rollout0.observations])
+    cmd = prev_gripper_commands(expert_rollout0.actions)
+    off = compute_features(poses, cmd, max_steps=220)
+    on = OnlineFeatures(max_steps=220)
+    rows = [on.update(poses[t], cmd[t]) for t in range(len(poses))]
+    for fam in off:
+        assert np.allclose(np.stack([r[fam] for r in rows]), off[fam], atol=1e-12)
+    assert off["g"][:, 5].sum() >= 2  # close and open events
+
+
+def test_frame_relabel_real_scene(env0):
+    """Relabeled observations of the *same* scene: relative features unchanged, absolute changed;
+    mapped-back actions move the real EE as the policy intended in its frame."""
+    from geocond.sim.frame import FrameRelabel
+
+    fr = FrameRelabel(90.0)
+    obs = [env0.reset(1, 0)]
+    for _ in range(6):
+        obs.append(env0.step(np.array([0.5, 0.3, -0.4, 0, 0, 0.2, -1])))
+    poses = np.stack([o.poses() for o in obs])
+    rposes = np.stack([fr.observation(o).poses() for o in obs])
+    cmd = np.full(len(obs), -1.0)
+    a, b = compute_features(poses, cmd), compute_features(rposes, cmd)
+    assert np.allclose(a["g"], b["g"], atol=1e-9) and np.allclose(a["rel14"], b["rel14"], atol=1e-9)
+    assert np.abs(rposes[:, :3] - poses[:, :3]).max() > 0.1
+    ro = fr.observation(obs[-1])
+    assert not np.allclose(ro.proprio[:6], obs[-1].proprio[:6], atol=1e-3)
+    assert np.array_equal(ro.images["agentview"], obs[-1].images["agentview"])
+    # a policy-frame +x action moves the relabeled EE along +x
+    before = fr.observation(env0.observe(render=False)).ee_pos
+    for _ in range(6):
+        after = fr.observation(env0.step(fr.action_to_world(np.array([0.6, 0, 0, 0, 0, 0, -1.0])))).ee_pos
+    d = after - before
+    assert d[0] > 0.03 and abs(d[1]) < 0.3 * d[0], d
+
+
+@pytest.mark.parametrize("d_cm", [5.0, 10.0])
+def test_displacement(env0, d_cm):
+    from geocond.sim.displace import DIAGONALS, displace_object
+
+    for ep in (0, 1):
+        start = env0.reset(ep, 0).obj_pos.copy()
+        disp = displace_object(env0, d_cm, ep)
+        if not disp.valid:
+            assert disp.attempts == 4 and disp.reasons
+            continue
+        obs = env0.observe(render=False)
+        moved = obs.obj_pos[:2] - start[:2]
+        assert abs(np.linalg.norm(moved) - d_cm / 100) < 0.005
+        assert abs(disp.achieved_m - d_cm / 100) < 0.005
+        direction = np.array(disp.direction)
+        assert np.dot(moved / np.linalg.norm(moved), direction) > 0.99
+        assert any(np.allclose(direction, DIAGONALS[(ep + k) % 4]) for k in range(disp.attempts))
+        assert env0.t == 0 and abs(obs.obj_pos[2] - start[2]) < 0.01
+
+
+@pytest.mark.parametrize("task", [4, 8])
+def test_open_other_tasks(task):
+    from geocond.data.expert import run_expert
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    env = LiberoTaskEnv(task, SimConfig(cameras=()))
+    try:
+        obs = env.reset(0, 0)
+        assert obs.images == {} and env.obj_name == "akita_black_bowl_1" and not obs.success
+        obs = env.step(np.zeros(7))
+        assert obs.t == 1
+        if task == 8:
+            r = run_expert(env, 0, seed=0)
+            assert r.success
+    finally:
+        env.close()
