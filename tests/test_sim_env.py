@@ -126,20 +126,27 @@ def test_frame_relabel_real_scene(env0):
 def test_displacement(env0, d_cm):
     from geocond.sim.displace import DIAGONALS, displace_object
 
-    for ep in (0, 1):
+    for ep in (2, 3):  # on task 0 both need >1 attempt (plate/ramekin in the way) and succeed
         start = env0.reset(ep, 0).obj_pos.copy()
         disp = displace_object(env0, d_cm, ep)
-        if not disp.valid:
-            assert disp.attempts == 4 and disp.reasons
-            continue
+        assert disp.valid and disp.attempts >= 2 and len(disp.reasons) == disp.attempts - 1
         obs = env0.observe(render=False)
         moved = obs.obj_pos[:2] - start[:2]
         assert abs(np.linalg.norm(moved) - d_cm / 100) < 0.005
         assert abs(disp.achieved_m - d_cm / 100) < 0.005
         direction = np.array(disp.direction)
         assert np.dot(moved / np.linalg.norm(moved), direction) > 0.99
-        assert any(np.allclose(direction, DIAGONALS[(ep + k) % 4]) for k in range(disp.attempts))
+        assert np.allclose(direction, DIAGONALS[(ep + disp.attempts - 1) % 4])
         assert env0.t == 0 and abs(obs.obj_pos[2] - start[2]) < 0.01
+
+
+def test_displacement_all_directions_blocked(env0):
+    from geocond.sim.displace import displace_object
+
+    start = env0.reset(0, 0)
+    disp = displace_object(env0, 10.0, 0)
+    assert not disp.valid and disp.attempts == 4 and len(disp.reasons) == 4
+    assert np.allclose(env0.observe(render=False).obj_pos, start.obj_pos, atol=1e-9)
 
 
 @pytest.mark.parametrize("task", [4, 8])
