@@ -15,6 +15,16 @@ def _ordered(values: Iterable) -> list:
     return list(dict.fromkeys(values))
 
 
+def condition_order(names: Iterable[str]) -> list[str]:
+    """The study's conditions in registry order (Table 1), then any others in order of first
+    appearance: the summary does not depend on the order the record files were read in."""
+    from geocond.conditions import CONDITIONS
+
+    names = _ordered(names)
+    known = [c for c in CONDITIONS if c in names]
+    return known + [c for c in names if c not in CONDITIONS]
+
+
 def _sort_levels(values: Iterable) -> list:
     """Numbers numerically; strings (knockout modes) in order of first appearance."""
     values = _ordered(values)
@@ -60,7 +70,7 @@ def summarize_main(recs: Sequence[Record], baseline: str, extra: Sequence[tuple[
     by_cond: dict[str, dict[tuple, Record]] = {}
     for r in recs:
         by_cond.setdefault(r.condition, {})[r.pair_key] = r
-    conditions = list(by_cond)  # order of first appearance
+    conditions = condition_order(by_cond)
     if baseline not in by_cond:
         raise InputError(
             f"--baseline {baseline}: condition '{baseline}' has no main-experiment records "
