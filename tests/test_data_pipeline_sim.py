@@ -41,6 +41,26 @@ def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
     assert np.allclose(ep.actions, demo.actions, atol=1e-6)
 
 
+def test_replay_from_model_file_like_official_demos(tmp_path):
+    """Official demos carry no init_state_id/seed: their scene is rebuilt from model_file."""
+    import dataclasses
+
+    from geocond.data.cache import replay_demo
+    from geocond.data.expert import rollout_to_demo, run_expert
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    env = LiberoTaskEnv(8, SimConfig(cameras=()))
+    try:
+        r = run_expert(env, 1, seed=4, max_steps=25)
+        demo = rollout_to_demo(env, r, 1, 4)
+        official = dataclasses.replace(demo, init_state_id=None, seed=None)
+        _, poses, imgs = replay_demo(env, official, render=False)
+        assert imgs == {}
+        assert np.allclose(poses, demo.poses, atol=1e-5)  # XML round trip rounds floats
+    finally:
+        env.close()
+
+
 def test_demos_runs_out_of_init_states(tmp_path, monkeypatch):
     from geocond.data import expert
     from geocond.errors import InputError
