@@ -76,7 +76,8 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
     counts = job_counts(proc.stdout)
     assert counts == {"train": 1, "evaluate_main": 1, "analyze": 1, "all": 1}
-    assert "results/train/c1/seed0" in proc.stdout and "results/train/c0/" not in proc.stdout
+    wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]
+    assert wildcards and all("condition=c1," in w for w in wildcards), wildcards
 
 
 def test_report_holds_tables_figures_and_training_curves(smoke_run):
