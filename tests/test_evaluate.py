@@ -1,0 +1,93 @@
+"""Closed-loop evaluation on the real simulator with the tiny host: records, errors, resumption."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, checkpoint_sha256, evaluate_cell
+from geocond.model.backbone import BackboneConfig, load_backbone
+from geocond.model.policy import GeocondPolicy, PolicyConfig
+from geocond.model.tokenizer import load_tokenizer
+from geocond.model.vision import VisionEncoder
+from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+pytestmark = pytest.mark.sim
+torch.set_num_threads(1)
+MAX_STEPS = 3
+
+
+@pytest.fixture(scope="module")
+def env():
+    with LiberoTaskEnv(0, SimConfig(camera_size=32, max_steps=MAX_STEPS)) as e:
+        yield e
+
+
+def runner(condition="f0", break_head=False):
+    backbone = load_backbone(BackboneConfig(source="tiny"))
+    policy = GeocondPolicy(PolicyConfig(condition=condition), backbone)
+    if break_head:
+        with torch.no_grad():
+            policy.head.fc1.weight.fill_(float("nan"))
+    return PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone), MAX_STEPS)
+
+
+def test_a_failing_episode_is_recorded_with_its_error_and_the_cell_goes_on(env, tmp_path):
+    out = tmp_path / "cell.jsonl"
+    specs = [EpisodeSpec("main", episode=e, seed=0) for e in (3, 7)]
+    logs = []
+    records = evaluate_cell(env, runner(break_head=True), specs, {"condition": "f0", "task": 0}, out, log=logs.append)
+    assert len(records) == 2 and out.is_file()
+    for rec in records:
+        assert rec["success"] is False and "non-finite action" in rec["error"]
+        assert rec["steps"] == 0 and rec["episode"] in (3, 7)
+    assert "2 episode errors" in logs[-1]
+    assert [json.loads(line)["episode"] for line in out.read_text().splitlines()] == [3, 7]
+
+
+def test_records_carry_the_contract_fields_and_knockout_modes(env, tmp_path):
+    specs = [EpisodeSpec("knockout", episode=3, seed=0, knockout=m) for m in ("zero", "shuffle")]
+    records = evaluate_cell(env, runner(), specs, {"condition": "f0", "task": 0}, tmp_path / "ko.jsonl", log=lambda s: None)
+    for rec, mode in zip(records, ("zero", "shuffle")):
+        assert rec["error"] is None, rec.get("traceback")
+        assert rec["knockout"] == mode and rec["steps"] == MAX_STEPS
+        for field in ("experiment", "condition", "seed", "task", "episode", "success", "reach", "grasp",
+                      "transport", "place", "min_ee_obj_dist", "wall_s"):
+            assert field in rec
+        assert 0.0 < rec["min_ee_obj_dist"] < 1.0
+
+
+def test_rollouts_are_deterministic_for_a_task_state_and_seed(env, tmp_path):
+    r = runner("c2")
+    a = evaluate_cell(env, r, [EpisodeSpec("main", 5, 1)], {"condition": "c2"}, tmp_path / "a.jsonl", log=lambda s: None)
+    b = evaluate_cell(env, r, [EpisodeSpec("main", 5, 1)], {"condition": "c2"}, tmp_path / "b.jsonl", log=lambda s: None)
+    assert a[0]["min_ee_obj_dist"] == b[0]["min_ee_obj_dist"]
+
+
+def test_a_killed_cell_continues_from_its_partial_records(env, tmp_path):
+    out = tmp_path / "cell.jsonl"
+    key = {"condition": "c0", "task": 0, "checkpoint_sha256": "abc"}
+    done = {**key, "experiment": "main", "seed": 0, "episode": 3, "steps": 1, "error": None, "success": True,
+            "reach": True, "grasp": True, "transport": True, "place": True, "min_ee_obj_dist": 0.01, "wall_s": 123.0}
+    stale = {**done, "episode": 7, "checkpoint_sha256": "another checkpoint"}
+    out.with_name("cell.jsonl.partial").write_text(json.dumps(done) + "\n" + json.dumps(stale) + "\n")
+    specs = [EpisodeSpec("main", episode=e, seed=0) for e in (3, 7)]
+    records = evaluate_cell(env, runner("c0"), specs, key, out, log=lambda s: None)
+    assert records[0] == done  # kept, not rerun
+    assert records[1]["wall_s"] != 123.0 and records[1]["checkpoint_sha256"] == "abc"  # stale one rerun
+    assert not out.with_name("cell.jsonl.partial").exists()
+
+
+def test_checkpoint_hash_changes_with_the_weights(tmp_path):
+    backbone = load_backbone(BackboneConfig(source="tiny"))
+    policy = GeocondPolicy(PolicyConfig(condition="c0"), backbone)
+    policy.save_pretrained(tmp_path / "a")
+    h = checkpoint_sha256(tmp_path / "a")
+    assert h == checkpoint_sha256(tmp_path / "a")
+    with torch.no_grad():
+        policy.head.fc1.bias.add_(1.0)
+    policy.save_pretrained(tmp_path / "b")
+    assert checkpoint_sha256(tmp_path / "b") != h
