@@ -96,8 +96,8 @@ class PolicyRunner:
         if gate_family is not None:
             feats[gate_family] = self._gate_input(feats[gate_family])
         if self.policy.config.num_cameras:
-            images = [obs.images["agentview"][None], obs.images["wrist"][None]]
-            vision = torch.cat([self.vision.encode(im) for im in images], dim=-1)
+            # Both cameras in one vision-tower call: agent-view then wrist, as in training.
+            vision = self.vision.encode(np.stack([obs.images["agentview"], obs.images["wrist"]])).reshape(1, -1)
         else:
             vision = torch.zeros(1, 0)
 
