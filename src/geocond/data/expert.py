@@ -8,7 +8,10 @@ a sequence of waypoints:
 1. ``hover``: the grasp point ``bowl centre + rim_offset * u`` at ``hover_m`` above the bowl,
    gripper open; ``u`` is a horizontal unit vector and the gripper is yawed so that the
    fingers close along ``u``, i.e. across the rim wall;
-2. ``descend`` to ``grasp_z_m`` above the bowl origin (slower);
+2. ``descend`` to ``grasp_z_m`` above the bowl origin (slower); a descent that stalls more than
+   ``blocked_m`` above that height (a finger resting on an obstacle, e.g. the cabinet top in
+   task 4 for some seeded cabinet placements) ``rise``s and retries at the opposite rim
+   (``-u``), once;
 3. ``close`` for ``close_steps`` steps;
 4. ``lift`` by ``lift_m`` (15 cm);
 5. ``carry``: move so that the bowl centre is over the plate centre (the EE-bowl offset measured
@@ -22,7 +25,7 @@ walls), 2.5 cm deeper, and moves more slowly while the bowl is in or near the dr
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,6 +54,8 @@ class ExpertParams:
     stall_steps: int = 6
     stall_m: float = 0.002
     carry_speed: float | None = None  # default: speed
+    blocked_m: float = 0.04  # a descent stalled this far above the grasp height is "blocked"
+    max_retries: int = 1
 
 
 TASK_PARAMS: dict[int, ExpertParams] = {
@@ -60,7 +65,7 @@ TASK_PARAMS: dict[int, ExpertParams] = {
                     slow_speed=0.4, carry_speed=1.0),
 }
 
-PHASES = ("hover", "descend", "close", "lift", "carry", "lower", "release", "retreat", "done")
+PHASES = ("hover", "descend", "rise", "close", "lift", "carry", "lower", "release", "retreat", "done")
 
 
 class WaypointExpert:
@@ -73,6 +78,8 @@ class WaypointExpert:
         self.phase = "hover"
         self.k = 0  # steps in current phase
         self._hist = []
+        self.side = 1.0  # flips to grasp the opposite rim after a blocked descent
+        self.retries = 0
         self.R_target = None
         self.grip = -1.0
         self.hold_offset = None
@@ -107,7 +114,7 @@ class WaypointExpert:
         if self.R_target is None:
             self.R_target = rot_z(np.deg2rad(p.yaw_deg)) @ quat_to_mat(obs.ee_quat)
             self.obj_z0 = float(obj[2])
-        u = np.array([*p.offset_dir, 0.0])
+        u = self.side * np.array([*p.offset_dir, 0.0])
         u /= np.linalg.norm(u)
         grasp = obj + p.rim_offset_m * u
         self.k += 1
@@ -121,8 +128,19 @@ class WaypointExpert:
         elif ph == "descend":
             tgt = np.array([grasp[0], grasp[1], obj[2] + p.grasp_z_m])
             move = self._move(ee, tgt, p.slow_speed)
-            if np.linalg.norm(tgt - ee) < 0.006 or self.k > p.max_phase_steps or self._stalled(ee):
+            stalled = self._stalled(ee)
+            if stalled and ee[2] - tgt[2] > p.blocked_m and self.retries < p.max_retries:
+                # blocked above the rim (e.g. a finger on the cabinet top): rise, try the other rim
+                self.retries += 1
+                self.side = -self.side
+                self._next("rise")
+            elif np.linalg.norm(tgt - ee) < 0.006 or self.k > p.max_phase_steps or stalled:
                 self._next("close")
+        elif ph == "rise":
+            tgt = np.array([ee[0], ee[1], self.obj_z0 + p.hover_m + 0.04])
+            move = self._move(ee, tgt, p.slow_speed)
+            if abs(tgt[2] - ee[2]) < p.tol_m or self.k > 30:
+                self._next("hover")
         elif ph == "close":
             self.grip = 1.0
             if self.k >= p.close_steps:
@@ -275,4 +293,4 @@ def collect_demos(task_id: int, n: int, out, camera_size: int = 128, seed: int =
     return len(demos), attempts
 
 
-__all__ = ["ExpertParams", "TASK_PARAMS", "WaypointExpert", "Rollout", "run_expert", "replace"]
+__all__ = ["ExpertParams", "TASK_PARAMS", "WaypointExpert", "Rollout", "run_expert", "rollout_to_demo", "collect_demos"]
