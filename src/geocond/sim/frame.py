@@ -25,9 +25,8 @@ import numpy as np
 from geocond.features import (
     POSE_DIM,
     axisangle_to_quat,
-    mat_to_quat,
+    quat_mul,
     quat_to_axisangle,
-    quat_to_mat,
     rot_z,
 )
 
@@ -36,6 +35,8 @@ class FrameRelabel:
     def __init__(self, angle_deg: float, pivot=(0.0, 0.0, 0.0)):
         self.angle_deg = float(angle_deg)
         self.R = rot_z(np.deg2rad(self.angle_deg))
+        half = np.deg2rad(self.angle_deg) / 2.0
+        self.q = np.array([0.0, 0.0, np.sin(half), np.cos(half)])  # the same rotation, xyzw
         self.pivot = np.asarray(pivot, dtype=np.float64).reshape(3)
 
     @property
@@ -48,7 +49,10 @@ class FrameRelabel:
         return (p - self.pivot) @ self.R.T + self.pivot
 
     def quat(self, q) -> np.ndarray:
-        return mat_to_quat(self.R @ quat_to_mat(q))
+        # A quaternion product keeps each quaternion's sign, so a relabeled sequence stays as
+        # continuous as the original (a matrix round trip would force w >= 0 and make the EE's
+        # axis-angle jump by ~2 pi where LIBERO's gripper-down w crosses zero).
+        return quat_mul(self.q, q)
 
     def poses(self, poses) -> np.ndarray:
         """Relabel (..., 21) pose rows (layout of :mod:`geocond.features`)."""

@@ -1,0 +1,40 @@
+"""Frame relabeling as pure geometry (no simulator)."""
+
+import numpy as np
+
+from geocond.features import quat_to_axisangle, quat_to_mat, rot_z
+from geocond.sim.env import make_proprio
+from geocond.sim.frame import FrameRelabel
+
+
+def gripper_down_sequence(n=20):
+    """EE quaternions near LIBERO's gripper-down orientation whose w crosses zero."""
+    w = np.linspace(-0.02, 0.02, n)
+    q = np.stack([np.ones(n), 0.01 * np.ones(n), np.zeros(n), w], axis=1)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def test_relabeled_orientation_is_the_rotated_matrix():
+    relabel = FrameRelabel(45.0)
+    q = gripper_down_sequence()[3]
+    np.testing.assert_allclose(quat_to_mat(relabel.quat(q)), rot_z(np.pi / 4) @ quat_to_mat(q), atol=1e-12)
+
+
+def test_relabeled_quaternions_and_axis_angles_stay_continuous():
+    relabel = FrameRelabel(45.0)
+    qs = gripper_down_sequence()
+    rq = np.stack([relabel.quat(q) for q in qs])
+    assert np.abs(np.diff(rq, axis=0)).max() < 0.01
+    proprio = np.stack([make_proprio(np.zeros(3), q, np.zeros(2)) for q in qs])
+    relabeled = relabel.proprio(proprio)
+    assert np.abs(np.diff(relabeled[:, 3:6], axis=0)).max() < 0.05
+    np.testing.assert_allclose(relabeled[:, 3:6], quat_to_axisangle(rq), atol=1e-5)
+
+
+def test_actions_map_back_to_the_world_frame():
+    relabel = FrameRelabel(90.0)
+    action = np.array([0.1, 0.0, 0.2, 0.0, 0.0, 0.3, 1.0])
+    world = relabel.action_to_world(action)
+    np.testing.assert_allclose(world[:3], rot_z(-np.pi / 2) @ action[:3], atol=1e-12)
+    np.testing.assert_allclose(relabel.action_to_policy(world), action, atol=1e-12)
+    assert world[-1] == 1.0
