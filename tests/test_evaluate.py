@@ -32,7 +32,7 @@ def runner(condition="f0", break_head=False):
     if break_head:
         with torch.no_grad():
             policy.head.fc1.weight.fill_(float("nan"))
-    return PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone), MAX_STEPS)
+    return PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone))
 
 
 def test_a_failing_episode_is_recorded_with_its_error_and_the_cell_goes_on(env, tmp_path):

@@ -44,7 +44,9 @@ All 14 entries depend only on relative poses, hence are invariant under a common
 transform. Rows where ``valid`` is false are zero.
 
 ``clock`` -- clock channels (T, 6) for the b1 control; no geometry content. With ``s_t`` the
-number of frames since the last event boundary (or since t = 0) and ``H = max_steps``:
+number of frames since the last event boundary (or since t = 0) and ``H = CLOCK_HORIZON_STEPS``
+(220, the paper's rollout limit; a fixed constant of the features, so training and evaluation
+agree whatever step limit a profile's rollouts use):
 
     [0] log(1 + s_t) / log(1 + H)     local: time since last gripper event
     [1] sin(2 pi s_t / 40)            local: phase within the current segment (period 2 s)
@@ -66,6 +68,7 @@ POSE_DIM = 21
 TRANS_SCALE_M = 0.5
 DT_SCALE_S = 0.05
 CONTROL_DT_S = 0.05
+CLOCK_HORIZON_STEPS = 220  # H of the clock channels (see above)
 LOCAL_PERIOD_STEPS = 40
 FEATURE_FUNCS = ("g", "rel14", "clock")
 
@@ -309,7 +312,7 @@ def _clock_row(t: int, s: int, h: float) -> np.ndarray:
     )
 
 
-def compute_features(poses, gripper_cmd, valid=None, dt=CONTROL_DT_S, max_steps: int = 220) -> dict:
+def compute_features(poses, gripper_cmd, valid=None, dt=CONTROL_DT_S, max_steps: int = CLOCK_HORIZON_STEPS) -> dict:
     """All three families at once: ``{"g": (T,6), "rel14": (T,14), "clock": (T,6)}``."""
     return {
         "g": increments_g(poses, gripper_cmd, valid, dt),
@@ -346,7 +349,7 @@ class OnlineFeatures:
     this frame (-1 at t = 0) -- see :func:`prev_gripper_commands`.
     """
 
-    def __init__(self, max_steps: int = 220, dt: float = CONTROL_DT_S):
+    def __init__(self, max_steps: int = CLOCK_HORIZON_STEPS, dt: float = CONTROL_DT_S):
         self.max_steps = int(max_steps)
         self.dt = float(dt)
         self.reset()

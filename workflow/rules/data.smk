@@ -69,7 +69,7 @@ rule cache:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond cache --demos {input.demos} --manifest {input.manifest} --task {wildcards.task} "
+        "geocond cache --manifest {input.manifest} --task {wildcards.task} "
         "--camera-size {params.camera_size} --out {output} > {log} 2>&1"
 
 

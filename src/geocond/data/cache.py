@@ -92,7 +92,7 @@ def replay_demo(env, demo, render: bool = True):
 
 
 def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64,
-                max_steps: int = 220, log=sys.stderr) -> Path:
+                max_steps: int | None = None, log=sys.stderr) -> Path:
     import h5py
 
     from geocond.data.hdf5 import read_demos
@@ -100,6 +100,9 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
     from geocond.features import compute_features, prev_gripper_commands
     from geocond.sim.env import LiberoTaskEnv, SimConfig
 
+    from geocond.features import CLOCK_HORIZON_STEPS
+
+    max_steps = CLOCK_HORIZON_STEPS if max_steps is None else max_steps  # the clock channels' H
     m = load_manifest(manifest_path)
     split = training_split(m, task)
     sha = sha256_file(demos_file)

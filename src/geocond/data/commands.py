@@ -36,8 +36,10 @@ def _manifest_verify(args) -> int:
 def _cache(args) -> int:
     from geocond.data.cache import build_cache
 
-    out = build_cache(args.demos, args.manifest, args.task, args.out, camera_size=args.camera_size,
-                      max_steps=args.max_steps)
+    from geocond.data.manifest import load_manifest, training_split
+
+    demos = args.demos or training_split(load_manifest(args.manifest), args.task)["file"]
+    out = build_cache(demos, args.manifest, args.task, args.out, camera_size=args.camera_size)
     print(f"wrote {out}")
     return 0
 
@@ -67,10 +69,9 @@ def register(subparsers) -> None:
     vf.set_defaults(func=_manifest_verify)
 
     c = subparsers.add_parser("cache", help="replay training demos into a per-frame feature/image cache")
-    c.add_argument("--demos", required=True)
+    c.add_argument("--demos", default=None, help="the task's demonstration file (default: the manifest's file for --task)")
     c.add_argument("--manifest", required=True)
     c.add_argument("--task", type=int, required=True)
     c.add_argument("--out", required=True)
     c.add_argument("--camera-size", type=int, default=64)
-    c.add_argument("--max-steps", type=int, default=220, help="horizon used by the clock channels")
     c.set_defaults(func=_cache)

@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     init_states = task_entry["heldout_init_states"][: args.episodes]
     backbone = load_backbone(backbone_cfg)
     policy = GeocondPolicy.from_pretrained(args.adapter, backbone_cfg, backbone=backbone)
-    runner = PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone), sim_cfg.max_steps)
+    runner = PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone))
     key = {
         "condition": policy.config.condition,
         "task": args.task,

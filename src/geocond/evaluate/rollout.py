@@ -55,14 +55,14 @@ def checkpoint_sha256(adapter_dir: Path) -> str:
 class PolicyRunner:
     """Turns observations into actions for one policy, one episode at a time."""
 
-    def __init__(self, policy, tokenizer, vision_encoder, max_steps: int):
+    def __init__(self, policy, tokenizer, vision_encoder):
         from geocond.features import OnlineFeatures
 
         self.policy = policy.eval()
         self.tokenizer = tokenizer
         self.vision = vision_encoder
         self.cond = policy.condition
-        self.features = OnlineFeatures(max_steps=max_steps)
+        self.features = OnlineFeatures()  # the clock horizon the cache used (features.CLOCK_HORIZON_STEPS)
         self.knockout: str | None = None
         self._rng: np.random.Generator | None = None
         self._gate_history: list[np.ndarray] = []
