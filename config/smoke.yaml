@@ -3,7 +3,7 @@
 study:
   conditions: [c0, c1, c2, f0, f0-shuffled, b1]
   seeds: [0]
-  tasks: [0]
+  tasks: [0, 8]           # two tasks, so joint multi-task training and per-task files are exercised
 data:
   demos_per_task: 2
   n_train: 1

@@ -91,3 +91,14 @@ def test_checkpoint_hash_changes_with_the_weights(tmp_path):
         policy.head.fc1.bias.add_(1.0)
     policy.save_pretrained(tmp_path / "b")
     assert checkpoint_sha256(tmp_path / "b") != h
+
+
+def test_a_blocked_displacement_is_a_failure_with_its_reason_and_a_distance(tmp_path):
+    # Task 4 at 10 cm: every diagonal pushes the bowl into the cabinet (see geocond.sim.displace).
+    with LiberoTaskEnv(4, SimConfig(camera_size=32, max_steps=MAX_STEPS)) as env4:
+        records = evaluate_cell(env4, runner("c0"), [EpisodeSpec("layout", episode=0, seed=0, shift_cm=10.0)],
+                                {"condition": "c0", "task": 4}, tmp_path / "layout.jsonl", log=lambda s: None)
+    rec = records[0]
+    assert rec["success"] is False and "invalid" in rec["error"]
+    assert rec["displacement"]["valid"] is False and rec["shift_cm"] == 10.0
+    assert np.isfinite(rec["min_ee_obj_dist"])

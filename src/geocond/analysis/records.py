@@ -98,7 +98,8 @@ def parse_record(obj: object, where: str) -> Record:
         value = obj[name]
         if not ok(value):
             raise InputError(
-                f"{where}: field '{name}' must be {expected}, got {_type_name(value)} {json.dumps(value)}"
+                f"{where}: field '{name}' must be {expected}, got {_type_name(value)}"
+                + ("" if value is None else f" {json.dumps(value)}")
             )
         return value
 

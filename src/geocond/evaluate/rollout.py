@@ -146,9 +146,10 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
             disp = displace_object(env, spec.shift_cm, spec.episode)
             out["displacement"] = disp.to_dict()
             obs = env.observe()
-            if not disp.valid:
-                raise RuntimeError(f"displacement of {spec.shift_cm} cm invalid: {'; '.join(disp.reasons)}")
         tracker.update(obs)
+        if spec.shift_cm is not None and not disp.valid:
+            # No clean placement on any diagonal (displace.py): a failure, with the reason.
+            raise RuntimeError(f"displacement of {spec.shift_cm} cm invalid: {'; '.join(disp.reasons)}")
         rng = np.random.default_rng([spec.seed, spec.episode])
         runner.start(env.instruction, knockout=spec.knockout, rng=rng)
         prev = NOOP_ACTION.copy()
@@ -164,6 +165,11 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
     except Exception as err:  # recorded on the episode; the cell goes on
         out["error"] = f"{type(err).__name__}: {err}"
         out["traceback"] = traceback.format_exc(limit=3)
+        if not np.isfinite(tracker.min_ee_obj_dist):
+            try:  # an error before the first observation: the distance in the scene as it stands
+                tracker.update(env.observe(render=False))
+            except Exception:
+                pass
     stages = tracker.result()
     success = bool(stages["place"]) and out["error"] is None
     out.update(
