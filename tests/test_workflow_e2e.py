@@ -75,7 +75,8 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     override.write_text(yaml.safe_dump({"condition_overrides": {"c1": {"train": {"lr": 0.002}}}}))
     proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
     counts = job_counts(proc.stdout)
-    assert counts == {"train": 1, "evaluate_main": 1, "analyze": 1, "all": 1}
+    tasks = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]["tasks"]
+    assert counts == {"train": 1, "evaluate_main": len(tasks), "analyze": 1, "all": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]
     assert wildcards and all("condition=c1," in w for w in wildcards), wildcards
 
