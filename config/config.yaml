@@ -72,6 +72,9 @@ knockout:
   seeds: [0]
   modes: [zero, shuffle]
 
+# Where torch runs training, vision features and rollouts: auto = CUDA when available, else CPU.
+device: auto
+
 resources:
   gpu: 0                  # GPUs per training/evaluation job (paper profile on a cluster: 1)
   train_mem_mb: 4000

@@ -135,3 +135,15 @@ def test_outputs_hold_adapter_summary_and_curve(tmp_path):
     lines = (tmp_path / "curve.tsv").read_text().splitlines()
     assert lines[0] == "step\tl1" and len(lines) == 1 + 3
     assert (tmp_path / "adapter" / "lora" / "adapter_model.safetensors").is_file()
+
+
+def test_device_auto_falls_back_to_cpu_and_unknown_devices_are_named():
+    from geocond.errors import InputError
+    from geocond.train.trainer import resolve_device
+
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(InputError, match="not a torch device"):
+        resolve_device("tpu-ish")
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="CUDA is not available"):
+            TrainConfig(device="cuda")

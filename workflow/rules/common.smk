@@ -63,7 +63,7 @@ def train_settings(condition):
     return {
         "backbone": config["backbone"],
         "policy": {**config["policy"], **overrides.get("policy", {})},
-        "train": {**config["train"], **overrides.get("train", {})},
+        "train": {**config["train"], **overrides.get("train", {}), "device": config["device"]},
     }
 
 

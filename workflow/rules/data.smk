@@ -82,6 +82,7 @@ rule vision_features:
     params:
         backbone=config["backbone"]["source"],
         dtype=config["backbone"]["dtype"],
+        device=config["device"],
     log:
         f"{RESULTS}/logs/data/vision_task{{task}}.log",
     benchmark:
@@ -93,4 +94,4 @@ rule vision_features:
         "../envs/geocond.yaml"
     shell:
         "geocond vision-features --cache {input} --backbone {params.backbone} --dtype {params.dtype} "
-        "--threads {threads} --out {output} > {log} 2>&1"
+        "--device {params.device} --threads {threads} --out {output} > {log} 2>&1"

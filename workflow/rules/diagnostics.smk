@@ -16,7 +16,7 @@ rule train_state_policy:
             labels={"policy": "{policy}"},
         ),
     params:
-        settings=as_json({"backbone": config["backbone"], "train": config["frame"]["train"]}),
+        settings=as_json({"backbone": config["backbone"], "train": {**config["frame"]["train"], "device": config["device"]}}),
         seed=config["frame"]["seed"],
         out=lambda wildcards, output: Path(output.summary).parent,
     log:

@@ -9,6 +9,7 @@ rule evaluate_main:
         f"{RESULTS}/eval/main/{{condition}}/seed{{seed}}/task{{task}}.jsonl",
     params:
         settings=as_json(eval_settings()),
+        device=config["device"],
     log:
         f"{RESULTS}/logs/eval/main/{{condition}}_seed{{seed}}_task{{task}}.log",
     benchmark:
@@ -22,7 +23,7 @@ rule evaluate_main:
     shell:
         "geocond evaluate --experiment main --adapter {input.adapter} --manifest {input.manifest} "
         "--task {wildcards.task} --seed {wildcards.seed} --settings {params.settings} "
-        "--threads {threads} --out {output} > {log} 2>&1"
+        "--device {params.device} --threads {threads} --out {output} > {log} 2>&1"
 
 
 rule evaluate_layout:
@@ -33,6 +34,7 @@ rule evaluate_layout:
         f"{RESULTS}/eval/layout/{{condition}}/seed{{seed}}/task{{task}}.jsonl",
     params:
         settings=as_json(eval_settings()),
+        device=config["device"],
         shifts=config["layout"]["shifts_cm"],
     log:
         f"{RESULTS}/logs/eval/layout/{{condition}}_seed{{seed}}_task{{task}}.log",
@@ -47,7 +49,7 @@ rule evaluate_layout:
     shell:
         "geocond evaluate --experiment layout --shifts-cm {params.shifts} --adapter {input.adapter} "
         "--manifest {input.manifest} --task {wildcards.task} --seed {wildcards.seed} "
-        "--settings {params.settings} --threads {threads} --out {output} > {log} 2>&1"
+        "--settings {params.settings} --device {params.device} --threads {threads} --out {output} > {log} 2>&1"
 
 
 rule evaluate_knockout:
@@ -58,6 +60,7 @@ rule evaluate_knockout:
         f"{RESULTS}/eval/knockout/{{condition}}/seed{{seed}}/task{{task}}.jsonl",
     params:
         settings=as_json(eval_settings()),
+        device=config["device"],
         modes=config["knockout"]["modes"],
     log:
         f"{RESULTS}/logs/eval/knockout/{{condition}}_seed{{seed}}_task{{task}}.log",
@@ -72,4 +75,4 @@ rule evaluate_knockout:
     shell:
         "geocond evaluate --experiment knockout --knockout {params.modes} --adapter {input.adapter} "
         "--manifest {input.manifest} --task {wildcards.task} --seed {wildcards.seed} "
-        "--settings {params.settings} --threads {threads} --out {output} > {log} 2>&1"
+        "--settings {params.settings} --device {params.device} --threads {threads} --out {output} > {log} 2>&1"

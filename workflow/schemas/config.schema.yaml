@@ -136,6 +136,10 @@ properties:
       seeds: {type: array, items: {type: integer, minimum: 0}}
       modes: {type: array, items: {type: string, enum: [zero, shuffle]}, uniqueItems: true}
     required: [conditions, seeds, modes]
+  device:
+    description: "torch device for training, vision features and rollouts: auto (CUDA when available, else CPU), cpu, cuda, cuda:N"
+    type: string
+    pattern: "^(auto|cpu|cuda(:[0-9]+)?)$"
   resources:
     type: object
     additionalProperties: false
@@ -163,4 +167,4 @@ properties:
           minItems: 2
           maxItems: 2
     required: [records_dir, baseline, contrasts]
-required: [study, data, sim, backbone, policy, train, condition_overrides, evaluate, frame, layout, knockout, resources, analysis]
+required: [study, data, sim, backbone, policy, train, condition_overrides, evaluate, frame, layout, knockout, device, resources, analysis]

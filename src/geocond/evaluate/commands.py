@@ -20,6 +20,7 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=None, help="use only the first N held-out initial states")
     p.add_argument("--settings", default="{}", help="JSON object with 'backbone' and 'sim' sections")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--device", default="auto", help="auto (CUDA when available) or a torch device")
     p.add_argument("--out", required=True, help="episode records (.jsonl)")
     p.set_defaults(func=run)
 
@@ -56,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from geocond.model.vision import VisionEncoder
     from geocond.settings import dataclass_from_dict, parse_settings
     from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.train.trainer import resolve_device
 
     torch.set_num_threads(args.threads)
     settings = parse_settings(args.settings, SECTIONS)
@@ -68,7 +70,10 @@ def run(args: argparse.Namespace) -> int:
     init_states = task_entry["heldout_init_states"][: args.episodes]
     backbone = load_backbone(backbone_cfg)
     policy = GeocondPolicy.from_pretrained(args.adapter, backbone_cfg, backbone=backbone)
-    runner = PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone))
+    device = resolve_device(args.device)
+    policy.to(device)
+    backbone.visual.to(device)
+    runner = PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone, device=device))
     key = {
         "condition": policy.config.condition,
         "task": args.task,

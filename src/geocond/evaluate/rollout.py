@@ -72,7 +72,7 @@ class PolicyRunner:
             raise InputError(f"knockout: {knockout!r}; expected one of {KNOCKOUT_MODES}")
         if knockout is not None and self.cond.gate_features is None:
             raise InputError(f"knockout: condition {self.cond.name!r} has no gate adapter to knock out")
-        ids, mask = self.tokenizer.encode([instruction])
+        ids, mask = (t.to(self.policy.device) for t in self.tokenizer.encode([instruction]))
         with torch.no_grad():
             self.state = self.policy.start_episode(ids, mask)
         self.features.reset()
@@ -111,8 +111,8 @@ class PolicyRunner:
             prev_action=row(prev_action),
             features={fam: row(feats[fam]) for fam in self.cond.feature_families},
         )
-        chunk = self.policy.step(self.state, inputs)
-        action = chunk[0].double().numpy()
+        chunk = self.policy.step(self.state, inputs.to(self.policy.device))
+        action = chunk[0].double().cpu().numpy()
         if not np.all(np.isfinite(action)):
             raise FloatingPointError(f"policy produced a non-finite action {action.tolist()}")
         return action

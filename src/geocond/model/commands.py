@@ -101,7 +101,9 @@ def cmd_vision_features(args) -> int:
     if args.batch < 1:
         raise InputError(f"--batch {args.batch}: must be >= 1")
     backbone = load_backbone(BackboneConfig(source=args.backbone, dtype=args.dtype))
-    device = torch.device(args.device)
+    from geocond.train.trainer import resolve_device
+
+    device = resolve_device(args.device)
     backbone.visual.to(device)
     encoder = VisionEncoder(backbone, image_size=args.image_size, device=device)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -160,6 +162,6 @@ def register(subparsers) -> None:
     v.add_argument("--batch", type=int, default=64, help="images per vision-tower call")
     v.add_argument("--image-size", type=int, default=None, help="square resize (multiple of 32); default: native, rounded")
     v.add_argument("--dtype", default="float32", choices=["float32", "bfloat16", "float16"])
-    v.add_argument("--device", default="cpu")
+    v.add_argument("--device", default="auto", help="auto (CUDA when available) or a torch device")
     v.add_argument("--threads", type=int, default=1)
     v.set_defaults(func=cmd_vision_features)

@@ -60,6 +60,7 @@ class TrainConfig:
     converged_max_l1: float = 0.5
     shuffle_seed: int = 0
     threads: int = 1
+    device: str = "auto"  # "auto": CUDA when available, else CPU; or any torch device string
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "log_every", "checkpoint_every", "threads"):
@@ -67,6 +68,20 @@ class TrainConfig:
                 raise InputError(f"train config: field {name!r} must be >= 1; got {getattr(self, name)}")
         if self.lr <= 0:
             raise InputError(f"train config: field 'lr' must be > 0; got {self.lr}")
+        resolve_device(self.device)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA if available, else CPU; anything else must be a torch device string."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError) as err:
+        raise InputError(f"device: {name!r} is not a torch device ({err})") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device: {name!r} requested but CUDA is not available on this machine")
+    return device
 
 
 @dataclass
@@ -130,6 +145,11 @@ class Batch:
     targets: torch.Tensor  # (B, T, K, 7)
     mask: torch.Tensor  # (B, T, K) bool
     weights: torch.Tensor  # (B, T, K)
+
+    def to(self, device: torch.device) -> "Batch":
+        if device.type == "cpu":
+            return self
+        return Batch(self.inputs.to(device), self.targets.to(device), self.mask.to(device), self.weights.to(device))
 
 
 class EpisodeBatcher:
@@ -247,6 +267,8 @@ def train_policy(
     """Train ``policy`` in place; checkpoints go to ``workdir``. ``stop_after`` ends the run early
     after that many steps (as if killed right after a checkpoint; used by the resume test)."""
     torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    policy.to(device)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
@@ -262,15 +284,15 @@ def train_policy(
     step, history, elapsed = 0, [], 0.0
     ckpt_path = workdir / CHECKPOINT_FILE
     if ckpt_path.is_file():
-        ckpt = torch.load(ckpt_path, weights_only=False)
+        ckpt = torch.load(ckpt_path, weights_only=False, map_location=device)
         with torch.no_grad():
             named = dict(policy.named_parameters())
             for n, v in ckpt["trainable"].items():
                 named[n].copy_(v)
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
-        generator.set_state(ckpt["rng"]["torch_generator"])
-        torch.set_rng_state(ckpt["rng"]["torch_global"])
+        generator.set_state(ckpt["rng"]["torch_generator"].cpu())
+        torch.set_rng_state(ckpt["rng"]["torch_global"].cpu())
         step, history, elapsed = ckpt["step"], ckpt["history"], ckpt["elapsed_s"]
         log(f"[train] resumed from {ckpt_path} at step {step}/{cfg.steps}")
 
@@ -278,7 +300,7 @@ def train_policy(
     started = time.perf_counter() - elapsed
     interval: list[float] = []
     while step < cfg.steps:
-        batch = batcher.sample()
+        batch = batcher.sample().to(device)
         pred = policy(batch.inputs)
         objective, plain = l1_losses(pred, batch)
         optimizer.zero_grad(set_to_none=True)
@@ -317,6 +339,7 @@ def train_policy(
         "trainable_parameters": policy.trainable_parameters(),
         "episodes": len(episodes),
         "train_config": asdict(cfg),
+        "device": str(device),
         "wall_s": wall,
     }
     return TrainResult(summary=summary, curve=[tuple(h) for h in history])
