@@ -69,6 +69,9 @@ TRANS_SCALE_M = 0.5
 DT_SCALE_S = 0.05
 CONTROL_DT_S = 0.05
 CLOCK_HORIZON_STEPS = 220  # H of the clock channels (see above)
+# The action that holds the arm still with the gripper open: what settles a reset scene, and the
+# "previous action" a policy sees before its first step (training and rollouts alike).
+NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 LOCAL_PERIOD_STEPS = 40
 FEATURE_FUNCS = ("g", "rel14", "clock")
 

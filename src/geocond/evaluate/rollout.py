@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 from geocond.errors import InputError
+from geocond.features import NOOP_ACTION, OnlineFeatures
 
-NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 KNOCKOUT_MODES = ("zero", "shuffle")
 
 
@@ -56,8 +56,6 @@ class PolicyRunner:
     """Turns observations into actions for one policy, one episode at a time."""
 
     def __init__(self, policy, tokenizer, vision_encoder):
-        from geocond.features import OnlineFeatures
-
         self.policy = policy.eval()
         self.tokenizer = tokenizer
         self.vision = vision_encoder

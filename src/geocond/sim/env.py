@@ -39,11 +39,11 @@ from typing import Any
 import numpy as np
 
 from geocond.errors import GeocondError, InputError
+from geocond.features import NOOP_ACTION, quat_to_axisangle
 from geocond.sim.libero_setup import ensure_libero
 from geocond.sim.stages import StageThresholds
 
 CAMERA_KEYS = {"agentview": "agentview", "robot0_eye_in_hand": "wrist"}
-NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 PROPRIO_DIM = 8
 
 
@@ -101,8 +101,6 @@ def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
 
 
 def make_proprio(ee_pos: np.ndarray, ee_quat: np.ndarray, gripper_qpos: np.ndarray) -> np.ndarray:
-    from geocond.features import quat_to_axisangle
-
     return np.concatenate([ee_pos, quat_to_axisangle(ee_quat), gripper_qpos]).astype(np.float32)
 
 

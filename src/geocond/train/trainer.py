@@ -37,8 +37,8 @@ import torch
 
 from geocond.conditions import FEATURE_DIMS, get_condition
 from geocond.errors import InputError
+from geocond.features import NOOP_ACTION, shuffle_valid
 
-NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float32)
 CHECKPOINT_FILE = "checkpoint.pt"
 
 
@@ -136,7 +136,7 @@ def chunk_targets(actions: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarr
 
 def previous_actions(actions: np.ndarray) -> np.ndarray:
     """The action executed before each step; a no-op (gripper open) before the first."""
-    return np.concatenate([NOOP_ACTION[None, : actions.shape[1]], actions[:-1]], axis=0)
+    return np.concatenate([NOOP_ACTION[None, : actions.shape[1]].astype(actions.dtype), actions[:-1]], axis=0)
 
 
 @dataclass
@@ -175,8 +175,6 @@ class EpisodeBatcher:
         self.episodes = episodes
         self.gate_override: dict[int, np.ndarray] = {}
         if self.cond.shuffle_gate_features_in_training:
-            from geocond.features import shuffle_valid
-
             rng = np.random.default_rng(cfg.shuffle_seed)
             for i, ep in enumerate(episodes):
                 self.gate_override[i] = shuffle_valid(ep.features[self.cond.gate_features], ep.valid, rng)
