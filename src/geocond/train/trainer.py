@@ -180,7 +180,11 @@ class EpisodeBatcher:
                 self.gate_override[i] = shuffle_valid(ep.features[self.cond.gate_features], ep.valid, rng)
         self.instruction_ids, self.instruction_mask = tokenizer.encode([ep.instruction for ep in episodes])
         self._targets = [chunk_targets(ep.actions, chunk) for ep in episodes]
-        self._weights = [event_weights(ep.actions, cfg.event_weight, cfg.event_tau) for ep in episodes]
+        # Per-step weights laid out like the chunk targets: weight[t, k] is that of step t + k.
+        self._weights = [
+            chunk_targets(event_weights(ep.actions, cfg.event_weight, cfg.event_tau)[:, None], chunk)[0][..., 0]
+            for ep in episodes
+        ]
         self._prev = [previous_actions(ep.actions) for ep in episodes]
 
     def features_of(self, i: int, family: str) -> np.ndarray:
@@ -207,8 +211,7 @@ class EpisodeBatcher:
         noise[..., -1] = 0.0  # the gripper command is binary; noise only the arm's motion
         targets = pad([self._targets[i][0] for i in idx])
         mask = pad([self._targets[i][1] for i in idx]).bool()
-        w_step = [self._weights[i] for i in idx]
-        weights = pad([np.stack([w[np.minimum(np.arange(len(w)) + k, len(w) - 1)] for k in range(self.chunk)], 1) for w in w_step])
+        weights = pad([self._weights[i] for i in idx])
         inputs = PolicyInputs(
             instruction_ids=self.instruction_ids[idx],
             instruction_mask=self.instruction_mask[idx],
