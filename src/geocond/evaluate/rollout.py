@@ -202,18 +202,16 @@ def evaluate_cell(
         for line in partial.read_text().splitlines():
             rec = json.loads(line)
             if rec.get("checkpoint_sha256") == key.get("checkpoint_sha256"):
-                done[_spec_key(rec)] = rec
+                done[_identity_key(rec)] = rec
     records, errors = [], 0
     with open(partial, "a") as fh:
         for i, spec in enumerate(specs, 1):
-            rec_key = (spec.experiment, spec.episode, spec.angle_deg, spec.shift_cm, spec.knockout)
+            identity = {f: getattr(spec, f) for f in IDENTITY_FIELDS if getattr(spec, f) is not None}
+            rec_key = _identity_key(identity)
             if rec_key in done:
                 rec = done[rec_key]
             else:
-                rec = {**key, "experiment": spec.experiment, "seed": spec.seed, "episode": spec.episode}
-                for name in ("angle_deg", "shift_cm", "knockout"):
-                    if getattr(spec, name) is not None:
-                        rec[name] = getattr(spec, name)
+                rec = {**key, **identity}
                 rec.update(run_episode(env, runner, spec))
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()
@@ -233,5 +231,9 @@ def evaluate_cell(
     return records
 
 
-def _spec_key(rec: dict) -> tuple:
-    return (rec["experiment"], rec["episode"], rec.get("angle_deg"), rec.get("shift_cm"), rec.get("knockout"))
+# What identifies a rollout within a cell, in a record as in an EpisodeSpec (unset ones omitted).
+IDENTITY_FIELDS = ("experiment", "seed", "episode", "angle_deg", "shift_cm", "knockout")
+
+
+def _identity_key(fields: dict) -> tuple:
+    return tuple(fields.get(f) for f in IDENTITY_FIELDS)
