@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     # The policy's input widths follow the data it is trained on.
     policy_values.setdefault("proprio_dim", int(episodes[0].proprio.shape[1]))
-    policy_values.setdefault("vision_dim", int(episodes[0].vision.shape[1]) // policy_values.get("num_cameras", 2))
+    policy_values.setdefault("vision_dim", int(episodes[0].vision.shape[1]) // policy_values.get("num_cameras", PolicyConfig.num_cameras))
     policy_cfg = dataclass_from_dict(PolicyConfig, policy_values, "settings.policy")
     backbone = load_backbone(backbone_cfg)
     policy = GeocondPolicy(policy_cfg, backbone)
