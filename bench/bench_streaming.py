@@ -25,7 +25,7 @@ import time
 
 import torch
 
-from geocond.conditions import FEATURE_DIMS
+from geocond.features import FEATURE_DIMS
 from geocond.model.backbone import BackboneConfig
 from geocond.model.policy import PolicyConfig, PolicyInputs, build_policy
 

@@ -8,7 +8,7 @@ pytestmark = pytest.mark.sim
 
 def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
     from geocond.cli import main
-    from geocond.conditions import FEATURE_DIMS
+    from geocond.features import FEATURE_DIMS
     from geocond.data.cache import load_cache
     from geocond.data.hdf5 import read_demos, read_info
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from geocond.conditions import FEATURE_DIMS
+from geocond.features import FEATURE_DIMS
 from geocond.features import (
     OnlineFeatures,
     axisangle_to_quat,

@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from geocond.conditions import CONDITIONS, FEATURE_DIMS
+from geocond.conditions import CONDITIONS
+from geocond.features import FEATURE_DIMS
 from geocond.errors import InputError
 from geocond.model.backbone import BackboneConfig, load_backbone
 from geocond.model.policy import FORBIDDEN_LORA_TARGETS, GeocondPolicy, PolicyConfig, PolicyInputs, build_policy

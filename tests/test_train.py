@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from geocond.conditions import FEATURE_DIMS
+from geocond.features import FEATURE_DIMS
 from geocond.model.backbone import BackboneConfig, load_backbone
 from geocond.model.policy import GeocondPolicy, PolicyConfig
 from geocond.model.tokenizer import load_tokenizer

@@ -17,7 +17,6 @@ COMMAND_MODULES = [
     "geocond.data.commands",
     "geocond.train.commands",
     "geocond.evaluate.commands",
-    "geocond.diagnostics.commands",
 ]
 
 

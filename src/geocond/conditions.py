@@ -9,12 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-# Per-frame feature families computed by geocond.features, with their widths.
-FEATURE_DIMS: dict[str, int] = {
-    "g": 6,  # invariant increments g_t (Sec. 2 "Gate conditioning")
-    "rel14": 14,  # relative geometry (Table 1 caption)
-    "clock": 6,  # three local + three global clock channels (b1)
-}
+from geocond.features import FEATURE_DIMS  # the feature families' widths (geocond.features)
 
 Pathway = Literal["none", "tokens", "decay_gate"]
 
@@ -82,3 +77,4 @@ def get_condition(name: str) -> Condition:
         return CONDITIONS[name]
     except KeyError:
         raise KeyError(f"unknown condition {name!r}; known: {', '.join(CONDITIONS)}") from None
+

@@ -55,3 +55,73 @@ def parse_settings(text: str, allowed: set[str]) -> dict[str, Any]:
     if unknown:
         raise InputError(f"--settings: unknown section(s) {unknown}; expected a subset of {sorted(allowed)}")
     return settings
+
+
+# ---------------------------------------------------------------------------------------------
+# Command plumbing shared by every ``geocond`` command that runs a model or the simulator
+# ---------------------------------------------------------------------------------------------
+def add_run_options(parser, sections: tuple[str, ...], out_help: str, device: bool = True, threads: bool = True) -> None:
+    """``--settings`` (a JSON object with ``sections``), ``--device``, ``--threads`` and ``--out``."""
+    parser.add_argument("--settings", default="{}", help=f"JSON object with sections {', '.join(sections)}")
+    if device:
+        parser.add_argument("--device", default="auto", help="auto (CUDA when available) or a torch device")
+    if threads:
+        parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out", required=True, help=out_help)
+    parser.set_defaults(settings_sections=tuple(sections))
+
+
+class RunSettings:
+    """The typed sections of ``--settings``: ``backbone`` (BackboneConfig), ``train`` (TrainConfig),
+    ``sim`` (SimConfig), ``policy`` (extra model-config fields, a dict)."""
+
+    def __init__(self, sections: dict[str, Any]):
+        self.sections = sections
+
+    def backbone(self):
+        from geocond.model.backbone import BackboneConfig
+
+        return dataclass_from_dict(BackboneConfig, self.sections.get("backbone"), "settings.backbone")
+
+    def train(self):
+        from geocond.train.trainer import TrainConfig
+
+        return dataclass_from_dict(TrainConfig, self.sections.get("train"), "settings.train")
+
+    def sim(self, **overrides):
+        from geocond.sim.env import SimConfig
+
+        return dataclass_from_dict(SimConfig, {**(self.sections.get("sim") or {}), **overrides}, "settings.sim")
+
+    def policy(self) -> dict[str, Any]:
+        values = self.sections.get("policy") or {}
+        if not isinstance(values, dict):
+            raise InputError("settings.policy: expected an object")
+        return dict(values)
+
+
+def run_settings(args) -> RunSettings:
+    """Parse ``--settings`` and pin ``--threads`` (torch's intra-op threads) for this process."""
+    settings = RunSettings(parse_settings(args.settings, set(args.settings_sections)))
+    if getattr(args, "threads", None) is not None:
+        import torch
+
+        if args.threads < 1:
+            raise InputError(f"--threads {args.threads}: must be >= 1")
+        torch.set_num_threads(args.threads)
+    return settings
+
+
+def resolve_device(name: str):
+    """``auto`` -> CUDA if available, else CPU; anything else must be a torch device string."""
+    import torch
+
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError) as err:
+        raise InputError(f"device: {name!r} is not a torch device ({err})") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device: {name!r} requested but CUDA is not available on this machine")
+    return device

@@ -1,17 +1,44 @@
 # Helpers shared by the rules: paths, wildcard constraints and config lookups. No study logic:
-# every rule calls one geocond command, and these only say which files and settings it gets.
+# every rule calls one geocond command, and the study's vocabulary (conditions, state policies,
+# experiments, knockout modes) comes from the library's registries.
 import json
 from pathlib import Path
 
+from geocond.conditions import CONDITIONS
+from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES
+from geocond.policies import POLICIES, STATE_POLICIES
+
 RESULTS = "results"
-CONDITIONS = ["c0", "c1", "c2", "f0", "f0-shuffled", "b1"]
+
+
+def _alternatives(names):
+    return "|".join(n.replace("-", r"\-") for n in names)
 
 
 wildcard_constraints:
-    condition="|".join(c.replace("-", r"\-") for c in CONDITIONS),
+    condition=_alternatives(CONDITIONS),
+    policy=_alternatives(STATE_POLICIES),
+    name=_alternatives(POLICIES),
+    experiment=_alternatives(EXPERIMENTS),
     seed=r"\d+",
     task=r"\d+",
-    policy=r"state-abs|state-rel|state-abs-mlp",
+
+
+def check_vocabulary():
+    """Names the schema leaves open (it does not list the registries) must be registry entries."""
+    checks = [
+        ("study.conditions", config["study"]["conditions"], CONDITIONS),
+        ("layout.conditions", config["layout"]["conditions"], CONDITIONS),
+        ("knockout.conditions", config["knockout"]["conditions"], CONDITIONS),
+        ("condition_overrides", list(config["condition_overrides"]), CONDITIONS),
+        ("analysis.baseline", [config["analysis"]["baseline"]], POLICIES),
+        ("frame.policies", config["frame"]["policies"], STATE_POLICIES),
+        ("knockout.modes", config["knockout"]["modes"], KNOCKOUT_MODES),
+    ]
+    for key, values, known in checks:
+        unknown = [v for v in values if v not in known]
+        if unknown:
+            raise ValueError(f"config {key}: unknown {unknown}; expected names from {', '.join(known)}")
 
 
 def analysis_only():
@@ -57,53 +84,48 @@ def vision_file(task):
 
 
 # ---- training ---------------------------------------------------------------------------------
+def without_threads(train):
+    """A train section as settings: its threads are the job's (--threads), not a result setting."""
+    return {k: v for k, v in train.items() if k != "threads"}
+
+
 def train_settings(condition):
     """The backbone/policy/train settings of one condition: shared sections + its overrides."""
     overrides = config["condition_overrides"].get(condition, {})
     return {
         "backbone": config["backbone"],
         "policy": {**config["policy"], **overrides.get("policy", {})},
-        "train": {**config["train"], **overrides.get("train", {}), "device": config["device"]},
+        "train": without_threads({**config["train"], **overrides.get("train", {})}),
     }
 
 
-def train_dir(condition, seed):
-    return f"{RESULTS}/train/{condition}/seed{seed}"
+def state_policy_settings():
+    return {"backbone": config["backbone"], "train": without_threads(config["frame"]["train"])}
 
 
+def train_dir(name, seed):
+    return f"{RESULTS}/train/{name}/seed{seed}"
+
+
+# ---- evaluation -------------------------------------------------------------------------------
 def eval_settings():
     return {"backbone": config["backbone"], "sim": config["sim"]}
 
 
+def experiment_args(wildcards):
+    """The experiment's variants and number of initial states, from its registry entry."""
+    exp = EXPERIMENTS[wildcards.experiment]
+    args = [str(v) for v in exp.variants(config)]
+    n = exp.n_states(config)
+    return (f"--variants {' '.join(args)}" if args else "") + (f" --episodes {n}" if n is not None else "")
+
+
+def eval_records(experiment):
+    cells = EXPERIMENTS[experiment].cells(config)
+    return [f"{RESULTS}/eval/{experiment}/{n}/seed{s}/task{t}.jsonl" for n, s, t in cells]
+
+
 # ---- targets ----------------------------------------------------------------------------------
-def main_records():
-    s = config["study"]
-    return expand(
-        f"{RESULTS}/eval/main/{{condition}}/seed{{seed}}/task{{task}}.jsonl",
-        condition=s["conditions"], seed=s["seeds"], task=s["tasks"],
-    )
-
-
-def layout_records():
-    c = config["layout"]
-    return expand(
-        f"{RESULTS}/eval/layout/{{condition}}/seed{c['seed']}/task{{task}}.jsonl",
-        condition=c["conditions"], task=c["tasks"],
-    )
-
-
-def knockout_records():
-    c = config["knockout"]
-    return expand(
-        f"{RESULTS}/eval/knockout/{{condition}}/seed{{seed}}/task{{task}}.jsonl",
-        condition=c["conditions"], seed=c["seeds"], task=config["study"]["tasks"],
-    )
-
-
-def frame_records():
-    return expand(f"{RESULTS}/eval/frame/{{policy}}.jsonl", policy=config["frame"]["policies"])
-
-
 def training_curves():
     s = config["study"]
     return expand(f"{RESULTS}/train/{{condition}}/seed{{seed}}/curve.tsv", condition=s["conditions"], seed=s["seeds"])
@@ -119,7 +141,7 @@ def analysis_record_files():
                 f"config analysis.records_dir: no .jsonl files under {folder!r} (expected a folder of episode records)"
             )
         return files
-    return main_records() + layout_records() + knockout_records() + frame_records()
+    return [f for experiment in EXPERIMENTS for f in eval_records(experiment)]
 
 
 def contrast_args():

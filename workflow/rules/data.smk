@@ -80,8 +80,7 @@ rule vision_features:
     output:
         vision_file("{task}"),
     params:
-        backbone=config["backbone"]["source"],
-        dtype=config["backbone"]["dtype"],
+        settings=as_json({"backbone": config["backbone"]}),
         device=config["device"],
     log:
         f"{RESULTS}/logs/data/vision_task{{task}}.log",
@@ -93,5 +92,5 @@ rule vision_features:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond vision-features --cache {input} --backbone {params.backbone} --dtype {params.dtype} "
+        "geocond vision-features --cache {input} --settings {params.settings} "
         "--device {params.device} --threads {threads} --out {output} > {log} 2>&1"

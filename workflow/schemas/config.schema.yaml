@@ -5,8 +5,8 @@ additionalProperties: false
 
 definitions:
   condition:
+    description: a condition of geocond.conditions.CONDITIONS (checked against the registry when the workflow starts)
     type: string
-    enum: [c0, c1, c2, f0, f0-shuffled, b1]
   train:
     description: geocond.train.trainer.TrainConfig fields
     type: object
@@ -25,7 +25,7 @@ definitions:
       checkpoint_every: {type: integer, minimum: 1, description: a multiple of log_every}
       converged_max_l1: {type: number, description: final L1 at or below which a run counts as converged}
       shuffle_seed: {type: integer, description: seed of f0-shuffled's training-time permutation}
-      threads: {type: integer, minimum: 1, description: torch threads per training job}
+      threads: {type: integer, minimum: 1, description: torch threads per training job (the job's threads, not a result setting)}
   policy:
     description: geocond.model.policy.PolicyConfig fields shared by every condition
     type: object
@@ -111,7 +111,7 @@ properties:
     additionalProperties: false
     properties:
       task: {type: integer, minimum: 0}
-      policies: {type: array, items: {type: string, enum: [state-abs, state-rel, state-abs-mlp]}, uniqueItems: true}
+      policies: {type: array, items: {type: string}, uniqueItems: true, description: state policies of geocond.policies.STATE_POLICIES}
       angles: {type: array, items: {type: number}, minItems: 1}
       n_states: {type: integer, minimum: 1, description: training initial states evaluated per angle}
       seed: {type: integer, minimum: 0}
@@ -134,7 +134,7 @@ properties:
     properties:
       conditions: {type: array, items: {$ref: "#/definitions/condition"}, uniqueItems: true}
       seeds: {type: array, items: {type: integer, minimum: 0}}
-      modes: {type: array, items: {type: string, enum: [zero, shuffle]}, uniqueItems: true}
+      modes: {type: array, items: {type: string}, uniqueItems: true, description: geocond.experiments.KNOCKOUT_MODES}
     required: [conditions, seeds, modes]
   device:
     description: "torch device for training, vision features and rollouts: auto (CUDA when available, else CPU), cpu, cuda, cuda:N"

@@ -43,7 +43,7 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
     Raises geocond.errors.InputError (writing nothing) for any rejected input.
     """
     from geocond.analysis import figures, tables
-    from geocond.analysis.records import load_records
+    from geocond.records import load_records
     from geocond.analysis.summary import summarize
 
     records = load_records(paths)

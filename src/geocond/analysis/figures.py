@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from geocond.analysis.records import STAGES
+from geocond.records import STAGES
 
 
 def _pyplot():

@@ -6,7 +6,7 @@ from collections import defaultdict
 from typing import Iterable, Sequence
 
 from geocond.analysis import stats
-from geocond.analysis.records import STAGES, Record, key_str
+from geocond.records import STAGES, EpisodeRecord, key_str
 from geocond.errors import InputError
 
 
@@ -33,7 +33,7 @@ def _sort_levels(values: Iterable) -> list:
     return values
 
 
-def group_stats(recs: Sequence[Record]) -> dict:
+def group_stats(recs: Sequence[EpisodeRecord]) -> dict:
     """successes, n, rate_pct, stages_pct, mean_min_dist_m, errors of a group of records."""
     n = len(recs)
     k = sum(r.success for r in recs)
@@ -51,7 +51,7 @@ def _fmt_key(k: tuple[int, int, int]) -> str:
     return f"seed={k[0]} task={k[1]} episode={k[2]}"
 
 
-def check_pairing(a: str, b: str, by_cond: dict[str, dict[tuple, Record]], label: str) -> None:
+def check_pairing(a: str, b: str, by_cond: dict[str, dict[tuple, EpisodeRecord]], label: str) -> None:
     """Both conditions of a contrast must hold exactly the same (seed, task, episode) keys."""
     ka, kb = by_cond[a], by_cond[b]
     for have, lack in ((a, b), (b, a)):
@@ -66,8 +66,8 @@ def check_pairing(a: str, b: str, by_cond: dict[str, dict[tuple, Record]], label
     assert ka.keys() == kb.keys()
 
 
-def summarize_main(recs: Sequence[Record], baseline: str, extra: Sequence[tuple[str, str]]) -> dict:
-    by_cond: dict[str, dict[tuple, Record]] = {}
+def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence[tuple[str, str]]) -> dict:
+    by_cond: dict[str, dict[tuple, EpisodeRecord]] = {}
     for r in recs:
         by_cond.setdefault(r.condition, {})[r.pair_key] = r
     conditions = condition_order(by_cond)
@@ -128,7 +128,7 @@ def summarize_main(recs: Sequence[Record], baseline: str, extra: Sequence[tuple[
     return {"baseline": baseline, "conditions": out_conditions, "contrasts": contrasts}
 
 
-def summarize_levels(recs: Sequence[Record]) -> dict:
+def summarize_levels(recs: Sequence[EpisodeRecord]) -> dict:
     """Frame / layout: {COND: {LEVEL: group stats}} with levels sorted numerically."""
     groups: dict[str, dict] = {}
     for r in recs:
@@ -149,12 +149,12 @@ def summarize_levels(recs: Sequence[Record]) -> dict:
     return out
 
 
-def summarize_knockout(recs: Sequence[Record], main: Sequence[Record]) -> dict:
+def summarize_knockout(recs: Sequence[EpisodeRecord], main: Sequence[EpisodeRecord]) -> dict:
     """{COND: {MODE: ...}}; ``vs_main`` pairs with the same condition's main records on shared keys."""
     main_success: dict[str, dict[tuple, bool]] = {}
     for r in main:
         main_success.setdefault(r.condition, {})[r.pair_key] = r.success
-    groups: dict[str, dict[str, list[Record]]] = {}
+    groups: dict[str, dict[str, list[EpisodeRecord]]] = {}
     for r in recs:
         groups.setdefault(r.condition, {}).setdefault(r.level, []).append(r)
     out = {}
@@ -180,11 +180,11 @@ def summarize_knockout(recs: Sequence[Record], main: Sequence[Record]) -> dict:
     return out
 
 
-def summarize(records: Sequence[Record], baseline: str = "c0",
+def summarize(records: Sequence[EpisodeRecord], baseline: str = "c0",
               contrasts: Sequence[tuple[str, str]] = ()) -> dict:
     """The summary.json structure. Raises InputError for a missing baseline/contrast condition or
     incomplete pairing. ``main`` is None when there are no main records (contrasts then unused)."""
-    by_exp: dict[str, list[Record]] = defaultdict(list)
+    by_exp: dict[str, list[EpisodeRecord]] = defaultdict(list)
     for r in records:
         by_exp[r.experiment].append(r)
     main = by_exp.get("main", [])

@@ -9,7 +9,7 @@ from __future__ import annotations
 import html
 from dataclasses import dataclass, field
 
-from geocond.analysis.records import STAGES
+from geocond.records import STAGES
 
 MINUS = "\u2212"
 DASH = "\u2013"

@@ -11,15 +11,14 @@ XML.
 Cache layout (HDF5)::
 
     /                      attrs: geocond_cache_version, task_id, instruction, camera_size,
-                                  demos_file, demos_sha256, max_steps
+                                  demos_file, demos_sha256, max_steps (the clock's H)
     /demo_<N>/             attrs: demo_id, init_state_id (-1 if unknown), task_id, instruction,
                                   num_samples
       actions   (T, 7)  float32      stored demo actions (world frame)
       proprio   (T, 8)  float32      EE pos, EE axis-angle, gripper qpos
-      poses     (T, 21) float64      geocond.features layout (ee, obj, goal; pos + quat xyzw)
-      g         (T, 6)  float32
-      rel14     (T, 14) float32
-      clock     (T, 6)  float32
+      poses     (T, 21) float64      geocond.geometry.POSE (ee, obj, goal; pos + quat xyzw)
+      <family>  (T, d)  float32      one dataset per geocond.features.FEATURE_FAMILIES entry
+                                     (g, rel14, clock), computed by that family's function
       valid     (T,)    bool
       images/agentview, images/wrist  (T, S, S, 3) uint8, upright
 """
@@ -33,39 +32,46 @@ from pathlib import Path
 import numpy as np
 
 from geocond.errors import InputError
+from geocond.features import FEATURE_FAMILIES
+from geocond.geometry import POSE, POSE_DIM, PROPRIO
 
 CACHE_VERSION = 1
 
 
 @dataclass
 class EpisodeFeatures:
+    """One cached demonstration. ``features``: family name -> (T, width) float32."""
+
     task_id: int
     demo_id: int
     instruction: str
     actions: np.ndarray
     proprio: np.ndarray
     poses: np.ndarray
-    g: np.ndarray
-    rel14: np.ndarray
-    clock: np.ndarray
+    features: dict[str, np.ndarray]
     valid: np.ndarray
     images: dict[str, np.ndarray] = field(default_factory=dict)
     init_state_id: int | None = None
 
-    def feature(self, family: str) -> np.ndarray:
-        """The (T, d) array of a feature family of geocond.conditions.FEATURE_DIMS."""
-        return getattr(self, family)
-
     def __len__(self) -> int:
         return int(len(self.actions))
 
+    @classmethod
+    def from_observations(cls, observations, actions, instruction: str, task_id: int = 0,
+                          demo_id: int = 0) -> "EpisodeFeatures":
+        """What the cache stores for a rollout's observations (frame t before ``actions[t]``), e.g.
+        an expert rollout: the same poses, proprio and features, images as rendered."""
+        from geocond.features import compute_features, prev_gripper_commands
 
-def poses_valid(poses: np.ndarray) -> np.ndarray:
-    p = np.asarray(poses)
-    ok = np.all(np.isfinite(p), axis=1)
-    for o in (3, 10, 17):
-        ok &= np.linalg.norm(np.nan_to_num(p[:, o : o + 4]), axis=1) > 0.5
-    return ok
+        actions = np.asarray(actions, dtype=np.float64).reshape(-1, 7)
+        poses = np.stack([o.poses() for o in observations])
+        valid = POSE.valid(poses)
+        feats = compute_features(poses, prev_gripper_commands(actions), valid)
+        images = {k: np.stack([o.images[k] for o in observations]) for k in observations[0].images}
+        return cls(task_id=int(task_id), demo_id=int(demo_id), instruction=instruction,
+                   actions=actions.astype(np.float32), proprio=np.stack([o.proprio for o in observations]),
+                   poses=poses, features={k: v.astype(np.float32) for k, v in feats.items()}, valid=valid,
+                   images=images)
 
 
 def replay_demo(env, demo, render: bool = True):
@@ -79,8 +85,8 @@ def replay_demo(env, demo, render: bool = True):
             f"{demo.source}: demo_{demo.demo_id} has neither init_state_id/seed nor model_file; cannot rebuild its scene"
         )
     T = len(demo.states)
-    proprio = np.zeros((T, 8), np.float32)
-    poses = np.zeros((T, 21))
+    proprio = np.zeros((T, PROPRIO.dim), np.float32)
+    poses = np.zeros((T, POSE_DIM))
     imgs: dict[str, list] = {}
     for t in range(T):
         obs = env.set_state(demo.states[t], render=render)
@@ -91,18 +97,14 @@ def replay_demo(env, demo, render: bool = True):
     return proprio, poses, {k: np.stack(v) for k, v in imgs.items()}
 
 
-def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64,
-                max_steps: int | None = None, log=sys.stderr) -> Path:
+def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64, log=sys.stderr) -> Path:
     import h5py
 
     from geocond.data.hdf5 import read_demos
     from geocond.data.manifest import load_manifest, sha256_file, training_split
-    from geocond.features import compute_features, prev_gripper_commands
+    from geocond.features import CLOCK_HORIZON_STEPS, compute_features, prev_gripper_commands
     from geocond.sim.env import LiberoTaskEnv, SimConfig
 
-    from geocond.features import CLOCK_HORIZON_STEPS
-
-    max_steps = CLOCK_HORIZON_STEPS if max_steps is None else max_steps  # the clock channels' H
     m = load_manifest(manifest_path)
     split = training_split(m, task)
     sha = sha256_file(demos_file)
@@ -114,7 +116,7 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
     demos = read_demos(demos_file, images=False, demo_ids=split["train_demos"])
     if demos and demos[0].task_id != int(task):
         raise InputError(f"{demos_file}: holds task {demos[0].task_id}, --task is {task}")
-    env = LiberoTaskEnv(int(task), SimConfig(camera_size=int(camera_size), max_steps=max_steps))
+    env = LiberoTaskEnv(int(task), SimConfig(camera_size=int(camera_size), max_steps=CLOCK_HORIZON_STEPS))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
@@ -123,13 +125,12 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
             f.attrs.update(
                 geocond_cache_version=CACHE_VERSION, task_id=int(task), instruction=env.instruction,
                 camera_size=int(camera_size), demos_file=str(demos_file), demos_sha256=sha,
-                max_steps=int(max_steps),
+                max_steps=CLOCK_HORIZON_STEPS,
             )
             for k, demo in enumerate(demos):
                 proprio, poses, imgs = replay_demo(env, demo)
-                valid = poses_valid(poses)
-                feats = compute_features(poses, prev_gripper_commands(demo.actions), valid,
-                                         max_steps=max_steps)
+                valid = POSE.valid(poses)
+                feats = compute_features(poses, prev_gripper_commands(demo.actions), valid)
                 g = f.create_group(f"demo_{demo.demo_id}")
                 g.attrs.update(
                     demo_id=int(demo.demo_id),
@@ -175,7 +176,7 @@ def load_cache(path, *, images: bool = True) -> list[EpisodeFeatures]:
                     task_id=int(g.attrs["task_id"]), demo_id=int(g.attrs["demo_id"]),
                     instruction=str(g.attrs["instruction"]),
                     actions=g["actions"][()], proprio=g["proprio"][()], poses=g["poses"][()],
-                    g=g["g"][()], rel14=g["rel14"][()], clock=g["clock"][()], valid=g["valid"][()],
+                    features={fam: g[fam][()] for fam in FEATURE_FAMILIES}, valid=g["valid"][()],
                     images={k: g["images"][k][()] for k in g["images"]} if images else {},
                     init_state_id=None if init < 0 else init,
                 )

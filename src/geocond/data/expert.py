@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geocond.features import mat_to_quat, quat_to_axisangle, quat_to_mat, rot_z
+from geocond.geometry import mat_to_quat, quat_to_axisangle, quat_to_mat, rot_z
 
 POS_SCALE_M = 0.05
 ROT_SCALE_RAD = 0.5

@@ -180,3 +180,27 @@ def training_split(manifest: dict, task: int) -> dict:
         return manifest["tasks"][str(int(task))]
     except KeyError:
         raise InputError(f"manifest: no entry for task {task} (has {sorted(manifest['tasks'])})") from None
+
+
+def initial_states(manifest: dict, task: int, source: str, n: int | None = None) -> tuple[list[int], str | None]:
+    """The initial states a cell is rolled out from, and where they came from.
+
+    ``source="heldout"``: the task's held-out states (the first ``n``, or all). ``source="train"``:
+    the first ``n`` training initial states (``train_init_states``, sorted, unique); where the manifest
+    does not know them (official LIBERO files), the first ``n`` benchmark states that are not held
+    out, and the second value says so (``non_heldout_benchmark_states``)."""
+    split = training_split(manifest, task)
+    if source == "heldout":
+        return [int(s) for s in split["heldout_init_states"][:n]], None
+    if n is None or n < 1:
+        raise InputError(f"initial states from training: the number of states must be >= 1, got {n}")
+    known = sorted({int(i) for i in split.get("train_init_states", []) if i is not None})
+    if known and len(known) == len(split.get("train_init_states", [])):
+        if len(known) < n:
+            raise InputError(f"manifest: task {task} has {len(known)} training initial states ({known}); {n} asked for")
+        return known[:n], "train_init_states"
+    heldout = {int(i) for i in split.get("heldout_init_states", [])}
+    candidates = [i for i in range(int(split.get("n_init_states", 50))) if i not in heldout]
+    if len(candidates) < n:
+        raise InputError(f"manifest: task {task} has {len(candidates)} non-held-out initial states; {n} asked for")
+    return candidates[:n], "non_heldout_benchmark_states"

@@ -1,17 +1,12 @@
-"""Closed-loop rollouts of a trained policy in LIBERO, one episode record per rollout.
+"""Closed-loop rollouts of a saved policy in LIBERO, one episode record per rollout.
 
 Control: every step the policy streams one new token (GDN state and KV cache kept between steps)
 and predicts a chunk of K actions; the first action of the chunk is executed (receding horizon),
-so every control step sees a fresh observation. Features are computed online by
-``geocond.features.OnlineFeatures`` from the poses the policy is given (relabeled ones in the
-frame diagnostic), so f0 and f0-shuffled receive correct geometry at evaluation.
-
-Test-time gate knockout (beyond the paper; what its discussion asks for):
-  * ``zero``: the gate adapter's input is all zeros at every step;
-  * ``shuffle``: at step t the gate receives g_s of a step s drawn uniformly from 0..t of the same
-    episode (an online analogue of shuffling: the values are the episode's own, the timing is
-    destroyed), from a generator seeded with (seed, episode).
-Token features are untouched by a knockout.
+so every control step sees a fresh observation. The policy's inputs come from
+:mod:`geocond.inputs` (the same code that built its training inputs), computed from what the
+policy is shown (relabeled poses in the frame diagnostic), so f0 and f0-shuffled receive correct
+geometry at evaluation. What varies per episode (a relabeling, a displacement, a gate knockout) is
+the experiment's :class:`geocond.experiments.EpisodeVariant`.
 
 An exception inside an episode (simulator instability, a non-finite action) ends that episode as a
 failure with its error text in ``error``; it never aborts the cell.
@@ -32,16 +27,16 @@ from typing import Callable
 import numpy as np
 import torch
 
+from geocond.actions import ACTION_FRAMES, NOOP_ACTION
 from geocond.errors import InputError
-from geocond.features import NOOP_ACTION, OnlineFeatures
+from geocond.experiments import get_experiment
+from geocond.records import EpisodeRecord, identity_key, parse_record
 
-KNOCKOUT_MODES = ("zero", "shuffle")
 
-
-def checkpoint_sha256(adapter_dir: Path) -> str:
+def checkpoint_sha256(policy_dir: Path) -> str:
     """SHA-256 over every file of a saved policy (relative names and bytes, sorted)."""
     h = hashlib.sha256()
-    root = Path(adapter_dir)
+    root = Path(policy_dir)
     files = sorted(p for p in root.rglob("*") if p.is_file())
     if not files:
         raise InputError(f"{root}: no saved policy files")
@@ -53,79 +48,62 @@ def checkpoint_sha256(adapter_dir: Path) -> str:
 
 
 class PolicyRunner:
-    """Turns observations into actions for one policy, one episode at a time."""
+    """Turns observations into actions for one loaded policy (:class:`geocond.policies.LoadedPolicy`),
+    one episode at a time: ``start(instruction)``, then ``act(obs, prev_action)`` -> the action in
+    the frame of ``obs`` (the relabeled frame in the frame diagnostic). ``prev_action`` is the
+    action ``act`` returned last (the no-op before the first step); it reaches the policy in the
+    policy's own action frame, converted with the EE orientation observed when it was chosen."""
 
-    def __init__(self, policy, tokenizer, vision_encoder):
-        self.policy = policy.eval()
-        self.tokenizer = tokenizer
-        self.vision = vision_encoder
-        self.cond = policy.condition
-        self.features = OnlineFeatures()  # the clock horizon the cache used (features.CLOCK_HORIZON_STEPS)
-        self.knockout: str | None = None
-        self._rng: np.random.Generator | None = None
-        self._gate_history: list[np.ndarray] = []
+    def __init__(self, loaded, vision_encoder=None):
+        from geocond.inputs import input_encoder
+
+        self.loaded = loaded
+        self.policy = loaded.model.eval()
+        self.tokenizer = loaded.tokenizer
+        self.frame = ACTION_FRAMES[loaded.spec.action_frame]
+        self.inputs = input_encoder(loaded.spec, self.policy, vision_encoder)
+        self.state = None
+        self._prev_quat: np.ndarray | None = None
 
     def start(self, instruction: str, knockout: str | None = None, rng: np.random.Generator | None = None) -> None:
-        if knockout is not None and knockout not in KNOCKOUT_MODES:
-            raise InputError(f"knockout: {knockout!r}; expected one of {KNOCKOUT_MODES}")
-        if knockout is not None and self.cond.gate_features is None:
-            raise InputError(f"knockout: condition {self.cond.name!r} has no gate adapter to knock out")
+        self.inputs.start(knockout, rng)
         ids, mask = (t.to(self.policy.device) for t in self.tokenizer.encode([instruction]))
         with torch.no_grad():
             self.state = self.policy.start_episode(ids, mask)
-        self.features.reset()
-        self.knockout, self._rng, self._gate_history = knockout, rng, []
-
-    def _gate_input(self, g: np.ndarray) -> np.ndarray:
-        self._gate_history.append(g)
-        if self.knockout == "zero":
-            return np.zeros_like(g)
-        if self.knockout == "shuffle":
-            return self._gate_history[int(self._rng.integers(len(self._gate_history)))]
-        return g
+        self._prev_quat = None
 
     @torch.no_grad()
     def act(self, obs, prev_action: np.ndarray) -> np.ndarray:
-        """The action to execute now, in the frame of ``obs`` (the policy's frame)."""
-        from geocond.model.policy import PolicyInputs
-
-        feats = self.features.update(obs.poses(), float(prev_action[-1]), True)
-        gate_family = self.cond.gate_features
-        if gate_family is not None:
-            feats[gate_family] = self._gate_input(feats[gate_family])
-        if self.policy.config.num_cameras:
-            # Both cameras in one vision-tower call: agent-view then wrist, as in training.
-            vision = self.vision.encode(np.stack([obs.images["agentview"], obs.images["wrist"]])).reshape(1, -1)
-        else:
-            vision = torch.zeros(1, 0)
-
-        def row(x) -> torch.Tensor:
-            return torch.as_tensor(np.asarray(x, dtype=np.float32)).view(1, 1, -1)
-
-        inputs = PolicyInputs(
-            instruction_ids=None,
-            vision=vision.view(1, 1, -1),
-            proprio=row(obs.proprio),
-            prev_action=row(prev_action),
-            features={fam: row(feats[fam]) for fam in self.cond.feature_families},
-        )
-        chunk = self.policy.step(self.state, inputs.to(self.policy.device))
+        """The action to execute now, in the frame of ``obs``."""
+        if self.state is None:
+            raise InputError("PolicyRunner.act: call start() first")
+        quat = np.asarray(obs.ee_quat, dtype=np.float64)
+        prev_quat = quat if self._prev_quat is None else self._prev_quat
+        prev_p = self.frame.to_policy(np.asarray(prev_action, dtype=np.float64), prev_quat)
+        chunk = self.policy.step(self.state, self.inputs(obs, prev_p).to(self.policy.device))
         action = chunk[0].double().cpu().numpy()
         if not np.all(np.isfinite(action)):
             raise FloatingPointError(f"policy produced a non-finite action {action.tolist()}")
-        return action
+        self._prev_quat = quat
+        return self.frame.to_observed(action, quat)
 
 
 @dataclass
 class EpisodeSpec:
     """What distinguishes one rollout from another within a cell."""
 
-    experiment: str  # "main" | "frame" | "layout" | "knockout"
+    experiment: str  # a key of geocond.experiments.EXPERIMENTS
     episode: int  # init-state id
     seed: int
-    angle_deg: float | None = None
-    shift_cm: float | None = None
-    knockout: str | None = None
+    variant: int | float | str | None = None  # the experiment's variant value
+
+    @property
+    def identity(self) -> dict:
+        exp = get_experiment(self.experiment)
+        fields = {"experiment": self.experiment, "seed": self.seed, "episode": self.episode}
+        if exp.variant_field is not None:
+            fields[exp.variant_field] = self.variant
+        return fields
 
 
 def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
@@ -135,21 +113,22 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
     from geocond.sim.stages import StageTracker
 
     started = time.perf_counter()
+    variant = get_experiment(spec.experiment).episode_variant(spec.variant)
     tracker = StageTracker(env.cfg.stages)
-    relabel = FrameRelabel(spec.angle_deg) if spec.angle_deg else None
-    out: dict = {"steps": 0, "error": None}
+    relabel = FrameRelabel(variant.relabel_deg) if variant.relabel_deg else None
+    out: dict = {"steps": 0, "error": None, "details": {}}
     try:
         obs = env.reset(spec.episode, seed=spec.seed)
-        if spec.shift_cm is not None:
-            disp = displace_object(env, spec.shift_cm, spec.episode)
-            out["displacement"] = disp.to_dict()
+        if variant.shift_cm is not None:
+            disp = displace_object(env, variant.shift_cm, spec.episode)
+            out["details"]["displacement"] = disp.to_dict()
             obs = env.observe()
         tracker.update(obs)
-        if spec.shift_cm is not None and not disp.valid:
+        if variant.shift_cm is not None and not disp.valid:
             # No clean placement on any diagonal (displace.py): a failure, with the reason.
-            raise RuntimeError(f"displacement of {spec.shift_cm} cm invalid: {'; '.join(disp.reasons)}")
+            raise RuntimeError(f"displacement of {float(variant.shift_cm)} cm invalid: {'; '.join(disp.reasons)}")
         rng = np.random.default_rng([spec.seed, spec.episode])
-        runner.start(env.instruction, knockout=spec.knockout, rng=rng)
+        runner.start(env.instruction, knockout=variant.knockout, rng=rng)
         prev = NOOP_ACTION.copy()
         for _ in range(env.cfg.max_steps):
             seen = relabel.observation(obs) if relabel else obs
@@ -162,7 +141,7 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
                 break
     except Exception as err:  # recorded on the episode; the cell goes on
         out["error"] = f"{type(err).__name__}: {err}"
-        out["traceback"] = traceback.format_exc(limit=3)
+        out["details"]["traceback"] = traceback.format_exc(limit=3)
         if not np.isfinite(tracker.min_ee_obj_dist):
             try:  # an error before the first observation: the distance in the scene as it stands
                 tracker.update(env.observe(render=False))
@@ -186,54 +165,89 @@ def evaluate_cell(
     env,
     runner: PolicyRunner,
     specs: list[EpisodeSpec],
-    key: dict,
+    provenance: dict,
     out_path: Path,
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
-) -> list[dict]:
+) -> list[EpisodeRecord]:
     """Roll out every spec and write one record per line to ``out_path``.
 
-    Records go to ``out_path + '.partial'`` as they are made, so a killed cell restarted with the
-    same checkpoint continues where it stopped; the output appears only when the cell is complete.
+    ``provenance``: ``condition`` (the policy's registry name), ``task``, ``checkpoint_sha256``
+    and, where known, ``init_states_from``. Records go to ``out_path + '.partial'`` as they are
+    made, so a killed cell restarted with the same checkpoint continues where it stopped; the
+    output appears only when the cell is complete.
     """
     out_path = Path(out_path)
     partial = out_path.with_name(out_path.name + ".partial")
-    done: dict[tuple, dict] = {}
+    done: dict[tuple, EpisodeRecord] = {}
     if partial.is_file():
-        for line in partial.read_text().splitlines():
-            rec = json.loads(line)
-            if rec.get("checkpoint_sha256") == key.get("checkpoint_sha256"):
-                done[_identity_key(rec)] = rec
+        for lineno, line in enumerate(partial.read_text().splitlines(), 1):
+            rec = parse_record(json.loads(line), f"{partial}:{lineno}", strict=False)
+            if rec.extra.get("checkpoint_sha256") == provenance.get("checkpoint_sha256"):
+                done[identity_key(rec.to_json())] = rec
+    extra = {k: v for k, v in provenance.items() if k not in ("condition", "task")}
     records, errors = [], 0
     with open(partial, "a") as fh:
         for i, spec in enumerate(specs, 1):
-            identity = {f: getattr(spec, f) for f in IDENTITY_FIELDS if getattr(spec, f) is not None}
-            rec_key = _identity_key(identity)
+            rec_key = identity_key(spec.identity)
             if rec_key in done:
                 rec = done[rec_key]
             else:
-                rec = {**key, **identity}
-                rec.update(run_episode(env, runner, spec))
-                fh.write(json.dumps(rec) + "\n")
+                outcome = run_episode(env, runner, spec)
+                details = outcome.pop("details")
+                rec = EpisodeRecord(experiment=spec.experiment, condition=provenance["condition"], seed=spec.seed,
+                                    task=int(provenance["task"]), episode=spec.episode, level=spec.variant,
+                                    extra={**extra, **details}, **outcome)
+                fh.write(rec.to_line())
                 fh.flush()
             records.append(rec)
-            errors += rec["error"] is not None
+            errors += rec.errored
             log(
-                f"[evaluate] {key.get('condition')} seed {spec.seed} task {key.get('task')} episode {spec.episode} "
-                f"({i}/{len(specs)}): {'success' if rec['success'] else 'failure'} in {rec['steps']} steps, "
-                f"{rec['wall_s']:.1f} s" + (f", error: {rec['error']}" if rec["error"] else "")
+                f"[evaluate] {rec.condition} seed {spec.seed} task {rec.task} episode {spec.episode} "
+                f"({i}/{len(specs)}): {'success' if rec.success else 'failure'} in {rec.steps} steps, "
+                f"{rec.wall_s:.1f} s" + (f", error: {rec.error}" if rec.error else "")
             )
     tmp = out_path.with_name(out_path.name + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
+    tmp.write_text("".join(r.to_line() for r in records))
     os.replace(tmp, out_path)
     partial.unlink()
-    n_success = sum(r["success"] for r in records)
-    log(f"[evaluate] done: {n_success}/{len(records)} successes, {errors} episode errors")
+    log(f"[evaluate] done: {sum(r.success for r in records)}/{len(records)} successes, {errors} episode errors")
     return records
 
 
-# What identifies a rollout within a cell, in a record as in an EpisodeSpec (unset ones omitted).
-IDENTITY_FIELDS = ("experiment", "seed", "episode", "angle_deg", "shift_cm", "knockout")
+def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, task: int, seed: int, variants: list[str],
+                          n_states: int | None, settings, device, out) -> list[EpisodeRecord]:
+    """One cell of ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`): the policy saved in
+    ``policy_dir`` on ``task``'s initial states (as the experiment says), once per variant, with
+    ``seed`` seeding the simulator's resets; writes the records to ``out``."""
+    from geocond.data.manifest import initial_states, load_manifest
+    from geocond.inputs import INPUTS
+    from geocond.model.vision import VisionEncoder
+    from geocond.policies import load_policy
+    from geocond.sim.env import LiberoTaskEnv
 
-
-def _identity_key(fields: dict) -> tuple:
-    return tuple(fields.get(f) for f in IDENTITY_FIELDS)
+    exp = get_experiment(experiment)
+    if exp.variant_field is None and variants:
+        raise InputError(f"evaluate --experiment {experiment}: takes no --variants (got {variants})")
+    if exp.variant_field is not None and not variants:
+        raise InputError(f"evaluate --experiment {experiment}: needs --variants (values of {exp.variant_field})")
+    states, source = initial_states(load_manifest(manifest_path), task, exp.init_states, n_states)
+    loaded = load_policy(policy_dir, settings.backbone())
+    needs_vision = INPUTS[loaded.spec.inputs].needs_vision
+    # State-only policies render nothing: no cameras, no GL context.
+    sim_cfg = settings.sim() if needs_vision else settings.sim(cameras=[])
+    loaded.model.to(device)
+    encoder = None
+    if needs_vision:
+        loaded.backbone.visual.to(device)
+        encoder = VisionEncoder(loaded.backbone, device=device)
+    runner = PolicyRunner(loaded, encoder)
+    provenance = {"condition": loaded.spec.name, "task": int(task), "checkpoint_sha256": checkpoint_sha256(Path(policy_dir))}
+    if source is not None:
+        provenance["init_states_from"] = source
+    values = [exp.parse_variant(v) for v in variants] or [None]
+    specs = [EpisodeSpec(experiment=experiment, episode=int(s), seed=int(seed), variant=v) for v in values for s in states]
+    print(f"[evaluate] {experiment}: {loaded.spec.name} seed {seed} task {task}, states {states}"
+          + (f" ({source})" if source else "") + (f", {exp.variant_field} {values}" if exp.variant_field else ""),
+          file=sys.stderr, flush=True)
+    with LiberoTaskEnv(int(task), sim_cfg) as env:
+        return evaluate_cell(env, runner, specs, provenance, Path(out))

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import sys
-import time
-from pathlib import Path
 
-from geocond.errors import GeocondError, InputError
+from geocond.errors import InputError
+from geocond.settings import add_run_options
 
 
 def _policy_args(p: argparse.ArgumentParser) -> None:
@@ -66,83 +62,19 @@ def cmd_params(args) -> int:
     return 0
 
 
-def _natural(name: str):
-    import re
-
-    return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", name)]
-
-
-def _episode_groups(h5, path: Path) -> list[tuple[str, str]]:
-    """(episode id, group path) of every episode: ``episodes/<id>`` (the agreed layout), or, when there
-    is no ``episodes`` group, every top-level group holding ``images/`` (``demo_<N>`` caches)."""
-    if "episodes" in h5:
-        return [(eid, f"episodes/{eid}") for eid in sorted(h5["episodes"].keys(), key=_natural)]
-    ids = [name for name in h5.keys() if hasattr(h5[name], "keys") and "images" in h5[name]]
-    if not ids:
-        raise InputError(
-            f"{path}: no group 'episodes' and no top-level group with 'images' "
-            "(expected episodes/<id>/images/{agentview,wrist} uint8 (T, H, W, 3))"
-        )
-    return [(eid, eid) for eid in sorted(ids, key=_natural)]
-
-
 def cmd_vision_features(args) -> int:
-    import h5py
-    import numpy as np
-    import torch
+    from geocond.model.backbone import load_backbone
+    from geocond.model.vision import VisionEncoder, write_vision_features
+    from geocond.settings import resolve_device, run_settings
 
-    from geocond.model.backbone import BackboneConfig, load_backbone
-    from geocond.model.vision import VisionEncoder, encode_cameras
-
-    torch.set_num_threads(args.threads)
-    cache, out = Path(args.cache), Path(args.out)
-    if not cache.is_file():
-        raise InputError(f"--cache {cache}: no such file")
+    settings = run_settings(args)
     if args.batch < 1:
         raise InputError(f"--batch {args.batch}: must be >= 1")
-    backbone = load_backbone(BackboneConfig(source=args.backbone, dtype=args.dtype))
-    from geocond.train.trainer import resolve_device
-
+    backbone = load_backbone(settings.backbone())
     device = resolve_device(args.device)
     backbone.visual.to(device)
     encoder = VisionEncoder(backbone, image_size=args.image_size, device=device)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
-    try:
-        with h5py.File(cache, "r") as src, h5py.File(tmp, "w") as dst:
-            groups = _episode_groups(src, cache)
-            dst.attrs["backbone"] = args.backbone
-            dst.attrs["vision_dim"] = encoder.dim
-            dst.attrs["cameras"] = json.dumps(["agentview", "wrist"])
-            dst.attrs["image_size"] = -1 if args.image_size is None else args.image_size
-            dst.attrs["pooling"] = "mean of pre-merger vision-block states per image"
-            grp = dst.create_group("episodes")
-            for k, (eid, gpath) in enumerate(groups):
-                t0 = time.time()
-                frames = {}
-                for cam in ("agentview", "wrist"):
-                    key = f"{gpath}/images/{cam}"
-                    if key not in src:
-                        raise InputError(f"{cache}: dataset {key} missing (expected uint8 (T, H, W, 3))")
-                    arr = src[key][()]
-                    if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[-1] != 3:
-                        raise InputError(f"{cache}: dataset {key} is {arr.dtype} {arr.shape}; expected uint8 (T, H, W, 3)")
-                    frames[cam] = arr
-                feats = encode_cameras(encoder, frames["agentview"], frames["wrist"], batch=args.batch)
-                g = grp.create_group(eid)
-                g.create_dataset("vision", data=feats)
-                print(
-                    f"vision-features: episode {eid} ({k + 1}/{len(groups)}): {len(feats)} steps, "
-                    f"{time.time() - t0:.1f} s",
-                    file=sys.stderr,
-                    flush=True,
-                )
-        os.replace(tmp, out)
-    except OSError as err:
-        raise GeocondError(f"vision-features: {err}") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    write_vision_features(args.cache, encoder, args.out, batch=args.batch)
     return 0
 
 
@@ -157,11 +89,7 @@ def register(subparsers) -> None:
 
     v = subparsers.add_parser("vision-features", help="frozen, mean-pooled vision features for every cached frame")
     v.add_argument("--cache", required=True, help="HDF5 with episodes/<id>/images/{agentview,wrist} uint8 (T,H,W,3) (or top-level <id>/images/...)")
-    v.add_argument("--backbone", required=True, help="tiny | qwen3.5-0.8b (random) | checkpoint folder | cached repo id")
-    v.add_argument("--out", required=True, help="HDF5 written with episodes/<id>/vision (T, 2*D_v) float32")
     v.add_argument("--batch", type=int, default=64, help="images per vision-tower call")
     v.add_argument("--image-size", type=int, default=None, help="square resize (multiple of 32); default: native, rounded")
-    v.add_argument("--dtype", default="float32", choices=["float32", "bfloat16", "float16"])
-    v.add_argument("--device", default="auto", help="auto (CUDA when available) or a torch device")
-    v.add_argument("--threads", type=int, default=1)
+    add_run_options(v, ("backbone",), "HDF5 written with episodes/<id>/vision (T, 2*D_v) float32")
     v.set_defaults(func=cmd_vision_features)

@@ -11,6 +11,7 @@ Linear(6->2)+GELU of g for c1). Decay-gate conditions (f0, f0-shuffled, b1) inst
 through the action head, a 512-unit MLP, to a chunk of K actions: output (B, T, K, action_dim).
 
 Nothing here branches on a condition's name: ``geocond.conditions`` says what each one feeds where.
+The policy implements :class:`geocond.model.interface.PreTrainedPolicy`.
 """
 
 from __future__ import annotations
@@ -23,10 +24,12 @@ from typing import Any
 import torch
 from torch import nn
 
-from geocond.conditions import FEATURE_DIMS, Condition, get_condition
+from geocond.conditions import Condition, get_condition
+from geocond.features import FEATURE_DIMS
 from geocond.errors import InputError
 from geocond.model.backbone import Backbone, BackboneConfig, gdn_layers, load_backbone
 from geocond.model.gate import DecayGateAdapter
+from geocond.model.interface import PreTrainedPolicy
 
 # LoRA targets (module-name suffixes inside the text model). q/k/v/o: the 6 full-attention layers;
 # in_proj_qkv + in_proj_z: the GDN layers' QKV projection (Qwen3-Next's fused ``in_proj_qkvz``,
@@ -96,7 +99,8 @@ class PolicyConfig:
                 raise InputError(f"policy config: field {name!r} must be >= 0; got {getattr(self, name)}")
 
     @property
-    def cond(self) -> Condition:
+    def condition_spec(self) -> Condition:
+        """The registry entry of ``condition`` (what it feeds where)."""
         return get_condition(self.condition)
 
     @property
@@ -190,7 +194,7 @@ class ActionHead(nn.Module):
         return out.view(*h.shape[:-1], self.chunk, self.action_dim)
 
 
-class GeocondPolicy(nn.Module):
+class GeocondPolicy(PreTrainedPolicy):
     """See the module docstring. Build with ``build_policy``; reload with ``from_pretrained``."""
 
     def __init__(self, config: PolicyConfig, backbone: Backbone):
@@ -200,7 +204,7 @@ class GeocondPolicy(nn.Module):
         if config.vision_dim is None:
             config = replace(config, vision_dim=backbone.vision_dim)
         self.config = config
-        self.condition = config.cond
+        self.condition_spec = config.condition_spec
         self.backbone_source = backbone.source
         self.hidden_size = backbone.hidden_size
         text = backbone.text
@@ -209,7 +213,7 @@ class GeocondPolicy(nn.Module):
                 f"backbone {backbone.source!r} already carries a policy's LoRA: load a fresh backbone per policy"
             )
         self.backbone_dtype = next(text.parameters()).dtype
-        cond = self.condition
+        cond = self.condition_spec
 
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
@@ -273,9 +277,6 @@ class GeocondPolicy(nn.Module):
             if is_lora and any(f".{t}." in name for t in FORBIDDEN_LORA_TARGETS):
                 raise RuntimeError(f"LoRA reached a GDN decay projection: {name}")
 
-    def trainable_parameters(self) -> int:
-        return sum(p.numel() for p in self.parameters() if p.requires_grad)
-
     def trainable_breakdown(self) -> dict[str, int]:
         out = {"lora": sum(p.numel() for n, p in self.text.named_parameters() if p.requires_grad)}
         for name, mod in self.own_modules().items():
@@ -290,7 +291,7 @@ class GeocondPolicy(nn.Module):
     def _feature(self, inputs: PolicyInputs, family: str, B: int, T: int) -> torch.Tensor:
         if family not in inputs.features:
             raise InputError(
-                f"policy inputs: condition {self.condition.name!r} needs feature family {family!r} "
+                f"policy inputs: condition {self.condition_spec.name!r} needs feature family {family!r} "
                 f"in PolicyInputs.features (got {sorted(inputs.features) or 'none'})"
             )
         x = inputs.features[family]
@@ -315,14 +316,14 @@ class GeocondPolicy(nn.Module):
                 raise InputError(f"policy inputs: {name} has shape {tuple(x.shape)}; expected {(B, T, width)}")
         dtype = self.input_proj.weight.dtype
         parts = [inputs.vision.to(dtype) * cfg.vision_scale, inputs.proprio.to(dtype), inputs.prev_action.to(dtype)]
-        fam = self.condition.token_features
+        fam = self.condition_spec.token_features
         if fam is not None:
             f = self._feature(inputs, fam, B, T).to(dtype)
             parts.append(self.token_embed(f) if self.token_embed is not None else f)
         return self.input_proj(torch.cat(parts, dim=-1))
 
     def _gate_features(self, inputs: PolicyInputs, B: int, T: int) -> torch.Tensor | None:
-        fam = self.condition.gate_features
+        fam = self.condition_spec.gate_features
         if fam is None:
             return None
         return self._feature(inputs, fam, B, T).to(self.gate.weight.dtype)
@@ -429,6 +430,7 @@ class GeocondPolicy(nn.Module):
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         self.text.save_pretrained(directory / LORA_DIR)
+        _sort_target_modules(directory / LORA_DIR / "adapter_config.json")
         save_file(self.own_state_dict(), directory / WEIGHTS_FILE)
         meta = {
             "format": "geocond-policy/1",
@@ -474,6 +476,15 @@ class GeocondPolicy(nn.Module):
         if extra:
             raise InputError(f"{directory / WEIGHTS_FILE}: unexpected tensors {sorted(extra)[:5]}")
         return policy
+
+
+def _sort_target_modules(path: Path) -> None:
+    """peft writes ``target_modules`` in set order, which changes with Python's per-process string
+    hashing; sorted, the saved folder (and its ``checkpoint_sha256``) is the same in every run."""
+    meta = json.loads(path.read_text())
+    if isinstance(meta.get("target_modules"), list):
+        meta["target_modules"] = sorted(meta["target_modules"])
+        path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
 
 
 def build_policy(policy_cfg: PolicyConfig, backbone_cfg: BackboneConfig, meta: bool = False) -> GeocondPolicy:

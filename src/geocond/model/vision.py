@@ -11,17 +11,22 @@ Qwen2-VL/Qwen3.5 processor exactly:
    single frame repeated over the temporal patch; grid_thw = (1, grid_h, grid_w).
 
 The vision blocks' output (before the 2x2 merger, width = vision hidden size, 768 for 0.8B) is
-mean-pooled over each image's patches: ``encode`` returns (N, D_v).
+mean-pooled over each image's patches: ``encode`` returns (N, D_v). :func:`write_vision_features`
+stores them for every cached frame and :func:`load_vision_features` reads them back.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from geocond.errors import InputError
+from geocond.errors import GeocondError, InputError
 
 DEFAULT_MEAN = (0.5, 0.5, 0.5)
 DEFAULT_STD = (0.5, 0.5, 0.5)
@@ -30,6 +35,7 @@ DEFAULT_STD = (0.5, 0.5, 0.5)
 class VisionEncoder:
     def __init__(self, backbone, image_size: int | None = None, device=None):
         self.visual = backbone.visual
+        self.source = backbone.source
         vc = backbone.vision_config
         self.patch = int(vc.patch_size)
         self.temporal = int(vc.temporal_patch_size)
@@ -99,3 +105,84 @@ def encode_cameras(encoder: VisionEncoder, agentview: np.ndarray, wrist: np.ndar
     a = encoder.encode_batched(agentview, batch)
     w = encoder.encode_batched(wrist, batch)
     return torch.cat([a, w], dim=-1).numpy().astype(np.float32)
+
+
+def _natural(name: str):
+    import re
+
+    return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", name)]
+
+
+def _episode_groups(h5, path: Path) -> list[tuple[str, str]]:
+    """(episode id, group path) of every episode: ``episodes/<id>`` (the agreed layout), or, when there
+    is no ``episodes`` group, every top-level group holding ``images/`` (``demo_<N>`` caches)."""
+    if "episodes" in h5:
+        return [(eid, f"episodes/{eid}") for eid in sorted(h5["episodes"].keys(), key=_natural)]
+    ids = [name for name in h5.keys() if hasattr(h5[name], "keys") and "images" in h5[name]]
+    if not ids:
+        raise InputError(
+            f"{path}: no group 'episodes' and no top-level group with 'images' "
+            "(expected episodes/<id>/images/{agentview,wrist} uint8 (T, H, W, 3))"
+        )
+    return [(eid, eid) for eid in sorted(ids, key=_natural)]
+
+
+def write_vision_features(cache, encoder: VisionEncoder, out, batch: int = 64) -> Path:
+    """Encode every frame of a cache's episodes into ``out``: ``episodes/<id>/vision`` (T, 2 * D_v)
+    float32 (agent-view then wrist); read back with :func:`load_vision_features`."""
+    import h5py
+
+    cache, out = Path(cache), Path(out)
+    if not cache.is_file():
+        raise InputError(f"--cache {cache}: no such file")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    try:
+        with h5py.File(cache, "r") as src, h5py.File(tmp, "w") as dst:
+            groups = _episode_groups(src, cache)
+            dst.attrs["backbone"] = encoder.source
+            dst.attrs["vision_dim"] = encoder.dim
+            dst.attrs["cameras"] = json.dumps(["agentview", "wrist"])
+            dst.attrs["image_size"] = -1 if encoder.image_size is None else encoder.image_size
+            dst.attrs["pooling"] = "mean of pre-merger vision-block states per image"
+            grp = dst.create_group("episodes")
+            for k, (eid, gpath) in enumerate(groups):
+                t0 = time.time()
+                frames = {}
+                for cam in ("agentview", "wrist"):
+                    key = f"{gpath}/images/{cam}"
+                    if key not in src:
+                        raise InputError(f"{cache}: dataset {key} missing (expected uint8 (T, H, W, 3))")
+                    arr = src[key][()]
+                    if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[-1] != 3:
+                        raise InputError(f"{cache}: dataset {key} is {arr.dtype} {arr.shape}; expected uint8 (T, H, W, 3)")
+                    frames[cam] = arr
+                feats = encode_cameras(encoder, frames["agentview"], frames["wrist"], batch=batch)
+                g = grp.create_group(eid)
+                g.create_dataset("vision", data=feats)
+                print(
+                    f"vision-features: episode {eid} ({k + 1}/{len(groups)}): {len(feats)} steps, "
+                    f"{time.time() - t0:.1f} s",
+                    file=sys.stderr,
+                    flush=True,
+                )
+        os.replace(tmp, out)
+    except OSError as err:
+        raise GeocondError(f"vision-features: {err}") from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
+def load_vision_features(path) -> dict[str, np.ndarray]:
+    """``episodes/<demo group>/vision`` (T, cameras * D_v) of a :func:`write_vision_features` file."""
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such vision-features file")
+    with h5py.File(path, "r") as h5:
+        if "episodes" not in h5:
+            raise InputError(f"{path}: no group 'episodes' (expected episodes/<demo>/vision)")
+        return {name: grp["vision"][()] for name, grp in h5["episodes"].items()}

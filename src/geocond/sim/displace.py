@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from geocond.actions import NOOP_ACTION
+
 DIAGONALS = tuple(np.array(d, dtype=np.float64) / np.sqrt(2.0) for d in ((1, 1), (-1, 1), (-1, -1), (1, -1)))
 PENETRATION_M = -0.001
 
@@ -73,8 +75,6 @@ def displace_object(
     object_name: str | None = None,
 ) -> Displacement:
     """Displace ``env``'s manipulated object (see module docstring); returns what happened."""
-    from geocond.sim.env import NOOP_ACTION
-
     sim = env.sim
     name = object_name or env.obj_name
     joint = env.object_joint(name)

@@ -27,8 +27,8 @@ Choices (documented, tested):
   ``gripper0_grip_site`` position, EE quaternion = body ``robot0_right_hand`` (xyzw);
   object/goal = bodies of ``obj_of_interest[0]`` / ``[1]`` (akita_black_bowl_1 / plate_1 for
   LIBERO-Spatial).
-* ``proprio`` (8, float32) = EE position (3), EE axis-angle (3, robosuite's quat2axisangle),
-  gripper finger qpos (2).
+* ``proprio`` (8, float32): :data:`geocond.geometry.PROPRIO` (EE position, EE axis-angle as
+  robosuite's quat2axisangle, gripper finger qpos).
 """
 
 from __future__ import annotations
@@ -38,13 +38,13 @@ from typing import Any
 
 import numpy as np
 
+from geocond.actions import NOOP_ACTION
 from geocond.errors import GeocondError, InputError
-from geocond.features import NOOP_ACTION, quat_to_axisangle
+from geocond.geometry import POSE, PROPRIO
 from geocond.sim.libero_setup import ensure_libero
 from geocond.sim.stages import StageThresholds
 
 CAMERA_KEYS = {"agentview": "agentview", "robot0_eye_in_hand": "wrist"}
-PROPRIO_DIM = 8
 
 
 @dataclass(frozen=True)
@@ -90,18 +90,13 @@ class Observation:
     joint_qpos: np.ndarray | None = None  # arm joint positions (7), for LIBERO's joint_states
 
     def poses(self) -> np.ndarray:
-        """(21,) = ee_pos, ee_quat, obj_pos, obj_quat, goal_pos, goal_quat (the cache's layout)."""
-        return np.concatenate(
-            [self.ee_pos, self.ee_quat, self.obj_pos, self.obj_quat, self.goal_pos, self.goal_quat]
-        ).astype(np.float64)
+        """The (21,) pose row of :data:`geocond.geometry.POSE`."""
+        return POSE.pack(ee_pos=self.ee_pos, ee_quat=self.ee_quat, obj_pos=self.obj_pos,
+                         obj_quat=self.obj_quat, goal_pos=self.goal_pos, goal_quat=self.goal_quat)
 
 
 def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     return np.array([q[1], q[2], q[3], q[0]], dtype=np.float64)
-
-
-def make_proprio(ee_pos: np.ndarray, ee_quat: np.ndarray, gripper_qpos: np.ndarray) -> np.ndarray:
-    return np.concatenate([ee_pos, quat_to_axisangle(ee_quat), gripper_qpos]).astype(np.float32)
 
 
 def task_info(task_id: int, suite: str = "libero_spatial") -> dict[str, Any]:
@@ -252,7 +247,7 @@ class LiberoTaskEnv:
         grip = np.array(d.qpos[self._grip_qpos_idx], dtype=np.float64)
         return Observation(
             images=self.render() if render else {},
-            proprio=make_proprio(ee_pos, ee_quat, grip),
+            proprio=PROPRIO.make(ee_pos, ee_quat, grip),
             ee_pos=ee_pos,
             ee_quat=ee_quat,
             obj_pos=np.array(d.body_xpos[self._obj_body], dtype=np.float64),

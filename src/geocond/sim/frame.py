@@ -22,21 +22,15 @@ import dataclasses
 
 import numpy as np
 
-from geocond.features import (
-    POSE_DIM,
-    axisangle_to_quat,
-    quat_mul,
-    quat_to_axisangle,
-    rot_z,
-)
+from geocond.actions import rotate_action
+from geocond.geometry import POSE, PROPRIO, axisangle_to_quat, quat_mul, quat_rot_z, quat_to_axisangle, rot_z
 
 
 class FrameRelabel:
     def __init__(self, angle_deg: float, pivot=(0.0, 0.0, 0.0)):
         self.angle_deg = float(angle_deg)
         self.R = rot_z(np.deg2rad(self.angle_deg))
-        half = np.deg2rad(self.angle_deg) / 2.0
-        self.q = np.array([0.0, 0.0, np.sin(half), np.cos(half)])  # the same rotation, xyzw
+        self.q = quat_rot_z(np.deg2rad(self.angle_deg))  # the same rotation, xyzw
         self.pivot = np.asarray(pivot, dtype=np.float64).reshape(3)
 
     @property
@@ -55,19 +49,18 @@ class FrameRelabel:
         return quat_mul(self.q, q)
 
     def poses(self, poses) -> np.ndarray:
-        """Relabel (..., 21) pose rows (layout of :mod:`geocond.features`)."""
+        """Relabel (..., 21) pose rows (:data:`geocond.geometry.POSE`)."""
         poses = np.array(poses, dtype=np.float64, copy=True)
-        assert poses.shape[-1] == POSE_DIM
-        for o in (0, 7, 14):
-            poses[..., o : o + 3] = self.position(poses[..., o : o + 3])
-            poses[..., o + 3 : o + 7] = self.quat(poses[..., o + 3 : o + 7])
+        for body in POSE.bodies:
+            poses[..., POSE.pos(body)] = self.position(poses[..., POSE.pos(body)])
+            poses[..., POSE.quat(body)] = self.quat(poses[..., POSE.quat(body)])
         return poses
 
     def proprio(self, proprio) -> np.ndarray:
-        """Relabel (..., 8) proprio rows: EE position (3), EE axis-angle (3), gripper (2)."""
+        """Relabel (..., 8) proprio rows (:data:`geocond.geometry.PROPRIO`); the gripper is not a pose."""
         p = np.array(proprio, dtype=np.float64, copy=True)
-        p[..., 0:3] = self.position(p[..., 0:3])
-        p[..., 3:6] = quat_to_axisangle(self.quat(axisangle_to_quat(p[..., 3:6])))
+        p[..., PROPRIO.ee_pos] = self.position(p[..., PROPRIO.ee_pos])
+        p[..., PROPRIO.ee_axisangle] = quat_to_axisangle(self.quat(axisangle_to_quat(p[..., PROPRIO.ee_axisangle])))
         return p.astype(np.asarray(proprio).dtype)
 
     def observation(self, obs):
@@ -85,15 +78,9 @@ class FrameRelabel:
 
     # ---- actions -----------------------------------------------------------------------
     def action_to_world(self, action) -> np.ndarray:
-        """Map a policy-frame action (translation, rotation vector, gripper) to the world frame."""
-        a = np.array(action, dtype=np.float64, copy=True)
-        a[..., 0:3] = a[..., 0:3] @ self.R  # row-vector form of R^T a
-        a[..., 3:6] = a[..., 3:6] @ self.R
-        return a
+        """Map a relabeled-frame action (translation, rotation vector, gripper) to the world frame."""
+        return rotate_action(action, self.R.T)
 
     def action_to_policy(self, action) -> np.ndarray:
-        """Inverse of :meth:`action_to_world` (used to relabel stored demo actions)."""
-        a = np.array(action, dtype=np.float64, copy=True)
-        a[..., 0:3] = a[..., 0:3] @ self.R.T
-        a[..., 3:6] = a[..., 3:6] @ self.R.T
-        return a
+        """Inverse of :meth:`action_to_world` (relabels a world-frame action)."""
+        return rotate_action(action, self.R)

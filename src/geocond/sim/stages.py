@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geocond.records import STAGES
+
 
 @dataclass(frozen=True)
 class StageThresholds:
@@ -75,10 +77,5 @@ class StageTracker:
         transport = self.transport or place
         grasp = self.grasp or transport
         reach = self.reach or grasp
-        return {
-            "reach": bool(reach),
-            "grasp": bool(grasp),
-            "transport": bool(transport),
-            "place": bool(place),
-            "min_ee_obj_dist": float(self.min_ee_obj_dist),
-        }
+        return {**dict(zip(STAGES, map(bool, (reach, grasp, transport, place)))),
+                "min_ee_obj_dist": float(self.min_ee_obj_dist)}

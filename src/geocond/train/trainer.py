@@ -35,9 +35,11 @@ from typing import Callable
 import numpy as np
 import torch
 
-from geocond.conditions import FEATURE_DIMS, get_condition
+from geocond.conditions import get_condition
+from geocond.features import FEATURE_DIMS
 from geocond.errors import InputError
-from geocond.features import NOOP_ACTION, shuffle_valid
+from geocond.actions import GRIPPER, gripper_events, previous_actions
+from geocond.features import shuffle_valid
 
 CHECKPOINT_FILE = "checkpoint.pt"
 
@@ -59,29 +61,13 @@ class TrainConfig:
     checkpoint_every: int = 500
     converged_max_l1: float = 0.5
     shuffle_seed: int = 0
-    threads: int = 1
-    device: str = "auto"  # "auto": CUDA when available, else CPU; or any torch device string
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "log_every", "checkpoint_every", "threads"):
+        for name in ("steps", "batch_size", "log_every", "checkpoint_every"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"train config: field {name!r} must be >= 1; got {getattr(self, name)}")
         if self.lr <= 0:
             raise InputError(f"train config: field 'lr' must be > 0; got {self.lr}")
-        resolve_device(self.device)
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` -> CUDA if available, else CPU; anything else must be a torch device string."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        device = torch.device(name)
-    except (RuntimeError, TypeError) as err:
-        raise InputError(f"device: {name!r} is not a torch device ({err})") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise InputError(f"device: {name!r} requested but CUDA is not available on this machine")
-    return device
 
 
 @dataclass
@@ -112,9 +98,8 @@ class TrainingEpisode:
 
 
 def event_distance(actions: np.ndarray) -> np.ndarray:
-    """Steps from each step to the nearest gripper event (sign change of the gripper command)."""
-    sign = np.where(actions[:, -1] > 0, 1.0, -1.0)
-    events = np.flatnonzero(np.diff(sign) != 0) + 1
+    """Steps from each step to the nearest gripper event (:func:`geocond.actions.gripper_events`)."""
+    events = np.flatnonzero(gripper_events(actions[:, GRIPPER]))
     steps = np.arange(len(actions))
     if len(events) == 0:
         return np.full(len(actions), np.inf)
@@ -132,11 +117,6 @@ def chunk_targets(actions: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarr
     idx = np.arange(T)[:, None] + np.arange(chunk)[None, :]
     mask = idx < T
     return actions[np.minimum(idx, T - 1)], mask
-
-
-def previous_actions(actions: np.ndarray) -> np.ndarray:
-    """The action executed before each step; a no-op (gripper open) before the first."""
-    return np.concatenate([NOOP_ACTION[None, : actions.shape[1]].astype(actions.dtype), actions[:-1]], axis=0)
 
 
 @dataclass
@@ -163,7 +143,7 @@ class EpisodeBatcher:
                  cfg: TrainConfig, generator: torch.Generator):
         if not episodes:
             raise InputError("training: no demonstrations to train on")
-        self.cond = get_condition(condition)
+        self.cond = get_condition(condition)  # the registry entry (what the condition feeds where)
         self.cfg = cfg
         self.chunk = chunk
         self.generator = generator
@@ -262,13 +242,14 @@ def train_policy(
     cfg: TrainConfig,
     seed: int,
     workdir: Path,
+    device: torch.device | str = "cpu",
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
     stop_after: int | None = None,
 ) -> TrainResult:
-    """Train ``policy`` in place; checkpoints go to ``workdir``. ``stop_after`` ends the run early
-    after that many steps (as if killed right after a checkpoint; used by the resume test)."""
-    torch.set_num_threads(cfg.threads)
-    device = resolve_device(cfg.device)
+    """Train ``policy`` in place on ``device``; checkpoints go to ``workdir``. ``stop_after`` ends
+    the run early after that many steps (as if killed right after a checkpoint; used by the resume
+    test)."""
+    device = torch.device(device)
     policy.to(device)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
@@ -346,8 +327,7 @@ def train_policy(
     return TrainResult(summary=summary, curve=[tuple(h) for h in history])
 
 
-def write_outputs(result: TrainResult, policy, adapter_dir: Path, summary_path: Path, curve_path: Path) -> None:
-    policy.save_pretrained(adapter_dir)
+def write_summary(result: TrainResult, summary_path: Path, curve_path: Path) -> None:
     Path(summary_path).write_text(json.dumps(result.summary, indent=2) + "\n")
     with open(curve_path, "w") as fh:
         fh.write("step\tl1\n")

@@ -1,5 +1,6 @@
-"""Frame diagnostic (Sec. 3.3): state-only policies, their invariance under frame relabeling,
-persistence, and a tiny train -> rollout -> record run on the real simulator."""
+"""The frame diagnostic's state-only policies (Sec. 3.3) as ordinary policies: their inputs, their
+invariance under frame relabeling, persistence, and a tiny train -> rollout -> record run on the
+real simulator through the same commands as the study's conditions."""
 
 import json
 
@@ -7,21 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from geocond.diagnostics.state_policies import (
-    ACTION_FRAMES,
-    STATE_POLICIES,
-    CacheEpisode,
-    QuatSigns,
-    StatePolicyRunner,
-    build_state_policy,
-    get_state_policy,
-    load_state_policy,
-    state_training_episodes,
-)
+from geocond.actions import ACTION_FRAMES
+from geocond.data.cache import EpisodeFeatures
 from geocond.errors import InputError
-from geocond.features import axisangle_to_quat, quat_mul, quat_to_axisangle, quat_to_mat, rot_z, mat_to_quat
+from geocond.evaluate.rollout import PolicyRunner
+from geocond.geometry import PROPRIO, QuatSigns, axisangle_to_quat, mat_to_quat, quat_mul, rot_z
+from geocond.inputs import INPUTS, training_episodes
 from geocond.model.backbone import BackboneConfig
-from geocond.sim.env import Observation, make_proprio
+from geocond.policies import POLICIES, STATE_POLICIES, build_policy, get_policy, load_policy, save_policy
+from geocond.sim.env import Observation
 from geocond.sim.frame import FrameRelabel
 
 torch.set_num_threads(1)
@@ -36,56 +31,60 @@ def _obs(rng, ee_quat=None, t=0) -> Observation:
     grip = np.array([0.03, -0.03]) + rng.normal(0, 0.003, 2)
     yaw = rng.uniform(-np.pi, np.pi, 2)
     return Observation(
-        images={}, proprio=make_proprio(ee_pos, ee_quat, grip), ee_pos=ee_pos, ee_quat=np.asarray(ee_quat),
+        images={}, proprio=PROPRIO.make(ee_pos, ee_quat, grip), ee_pos=ee_pos, ee_quat=np.asarray(ee_quat),
         obj_pos=np.array([0.0, 0.1, 0.9]) + rng.normal(0, 0.05, 3),
         obj_quat=mat_to_quat(rot_z(yaw[0])), goal_pos=np.array([0.05, -0.15, 0.9]) + rng.normal(0, 0.05, 3),
         goal_quat=mat_to_quat(rot_z(yaw[1])), gripper_qpos=grip, success=False, t=t,
     )
 
 
-def _randomize(policy, seed=0):
+def _randomize(loaded, seed=0):
     """Trained-looking (non-degenerate) outputs: perturb every trainable weight."""
     g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        for p in policy.parameters():
+        for p in loaded.model.parameters():
             if p.requires_grad:
                 p.add_(torch.randn(p.shape, generator=g) * 0.05)
-    return policy
+    return loaded
 
 
-def test_registry_has_the_three_policies():
+def _build(name, seed=0, **values):
+    return build_policy(get_policy(name), TINY, seed, {"chunk": 2, **values}, {})
+
+
+def test_registry_holds_the_conditions_and_the_three_state_policies():
     assert set(STATE_POLICIES) == {"state-abs", "state-rel", "state-abs-mlp"}
-    assert (STATE_POLICIES["state-abs"].state.dim, STATE_POLICIES["state-rel"].state.dim) == (22, 16)
-    assert STATE_POLICIES["state-rel"].action_frame_name == "ee"
-    with pytest.raises(InputError, match="unknown state policy"):
-        get_state_policy("state-foo")
+    assert (INPUTS["absolute"].width, INPUTS["relative"].width) == (22, 16)
+    assert POLICIES["state-rel"].action_frame == "ee" and POLICIES["f0"].inputs == "scene"
+    with pytest.raises(InputError, match="unknown policy"):
+        get_policy("state-foo")
 
 
 def test_state_rel_inputs_and_world_actions_are_invariant_under_relabeling():
     rng = np.random.default_rng(0)
-    spec = get_state_policy("state-rel")
-    policy = _randomize(build_state_policy("state-rel", TINY, seed=0, chunk=2))
+    kind = INPUTS["relative"]
+    policy = _randomize(_build("state-rel"))
     observations = [_obs(rng, t=t) for t in range(4)]
     for angle in (45.0, 90.0, 137.0):
         relabel = FrameRelabel(angle, pivot=(0.1, -0.2, 0.0))
-        a_run, b_run = StatePolicyRunner(policy), StatePolicyRunner(policy)
+        a_run, b_run = PolicyRunner(policy), PolicyRunner(policy)
         a_run.start("pick up the black bowl")
         b_run.start("pick up the black bowl")
         prev_a = prev_b = np.array([0, 0, 0, 0, 0, 0, -1.0])
         for obs in observations:
             seen = relabel.observation(obs)
             np.testing.assert_allclose(
-                spec.state_vector(seen.poses()[None], seen.proprio[None, 6:8]),
-                spec.state_vector(obs.poses()[None], obs.proprio[None, 6:8]), atol=1e-9)
+                kind.state_vector(seen.poses()[None], seen.proprio[None, PROPRIO.gripper]),
+                kind.state_vector(obs.poses()[None], obs.proprio[None, PROPRIO.gripper]), atol=1e-9)
             a = a_run.act(obs, prev_a)
             b = b_run.act(seen, prev_b)  # the action in the relabeled frame
             np.testing.assert_allclose(relabel.action_to_world(b), a, atol=1e-5)
             assert np.abs(a[:6]).max() > 1e-3  # not trivially zero
             prev_a, prev_b = a, b
     # Negative control: the absolute-state host's actions are not related by the relabeling.
-    absolute = _randomize(build_state_policy("state-abs", TINY, seed=0, chunk=2))
+    absolute = _randomize(_build("state-abs"))
     relabel = FrameRelabel(45.0)
-    a_run, b_run = StatePolicyRunner(absolute), StatePolicyRunner(absolute)
+    a_run, b_run = PolicyRunner(absolute), PolicyRunner(absolute)
     a_run.start("pick up the black bowl")
     b_run.start("pick up the black bowl")
     noop = np.array([0, 0, 0, 0, 0, 0, -1.0])
@@ -95,9 +94,9 @@ def test_state_rel_inputs_and_world_actions_are_invariant_under_relabeling():
 
 def test_state_abs_inputs_change_under_relabeling_and_ignore_quaternion_signs():
     rng = np.random.default_rng(1)
-    spec = get_state_policy("state-abs")
+    spec = INPUTS["absolute"]
     obs = _obs(rng)
-    grip = obs.proprio[None, 6:8]
+    grip = obs.proprio[None, PROPRIO.gripper]
     base = spec.state_vector(obs.poses()[None], grip)
     assert base.shape == (1, 22)
     np.testing.assert_allclose(base[0, :8], obs.proprio, atol=1e-6)  # the env's proprio (x > 0 EE quat)
@@ -126,28 +125,30 @@ def test_sign_memory_is_per_episode():
     assert signs.apply(p)[0, 3] == 1.0
 
 
-def test_training_episodes_use_the_spec_frames():
+def test_training_episodes_use_the_policys_inputs_and_action_frame():
     rng = np.random.default_rng(2)
     obs = [_obs(rng, t=t) for t in range(6)]
     actions = rng.uniform(-1, 1, (6, 7))
-    ep = CacheEpisode.from_observations(obs, actions, "pick up the black bowl", task_id=0, demo_id=3)
-    rel = state_training_episodes([ep], "state-rel")[0]
-    absolute = state_training_episodes([ep], "state-abs")[0]
+    ep = EpisodeFeatures.from_observations(obs, actions, "pick up the black bowl", task_id=0, demo_id=3)
+    rel = training_episodes(get_policy("state-rel"), [ep])[0]
+    absolute = training_episodes(get_policy("state-abs"), [ep])[0]
     assert rel.vision.shape == (6, 0) and rel.proprio.shape == (6, 16) and absolute.proprio.shape == (6, 22)
     assert rel.episode_id == "task0/demo_3" and rel.features == {}
     np.testing.assert_allclose(absolute.actions, actions, atol=1e-6)
-    rot = quat_to_mat(np.stack([o.ee_quat for o in obs]))
-    np.testing.assert_allclose(ACTION_FRAMES["ee"].to_observed(rel.actions, rot), actions, atol=1e-5)
+    quats = np.stack([o.ee_quat for o in obs])
+    np.testing.assert_allclose(ACTION_FRAMES["ee"].to_observed(rel.actions, quats), actions, atol=1e-5)
+    with pytest.raises(InputError, match="vision features"):
+        training_episodes(get_policy("c0"), [ep])  # a condition's policy needs the cameras
 
 
 def test_mlp_saves_and_loads_with_identical_actions(tmp_path):
     rng = np.random.default_rng(3)
-    policy = _randomize(build_state_policy("state-abs-mlp", seed=4, chunk=3, overrides={"hidden": 32}))
-    assert policy.config.condition == "c0" and policy.config.chunk == 3
+    policy = _randomize(_build("state-abs-mlp", seed=4, chunk=3, hidden=32))
+    assert policy.model.config.condition == "c0" and policy.model.config.chunk == 3
     observations = [_obs(rng, t=t) for t in range(3)]
 
     def actions(p):
-        run = StatePolicyRunner(p)
+        run = PolicyRunner(p)
         run.start("pick up the black bowl")
         prev, out = np.array([0, 0, 0, 0, 0, 0, -1.0]), []
         for obs in observations:
@@ -155,30 +156,20 @@ def test_mlp_saves_and_loads_with_identical_actions(tmp_path):
             out.append(prev)
         return np.stack(out)
 
-    from geocond.train.trainer import TrainConfig, train_policy, write_outputs
+    from geocond.train.trainer import TrainConfig, train_policy
 
-    ep = CacheEpisode.from_observations(observations, rng.uniform(-1, 1, (3, 7)), "pick up the black bowl")
+    ep = EpisodeFeatures.from_observations(observations, rng.uniform(-1, 1, (3, 7)), "pick up the black bowl")
     cfg = TrainConfig(steps=2, batch_size=1, warmup_steps=1, log_every=1, checkpoint_every=2)
-    result = train_policy(policy, state_training_episodes([ep], "state-abs-mlp"), policy.tokenizer, cfg, 0,
+    result = train_policy(policy.model, training_episodes(policy.spec, [ep]), policy.tokenizer, cfg, 0,
                           tmp_path / "run", log=lambda s: None)
     assert result.summary["steps"] == 2
     before = actions(policy)
-    write_outputs(result, policy, tmp_path / "adapter", tmp_path / "summary.json", tmp_path / "curve.tsv")
-    loaded = load_state_policy(tmp_path / "adapter")
-    assert type(loaded) is type(policy) and loaded.spec_name == "state-abs-mlp"
+    save_policy(policy, tmp_path / "policy")
+    loaded = load_policy(tmp_path / "policy", TINY)
+    assert type(loaded.model) is type(policy.model) and loaded.spec.name == "state-abs-mlp"
     np.testing.assert_array_equal(actions(loaded), before)
     with pytest.raises(InputError, match="state_policy.json"):
-        load_state_policy(tmp_path)
-
-
-def test_settings_reject_unknown_keys_and_cameras():
-    from geocond.diagnostics.commands import sim_config
-
-    assert sim_config({}).cameras == ()
-    with pytest.raises(InputError, match="cameras"):
-        sim_config({"cameras": ["agentview"]})
-    with pytest.raises(InputError, match="bogus"):
-        sim_config({"bogus": 1})
+        load_policy(tmp_path, TINY)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -195,28 +186,25 @@ def _write_cache(path, episodes):
             g = f.create_group(f"demo_{ep.demo_id}")
             g.attrs.update(demo_id=ep.demo_id, init_state_id=ep.demo_id, task_id=0, instruction=ep.instruction,
                            num_samples=len(ep.actions))
-            T = len(ep.actions)
-            g.create_dataset("actions", data=ep.actions.astype(np.float32))
-            g.create_dataset("proprio", data=np.asarray(ep.proprio, np.float32))
-            g.create_dataset("poses", data=ep.poses)
-            for fam, d in (("g", 6), ("rel14", 14), ("clock", 6)):
-                g.create_dataset(fam, data=np.zeros((T, d), np.float32))
-            g.create_dataset("valid", data=np.ones(T, bool))
+            for name in ("actions", "proprio", "poses", "valid"):
+                g.create_dataset(name, data=getattr(ep, name))
+            for fam, arr in ep.features.items():
+                g.create_dataset(fam, data=arr)
             g.create_group("images")
 
 
 @pytest.mark.sim
-def test_train_state_and_evaluate_frame_end_to_end(tmp_path):
-    from geocond.analysis.records import parse_record
+def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     from geocond.cli import main
     from geocond.data.expert import run_expert
+    from geocond.records import parse_record
     from geocond.sim.env import LiberoTaskEnv, SimConfig
 
     with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=30)) as env:
         episodes = []
         for init in (0, 1):
             r = run_expert(env, init, seed=0, max_steps=25)
-            episodes.append(CacheEpisode.from_observations(r.observations, r.actions, env.instruction, 0, init))
+            episodes.append(EpisodeFeatures.from_observations(r.observations, r.actions, env.instruction, 0, init))
     cache = tmp_path / "cache_task0.h5"
     _write_cache(cache, episodes)
     manifest = tmp_path / "manifest.json"
@@ -225,18 +213,18 @@ def test_train_state_and_evaluate_frame_end_to_end(tmp_path):
         "train_init_states": [0, 1], "heldout_init_states": [5], "n_init_states": 50}}}))
     train = {"steps": 4, "batch_size": 2, "lr": 1e-3, "warmup_steps": 1, "log_every": 2, "checkpoint_every": 2}
     out = tmp_path / "state-rel"
-    settings = json.dumps({"backbone": {"source": "tiny"}, "train": train, "chunk": 4})
-    assert main(["train-state", "--policy", "state-rel", "--cache", str(cache), "--seed", "1",
-                 "--settings", settings, "--out", str(out)]) == 0
+    settings = json.dumps({"backbone": {"source": "tiny"}, "train": train, "policy": {"chunk": 4}})
+    assert main(["train", "--policy", "state-rel", "--manifest", str(manifest), "--cache", str(cache),
+                 "--seed", "1", "--settings", settings, "--device", "cpu", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["condition"] == "state-rel" and summary["steps"] == 4 and summary["episodes"] == 2
+    assert summary["policy"] == "state-rel" and summary["steps"] == 4 and summary["episodes"] == 2
     assert (out / "curve.tsv").read_text().startswith("step\tl1\n")
-    assert (out / "adapter" / "state_policy.json").is_file()
+    assert (out / "policy" / "state_policy.json").is_file()
 
     records_path = tmp_path / "frame.jsonl"
-    eval_settings = json.dumps({"backbone": {"source": "tiny"}, "sim": {"max_steps": 20, "cameras": []}})
-    assert main(["evaluate-frame", "--policy", "state-rel", "--adapter", str(out / "adapter"),
-                 "--manifest", str(manifest), "--task", "0", "--angles", "45", "--n-states", "1",
+    eval_settings = json.dumps({"backbone": {"source": "tiny"}, "sim": {"max_steps": 20}})
+    assert main(["evaluate", "--experiment", "frame", "--policy", str(out / "policy"), "--manifest", str(manifest),
+                 "--task", "0", "--seed", "1", "--variants", "45", "--episodes", "1",
                  "--settings", eval_settings, "--out", str(records_path)]) == 0
     lines = records_path.read_text().splitlines()
     assert len(lines) == 1
@@ -244,12 +232,14 @@ def test_train_state_and_evaluate_frame_end_to_end(tmp_path):
     assert rec["error"] is None, rec.get("traceback")
     assert (rec["experiment"], rec["condition"], rec["seed"], rec["task"], rec["episode"], rec["angle_deg"]) == \
         ("frame", "state-rel", 1, 0, 0, 45)
-    assert 1 <= rec["steps"] <= 20
+    assert rec["init_states_from"] == "train_init_states" and 1 <= rec["steps"] <= 20
     parsed = parse_record(rec, "frame.jsonl:1")
     assert parsed.level == 45 and parsed.min_ee_obj_dist > 0
 
-    # --policy must match the saved policy; unknown settings keys are named.
-    assert main(["evaluate-frame", "--policy", "state-abs", "--adapter", str(out / "adapter"),
-                 "--manifest", str(manifest), "--settings", eval_settings, "--out", str(records_path)]) == 2
-    assert main(["train-state", "--policy", "state-rel", "--cache", str(cache), "--seed", "1",
+    # A state policy has no gate to knock out; unknown settings keys are named.
+    assert main(["evaluate", "--experiment", "knockout", "--policy", str(out / "policy"), "--manifest", str(manifest),
+                 "--task", "0", "--seed", "1", "--variants", "zero", "--settings", eval_settings,
+                 "--out", str(tmp_path / "ko.jsonl")]) == 0
+    assert "no gate adapter" in json.loads((tmp_path / "ko.jsonl").read_text().splitlines()[0])["error"]
+    assert main(["train", "--policy", "state-rel", "--manifest", str(manifest), "--cache", str(cache), "--seed", "1",
                  "--settings", json.dumps({"train": {"stepz": 1}}), "--out", str(tmp_path / "x")]) == 2

@@ -1,33 +1,46 @@
-"""Loading and validating episode records (DESIGN.md "Episode record").
+"""The episode record: one closed-loop rollout, as the rollouts write it and the analysis reads it.
 
-One JSON object per line; blank lines are skipped; extra fields are allowed and ignored
-(except ``error``, whose presence is counted). Every problem raises
-:class:`geocond.errors.InputError` naming the file and line (or both lines for a duplicate).
+One JSON object per line (``.jsonl``). :class:`EpisodeRecord` owns the fields:
+
+* identity -- ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`), ``condition`` (the policy's
+  registry name: a condition, or a state policy of the frame diagnostic), ``seed``, ``task``,
+  ``episode`` (the initial-state id) and the experiment's variant field (``angle_deg``,
+  ``shift_cm`` or ``knockout``), the *level*;
+* outcome -- ``success``, the stages :data:`STAGES`, ``min_ee_obj_dist`` (m), ``steps``, ``error``
+  (the episode's exception text, or null) and ``wall_s``;
+* provenance and details -- ``checkpoint_sha256``, ``init_states_from``, ``displacement``,
+  ``traceback``: written when known, kept but not interpreted when read.
+
+Reading validates every field; blank lines are skipped; extra fields are kept in ``extra``. Every
+problem raises :class:`geocond.errors.InputError` naming the file and line (or both lines for a
+duplicate key).
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Iterable
 
 from geocond.errors import InputError
+from geocond.experiments import EXPERIMENTS, normalize_number
 
-EXPERIMENTS = ("main", "frame", "layout", "knockout")
 STAGES = ("reach", "grasp", "transport", "place")
 BOOL_FIELDS = ("success",) + STAGES
 INT_FIELDS = ("seed", "task", "episode")
-# Field that joins the key of each experiment, beyond (condition, seed, task, episode).
-EXTRA_KEY_FIELD = {"main": None, "frame": "angle_deg", "layout": "shift_cm", "knockout": "knockout"}
+# What identifies a rollout within a cell: the experiment, seed, episode and the variant fields.
+IDENTITY_FIELDS = ("experiment", "seed", "episode") + tuple(
+    e.variant_field for e in EXPERIMENTS.values() if e.variant_field is not None
+)
 
 Number = int | float
 
 
-@dataclass(frozen=True, slots=True)
-class Record:
-    """One validated rollout. ``level`` is angle_deg / shift_cm / knockout mode, else None."""
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One rollout. ``level`` is the experiment's variant value (angle_deg / shift_cm / knockout)."""
 
     experiment: str
     condition: str
@@ -39,10 +52,21 @@ class Record:
     grasp: bool
     transport: bool
     place: bool
-    min_ee_obj_dist: float
-    level: Number | str | None
-    errored: bool
-    source: str  # "file:line"
+    min_ee_obj_dist: float | None
+    level: Number | str | None = None
+    steps: int = 0
+    error: str | None = None
+    wall_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+    source: str = field(default="", compare=False)  # "file:line" of a record read from disk
+
+    @property
+    def variant_field(self) -> str | None:
+        return EXPERIMENTS[self.experiment].variant_field
+
+    @property
+    def errored(self) -> bool:
+        return self.error is not None and self.error is not False and self.error != ""
 
     @property
     def pair_key(self) -> tuple[int, int, int]:
@@ -57,12 +81,26 @@ class Record:
     def stage(self, name: str) -> bool:
         return bool(getattr(self, name))
 
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of one line (provenance first, outcome last)."""
+        prov = {k: v for k, v in self.extra.items() if k in ("checkpoint_sha256", "init_states_from")}
+        details = {k: v for k, v in self.extra.items() if k not in prov}
+        out: dict[str, Any] = {"condition": self.condition, "task": self.task, **prov,
+                               "experiment": self.experiment, "seed": self.seed, "episode": self.episode}
+        if self.variant_field is not None:
+            out[self.variant_field] = self.level
+        out.update(steps=self.steps, error=self.error, **details)
+        out.update({f: getattr(self, f) for f in BOOL_FIELDS})
+        out.update(min_ee_obj_dist=self.min_ee_obj_dist, wall_s=self.wall_s)
+        return out
 
-def normalize_number(value: Number) -> Number:
-    """Integral floats become ints (45.0 -> 45), so 45 and 45.0 are one key."""
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    return value
+    def to_line(self) -> str:
+        return json.dumps(self.to_json()) + "\n"
+
+
+def identity_key(fields: dict) -> tuple:
+    """The within-cell identity of a record's or an episode's fields (unset ones are None)."""
+    return tuple(fields.get(f) for f in IDENTITY_FIELDS)
 
 
 def key_str(value: Number | str) -> str:
@@ -87,8 +125,10 @@ def _type_name(value: object) -> str:
     return "object"
 
 
-def parse_record(obj: object, where: str) -> Record:
-    """Validate one decoded JSON value; ``where`` is "file:line" for messages."""
+def parse_record(obj: object, where: str, strict: bool = True) -> EpisodeRecord:
+    """Validate one decoded JSON value; ``where`` is "file:line" for messages. ``strict=False``
+    also accepts a null ``min_ee_obj_dist`` (an episode that errored before its first observation,
+    as a rollout writes it; the analysis needs a number)."""
     if not isinstance(obj, dict):
         raise InputError(f"{where}: expected a JSON object, got {_type_name(obj)}")
 
@@ -117,22 +157,24 @@ def parse_record(obj: object, where: str) -> Record:
     condition = need("condition", lambda v: isinstance(v, str) and v != "", "a non-empty string")
     ints = {f: need(f, is_int, "an integer") for f in INT_FIELDS}
     bools = {f: need(f, lambda v: isinstance(v, bool), "a boolean (true/false)") for f in BOOL_FIELDS}
-    dist = need("min_ee_obj_dist", is_number, "a finite number (metres)")
-    level_field = EXTRA_KEY_FIELD[experiment]
+    dist = need("min_ee_obj_dist", is_number if strict else (lambda v: v is None or is_number(v)),
+                "a finite number (metres)")
+    exp = EXPERIMENTS[experiment]
+    level_field = exp.variant_field
     level: Number | str | None = None
-    if level_field == "knockout":
-        level = need("knockout", lambda v: isinstance(v, str) and v != "",
-                     "a non-empty string for knockout records")
+    if exp.variant_kind == "string":
+        level = need(level_field, lambda v: isinstance(v, str) and v != "",
+                     f"a non-empty string for {experiment} records")
     elif level_field is not None:
         level = normalize_number(
             need(level_field, is_number, f"a finite number for {experiment} records")
         )
-    error = obj.get("error")
-    return Record(
+    known = {"experiment", "condition", "error", "min_ee_obj_dist", "steps", "wall_s", level_field,
+             *INT_FIELDS, *BOOL_FIELDS}
+    return EpisodeRecord(
         experiment=experiment, condition=condition, **ints, **bools,
-        min_ee_obj_dist=float(dist), level=level,
-        errored=error is not None and error is not False and error != "",
-        source=where,
+        min_ee_obj_dist=None if dist is None else float(dist), level=level, steps=obj.get("steps", 0), error=obj.get("error"),
+        wall_s=obj.get("wall_s", 0.0), extra={k: v for k, v in obj.items() if k not in known}, source=where,
     )
 
 
@@ -150,10 +192,10 @@ def iter_record_files(paths: Iterable[str | Path]) -> list[Path]:
     return files
 
 
-def load_records(paths: Iterable[str | Path]) -> list[Record]:
+def load_records(paths: Iterable[str | Path]) -> list[EpisodeRecord]:
     """Read and validate every record; reject duplicates (naming both locations)."""
     files = iter_record_files(paths)
-    records: list[Record] = []
+    records: list[EpisodeRecord] = []
     seen: dict[tuple, str] = {}
     for f in files:
         try:
@@ -181,10 +223,9 @@ def load_records(paths: Iterable[str | Path]) -> list[Record]:
     return records
 
 
-def describe_key(rec: Record) -> str:
+def describe_key(rec: EpisodeRecord) -> str:
     parts = [f"experiment={rec.experiment}", f"condition={rec.condition}", f"seed={rec.seed}",
              f"task={rec.task}", f"episode={rec.episode}"]
-    field = EXTRA_KEY_FIELD[rec.experiment]
-    if field is not None:
-        parts.append(f"{field}={key_str(rec.level)}")
+    if rec.variant_field is not None:
+        parts.append(f"{rec.variant_field}={key_str(rec.level)}")
     return "(" + ", ".join(parts) + ")"

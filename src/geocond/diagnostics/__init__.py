@@ -1,1 +1,0 @@
-"""Diagnostics beyond the main table: the frame-relabeling experiment's state-only policies (Sec. 3.3)."""

@@ -1,0 +1,105 @@
+"""The study's four evaluation experiments: one registry entry each (no torch, no simulator).
+
+Every closed-loop evaluation is one *cell*: a saved policy (``name``, ``seed``) rolled out on one
+task's initial states, once per *variant*. An entry says
+
+* where the cell's initial states come from (``init_states``): the manifest's held-out states, or
+  the policy's own training states (the frame diagnostic, Sec. 3.3);
+* what varies per episode (``variant_field``, the record field, and :class:`EpisodeVariant`, how a
+  value changes the rollout): nothing (main), the world frame the policy reads (frame), the
+  object's position (layout, Sec. 3.4) or the gate's input (knockout, beyond the paper);
+* which cells and variants a workflow config asks for (``cells``, ``variants``, ``n_states``).
+
+The evaluation command, the rules and the analysis all read this registry; adding an experiment
+is one entry here (and its mechanism in :func:`geocond.evaluate.rollout.run_episode`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Literal
+
+Number = int | float
+Cell = tuple[str, int, int]  # (policy name, seed, task)
+
+
+@dataclass(frozen=True)
+class EpisodeVariant:
+    """How one variant value changes a rollout (None: unchanged)."""
+
+    relabel_deg: Number | None = None  # the policy reads every pose rotated about world z
+    shift_cm: Number | None = None  # the manipulated object is displaced after settling
+    knockout: str | None = None  # the gate adapter's input is replaced (KNOCKOUT_MODES)
+
+
+KNOCKOUT_MODES = ("zero", "shuffle")
+
+
+def normalize_number(value: Number) -> Number:
+    """Integral floats become ints (45.0 -> 45), so 45 and 45.0 are one key."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    description: str
+    init_states: Literal["heldout", "train"]
+    variant_field: str | None
+    variant_kind: Literal["number", "string"] | None
+    episode_variant: Callable[[Any], EpisodeVariant]
+    cells: Callable[[dict], list[Cell]]
+    variants: Callable[[dict], list]
+    n_states: Callable[[dict], int | None]
+
+    def parse_variant(self, text: str):
+        """A command-line variant value as the record stores it."""
+        if self.variant_kind == "number":
+            return normalize_number(float(text))
+        return text
+
+
+def _grid(names, seeds, tasks) -> list[Cell]:
+    return [(str(n), int(s), int(t)) for n in names for s in seeds for t in tasks]
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in (
+        Experiment(
+            "main", "every condition x seed x task on the held-out initial states (Sec. 2, Protocol)",
+            "heldout", None, None, lambda v: EpisodeVariant(),
+            cells=lambda c: _grid(c["study"]["conditions"], c["study"]["seeds"], c["study"]["tasks"]),
+            variants=lambda c: [], n_states=lambda c: None,
+        ),
+        Experiment(
+            "frame", "state-only policies on their training states, world frame rotated (Sec. 3.3)",
+            "train", "angle_deg", "number", lambda v: EpisodeVariant(relabel_deg=v),
+            cells=lambda c: _grid(c["frame"]["policies"], [c["frame"]["seed"]], [c["frame"]["task"]]),
+            variants=lambda c: list(c["frame"]["angles"]), n_states=lambda c: c["frame"]["n_states"],
+        ),
+        Experiment(
+            "layout", "the manipulated object displaced after settling (Sec. 3.4)",
+            "heldout", "shift_cm", "number", lambda v: EpisodeVariant(shift_cm=v),
+            cells=lambda c: _grid(c["layout"]["conditions"], [c["layout"]["seed"]], c["layout"]["tasks"]),
+            variants=lambda c: list(c["layout"]["shifts_cm"]), n_states=lambda c: None,
+        ),
+        Experiment(
+            "knockout", "gate conditions with the gate's input knocked out at test time (beyond the paper)",
+            "heldout", "knockout", "string", lambda v: EpisodeVariant(knockout=v),
+            cells=lambda c: _grid(c["knockout"]["conditions"], c["knockout"]["seeds"], c["study"]["tasks"]),
+            variants=lambda c: list(c["knockout"]["modes"]), n_states=lambda c: None,
+        ),
+    )
+}
+
+
+def get_experiment(name: str) -> Experiment:
+    from geocond.errors import InputError
+
+    try:
+        return EXPERIMENTS[name]
+    except KeyError:
+        raise InputError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)}") from None

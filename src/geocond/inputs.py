@@ -1,0 +1,230 @@
+"""What a policy reads: its per-step inputs, from a cached demonstration (training) and from a live
+observation (rollouts), by one implementation for both.
+
+One :data:`INPUTS` entry per kind of input:
+
+``scene``           the study's conditions: both cameras' frozen vision features, the env's 8-d
+                    proprio, the previous action and the feature families the condition consumes
+                    (:mod:`geocond.features`, offline from the cache, online from the same
+                    functions). At test time the gate's input can be knocked out
+                    (:data:`geocond.experiments.KNOCKOUT_MODES`): ``zero`` feeds zeros;
+                    ``shuffle`` feeds g_s of a step s drawn uniformly from 0..t of the same
+                    episode (the values are the episode's own, the timing is destroyed).
+``absolute``  (22) world-frame state: EE position (3), EE axis-angle (3), gripper finger
+                    qpos (2) -- the env's proprio -- then object position (3) + quaternion (4) and
+                    goal position (3) + quaternion (4), with sign-continuous quaternions
+                    (:class:`geocond.geometry.QuatSigns`).
+``relative``  (16) the 14-d relative geometry (object and goal in the EE frame) and the
+                    gripper qpos (2): invariant under a frame relabeling.
+
+The previous-action input is given in the policy's action frame (:data:`geocond.actions.ACTION_FRAMES`):
+in training ``actions[t]`` is converted with the EE orientation of frame t, so the trainer's
+previous action ``actions[t-1]`` is the action the policy produced at t-1 in its own frame, which
+is exactly what :class:`geocond.evaluate.rollout.PolicyRunner` feeds back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from geocond.errors import InputError
+from geocond.features import OnlineFeatures, relative_geometry_of
+from geocond.geometry import POSE, POSE_DIM, PROPRIO, QuatSigns, quat_normalize, quat_to_axisangle
+
+
+def absolute_state(poses, gripper_qpos) -> np.ndarray:
+    """(T, 22) from (T, 21) poses whose quaternions are sign-continuous and (T, 2) gripper qpos."""
+    s = POSE.split(np.asarray(poses, dtype=np.float64).reshape(-1, POSE_DIM))
+    grip = np.asarray(gripper_qpos, dtype=np.float64).reshape(-1, 2)
+    return np.concatenate(
+        [s["ee_pos"], quat_to_axisangle(s["ee_quat"]), grip,
+         s["obj_pos"], quat_normalize(s["obj_quat"]), s["goal_pos"], quat_normalize(s["goal_quat"])],
+        axis=-1,
+    )
+
+
+def relative_state(poses, gripper_qpos) -> np.ndarray:
+    """(T, 16): the 14-d relative geometry (EE frame) and the (T, 2) gripper qpos."""
+    grip = np.asarray(gripper_qpos, dtype=np.float64).reshape(-1, 2)
+    return np.concatenate([relative_geometry_of(poses), grip], axis=-1)
+
+
+@dataclass(frozen=True)
+class InputKind:
+    """One kind of policy input. ``state``: ``fn(poses (T,21), gripper_qpos (T,2)) -> (T, width)``
+    for the state-only kinds, None for ``scene``; ``continuous_signs``: apply
+    :class:`~geocond.geometry.QuatSigns` to the poses first."""
+
+    name: str
+    width: int | None  # the proprio width it feeds (None: the data's, 8 for the env's proprio)
+    needs_vision: bool
+    state: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    continuous_signs: bool = False
+
+    def state_vector(self, poses, gripper_qpos, signs: QuatSigns | None = None) -> np.ndarray:
+        """(T, width) state of consecutive frames of one episode. ``signs`` carries the quaternion
+        signs across calls (rollouts); without it the frames are taken as a whole episode."""
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, POSE_DIM)
+        if self.continuous_signs:
+            poses = (signs if signs is not None else QuatSigns()).apply(poses)
+        return self.state(poses, gripper_qpos)
+
+
+INPUTS: dict[str, InputKind] = {
+    k.name: k
+    for k in (
+        InputKind("scene", None, needs_vision=True),
+        InputKind("absolute", 22, needs_vision=False, state=absolute_state, continuous_signs=True),
+        InputKind("relative", 16, needs_vision=False, state=relative_state),
+    )
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# Training episodes (from the frame cache)
+# ---------------------------------------------------------------------------------------------
+def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None = None) -> list:
+    """Trainer episodes (:class:`geocond.train.trainer.TrainingEpisode`) of one policy
+    (:class:`geocond.policies.PolicySpec`) from cached demonstrations
+    (:class:`geocond.data.cache.EpisodeFeatures`); ``vision``: ``demo_<N>`` -> (T, cameras * D_v)
+    for the kinds that need it. State kinds: vision (T, 0), proprio = the state vector (all zero on
+    invalid frames), actions in the policy's action frame, no features."""
+    from geocond.actions import ACTION_FRAMES
+    from geocond.train.trainer import TrainingEpisode
+
+    kind = INPUTS[spec.inputs]
+    frame = ACTION_FRAMES[spec.action_frame]
+    out = []
+    for ep in cache_episodes:
+        name = f"demo_{ep.demo_id}"
+        actions = np.asarray(ep.actions, dtype=np.float64)
+        T = len(actions)
+        poses = np.asarray(ep.poses, dtype=np.float64)
+        if poses.shape != (T, POSE_DIM):
+            raise InputError(f"{name}: poses {poses.shape}; expected {(T, POSE_DIM)}")
+        valid = np.asarray(ep.valid, dtype=bool)
+        if kind.needs_vision:
+            if vision is None or name not in vision:
+                raise InputError(f"vision features: none for {name} of task {ep.task_id}")
+            proprio, features = np.asarray(ep.proprio, dtype=np.float32), {
+                fam: np.asarray(arr, dtype=np.float32) for fam, arr in ep.features.items()}
+            frames_vision = np.asarray(vision[name], dtype=np.float32)
+        else:
+            grip = np.asarray(ep.proprio, dtype=np.float64)[:, PROPRIO.gripper]
+            state = np.zeros((T, kind.width))
+            state[valid] = kind.state_vector(poses[valid], grip[valid])
+            proprio, features = state.astype(np.float32), {}
+            frames_vision = np.zeros((T, 0), dtype=np.float32)
+        ee_quat = np.where(valid[:, None], poses[:, POSE.quat("ee")], [0.0, 0.0, 0.0, 1.0])
+        out.append(
+            TrainingEpisode(
+                episode_id=f"task{ep.task_id}/{name}",
+                task=int(ep.task_id),
+                instruction=str(ep.instruction),
+                actions=frame.to_policy(actions, ee_quat).astype(np.float32),
+                proprio=proprio,
+                vision=frames_vision,
+                features=features,
+                valid=valid,
+            )
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Rollout inputs (from live observations)
+# ---------------------------------------------------------------------------------------------
+class SceneInputEncoder:
+    """Per-step ``scene`` inputs of one condition's policy, one episode at a time."""
+
+    def __init__(self, condition, num_cameras: int, vision_encoder):
+        self.condition = condition  # geocond.conditions.Condition
+        self.num_cameras = int(num_cameras)
+        self.vision = vision_encoder
+        self.features = OnlineFeatures()
+        self.knockout: str | None = None
+        self._rng: np.random.Generator | None = None
+        self._gate_history: list[np.ndarray] = []
+
+    def start(self, knockout: str | None, rng: np.random.Generator | None) -> None:
+        from geocond.experiments import KNOCKOUT_MODES
+
+        if knockout is not None and knockout not in KNOCKOUT_MODES:
+            raise InputError(f"knockout: {knockout!r}; expected one of {KNOCKOUT_MODES}")
+        if knockout is not None and self.condition.gate_features is None:
+            raise InputError(f"knockout: condition {self.condition.name!r} has no gate adapter to knock out")
+        self.features.reset()
+        self.knockout, self._rng, self._gate_history = knockout, rng, []
+
+    def _gate_input(self, g: np.ndarray) -> np.ndarray:
+        self._gate_history.append(g)
+        if self.knockout == "zero":
+            return np.zeros_like(g)
+        if self.knockout == "shuffle":
+            return self._gate_history[int(self._rng.integers(len(self._gate_history)))]
+        return g
+
+    def __call__(self, obs, prev_action: np.ndarray):
+        import torch
+
+        from geocond.model.policy import PolicyInputs
+
+        feats = self.features.update(obs.poses(), float(prev_action[-1]), True)
+        gate_family = self.condition.gate_features
+        if gate_family is not None:
+            feats[gate_family] = self._gate_input(feats[gate_family])
+        if self.num_cameras:
+            # Both cameras in one vision-tower call: agent-view then wrist, as in training.
+            vision = self.vision.encode(np.stack([obs.images["agentview"], obs.images["wrist"]])).reshape(1, -1)
+        else:
+            vision = torch.zeros(1, 0)
+        return PolicyInputs(
+            instruction_ids=None,
+            vision=vision.view(1, 1, -1),
+            proprio=_row(obs.proprio),
+            prev_action=_row(prev_action),
+            features={fam: _row(feats[fam]) for fam in self.condition.feature_families},
+        )
+
+
+class StateInputEncoder:
+    """Per-step inputs of a state-only kind, one episode at a time (quaternion signs carried)."""
+
+    def __init__(self, kind: InputKind):
+        self.kind = kind
+        self.signs = QuatSigns()
+
+    def start(self, knockout: str | None, rng: np.random.Generator | None) -> None:
+        if knockout is not None:
+            raise InputError(f"knockout: {self.kind.name!r} inputs have no gate adapter to knock out")
+        self.signs.reset()
+
+    def state(self, obs) -> np.ndarray:
+        """The (width,) state of ``obs`` (advances the quaternion-sign memory)."""
+        grip = np.asarray(obs.proprio)[None, PROPRIO.gripper]
+        return self.kind.state_vector(obs.poses()[None], grip, self.signs)[0]
+
+    def __call__(self, obs, prev_action: np.ndarray):
+        import torch
+
+        from geocond.model.policy import PolicyInputs
+
+        return PolicyInputs(instruction_ids=None, vision=torch.zeros(1, 1, 0), proprio=_row(self.state(obs)),
+                            prev_action=_row(prev_action))
+
+
+def _row(x):
+    import torch
+
+    return torch.as_tensor(np.asarray(x, dtype=np.float32)).view(1, 1, -1)
+
+
+def input_encoder(spec, policy, vision_encoder=None):
+    """The rollout-side encoder of ``spec``'s inputs for a loaded ``policy``."""
+    kind = INPUTS[spec.inputs]
+    if kind.needs_vision:
+        return SceneInputEncoder(policy.config.condition_spec, policy.config.num_cameras, vision_encoder)
+    return StateInputEncoder(kind)

@@ -1,0 +1,51 @@
+"""Train one registered policy (:data:`geocond.policies.POLICIES`) from the workflow's files.
+
+The policy's entry decides what it is trained on (:func:`geocond.inputs.training_episodes`): the
+study's conditions read every given task's frame cache and vision features; the frame diagnostic's
+state-only policies read one task's cache and no vision. The result is the saved policy
+(``OUT/policy``, :func:`geocond.policies.save_policy`), ``OUT/summary.json`` and ``OUT/curve.tsv``;
+``OUT/checkpoint.pt`` makes a killed run resumable.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def train_registered_policy(name: str, seed: int, caches: list[str], visions: list[str] | None,
+                            settings, device, out) -> dict:
+    """Train policy ``name`` with ``settings`` (:class:`geocond.settings.RunSettings`) on ``device``;
+    returns the training summary."""
+    from geocond.data.cache import load_cache
+    from geocond.errors import InputError
+    from geocond.inputs import INPUTS, training_episodes
+    from geocond.model.policy import PolicyConfig
+    from geocond.model.vision import load_vision_features
+    from geocond.policies import build_policy, get_policy, save_policy
+    from geocond.train.trainer import train_policy, write_summary
+
+    spec = get_policy(name)
+    needs_vision = INPUTS[spec.inputs].needs_vision
+    if needs_vision and (not visions or len(visions) != len(caches)):
+        raise InputError(f"training data: {len(caches)} caches but {len(visions or [])} vision files "
+                         f"(policy {name!r} needs one per task, same order)")
+    if not needs_vision and visions:
+        raise InputError(f"training data: policy {name!r} reads no vision features; got {visions}")
+    backbone_cfg, train_cfg, values = settings.backbone(), settings.train(), settings.policy()
+    episodes = []
+    for k, cache_path in enumerate(caches):
+        cached = load_cache(cache_path, images=False)
+        if not cached:
+            raise InputError(f"{cache_path}: no demonstrations")
+        episodes += training_episodes(spec, cached, load_vision_features(visions[k]) if needs_vision else None)
+    num_cameras = values.get("num_cameras", PolicyConfig.num_cameras)
+    widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
+              "vision_dim": int(episodes[0].vision.shape[1]) // max(num_cameras, 1)}
+    loaded = build_policy(spec, backbone_cfg, seed, values, widths)
+    out = Path(out)
+    result = train_policy(loaded.model, episodes, loaded.tokenizer, train_cfg, seed, out, device=device)
+    result.summary.update(policy=spec.name, inputs=spec.inputs, action_frame=spec.action_frame,
+                          model=spec.model, tasks=sorted({e.task for e in episodes}))
+    save_policy(loaded, out / "policy")
+    write_summary(result, out / "summary.json", out / "curve.tsv")
+    return result.summary
