@@ -32,7 +32,7 @@ def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
     T = len(demo.actions)
     assert len(ep) == T and ep.instruction == demo.instruction and ep.init_state_id == 0
     for fam, dim in FEATURE_DIMS.items():
-        assert ep.feature(fam).shape == (T, dim)
+        assert ep.features[fam].shape == (T, dim)
     assert ep.proprio.shape == (T, 8) and ep.valid.all()
     # replaying stored states reproduces the recorded poses and images exactly
     assert np.array_equal(ep.poses, demo.poses)

@@ -13,6 +13,7 @@ from geocond.model.backbone import BackboneConfig, load_backbone
 from geocond.model.policy import GeocondPolicy, PolicyConfig
 from geocond.model.tokenizer import load_tokenizer
 from geocond.model.vision import VisionEncoder
+from geocond.policies import LoadedPolicy, get_policy
 from geocond.sim.env import LiberoTaskEnv, SimConfig
 
 pytestmark = pytest.mark.sim
@@ -32,14 +33,19 @@ def runner(condition="f0", break_head=False):
     if break_head:
         with torch.no_grad():
             policy.head.fc1.weight.fill_(float("nan"))
-    return PolicyRunner(policy, load_tokenizer(backbone), VisionEncoder(backbone))
+    loaded = LoadedPolicy(get_policy(condition), policy, load_tokenizer(backbone), backbone)
+    return PolicyRunner(loaded, VisionEncoder(backbone))
+
+
+def cell(env, run, specs, provenance, out, log=lambda s: None):
+    return [r.to_json() for r in evaluate_cell(env, run, specs, provenance, out, log=log)]
 
 
 def test_a_failing_episode_is_recorded_with_its_error_and_the_cell_goes_on(env, tmp_path):
     out = tmp_path / "cell.jsonl"
     specs = [EpisodeSpec("main", episode=e, seed=0) for e in (3, 7)]
     logs = []
-    records = evaluate_cell(env, runner(break_head=True), specs, {"condition": "f0", "task": 0}, out, log=logs.append)
+    records = cell(env, runner(break_head=True), specs, {"condition": "f0", "task": 0}, out, log=logs.append)
     assert len(records) == 2 and out.is_file()
     for rec in records:
         assert rec["success"] is False and "non-finite action" in rec["error"]
@@ -49,8 +55,8 @@ def test_a_failing_episode_is_recorded_with_its_error_and_the_cell_goes_on(env, 
 
 
 def test_records_carry_the_contract_fields_and_knockout_modes(env, tmp_path):
-    specs = [EpisodeSpec("knockout", episode=3, seed=0, knockout=m) for m in ("zero", "shuffle")]
-    records = evaluate_cell(env, runner(), specs, {"condition": "f0", "task": 0}, tmp_path / "ko.jsonl", log=lambda s: None)
+    specs = [EpisodeSpec("knockout", episode=3, seed=0, variant=m) for m in ("zero", "shuffle")]
+    records = cell(env, runner(), specs, {"condition": "f0", "task": 0}, tmp_path / "ko.jsonl")
     for rec, mode in zip(records, ("zero", "shuffle")):
         assert rec["error"] is None, rec.get("traceback")
         assert rec["knockout"] == mode and rec["steps"] == MAX_STEPS
@@ -62,8 +68,8 @@ def test_records_carry_the_contract_fields_and_knockout_modes(env, tmp_path):
 
 def test_rollouts_are_deterministic_for_a_task_state_and_seed(env, tmp_path):
     r = runner("c2")
-    a = evaluate_cell(env, r, [EpisodeSpec("main", 5, 1)], {"condition": "c2"}, tmp_path / "a.jsonl", log=lambda s: None)
-    b = evaluate_cell(env, r, [EpisodeSpec("main", 5, 1)], {"condition": "c2"}, tmp_path / "b.jsonl", log=lambda s: None)
+    a = cell(env, r, [EpisodeSpec("main", 5, 1)], {"condition": "c2", "task": 0}, tmp_path / "a.jsonl")
+    b = cell(env, r, [EpisodeSpec("main", 5, 1)], {"condition": "c2", "task": 0}, tmp_path / "b.jsonl")
     assert a[0]["min_ee_obj_dist"] == b[0]["min_ee_obj_dist"]
 
 
@@ -75,7 +81,7 @@ def test_a_killed_cell_continues_from_its_partial_records(env, tmp_path):
     stale = {**done, "episode": 7, "checkpoint_sha256": "another checkpoint"}
     out.with_name("cell.jsonl.partial").write_text(json.dumps(done) + "\n" + json.dumps(stale) + "\n")
     specs = [EpisodeSpec("main", episode=e, seed=0) for e in (3, 7)]
-    records = evaluate_cell(env, runner("c0"), specs, key, out, log=lambda s: None)
+    records = cell(env, runner("c0"), specs, key, out)
     assert records[0] == done  # kept, not rerun
     assert records[1]["wall_s"] != 123.0 and records[1]["checkpoint_sha256"] == "abc"  # stale one rerun
     assert not out.with_name("cell.jsonl.partial").exists()
@@ -96,8 +102,8 @@ def test_checkpoint_hash_changes_with_the_weights(tmp_path):
 def test_a_blocked_displacement_is_a_failure_with_its_reason_and_a_distance(tmp_path):
     # Task 4 at 10 cm: every diagonal pushes the bowl into the cabinet (see geocond.sim.displace).
     with LiberoTaskEnv(4, SimConfig(camera_size=32, max_steps=MAX_STEPS)) as env4:
-        records = evaluate_cell(env4, runner("c0"), [EpisodeSpec("layout", episode=0, seed=0, shift_cm=10.0)],
-                                {"condition": "c0", "task": 4}, tmp_path / "layout.jsonl", log=lambda s: None)
+        records = cell(env4, runner("c0"), [EpisodeSpec("layout", episode=0, seed=0, variant=10.0)],
+                       {"condition": "c0", "task": 4}, tmp_path / "layout.jsonl")
     rec = records[0]
     assert rec["success"] is False and "invalid" in rec["error"]
     assert rec["displacement"]["valid"] is False and rec["shift_cm"] == 10.0

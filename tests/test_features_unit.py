@@ -1,21 +1,20 @@
-"""Pure-NumPy feature tests (no simulator)."""
+"""Pure-NumPy tests of the geometry, the action layout and the feature families (no simulator)."""
 
 import numpy as np
 import pytest
 
-from geocond.features import FEATURE_DIMS
+from geocond.actions import gripper_events, rotate_action
+from geocond.conditions import CONDITIONS
 from geocond.features import (
+    FEATURE_DIMS,
+    FEATURE_FAMILIES,
+    EpisodeFrames,
     OnlineFeatures,
-    axisangle_to_quat,
     compute_features,
-    event_flags,
-    mat_to_quat,
     prev_gripper_commands,
-    quat_mul,
-    quat_to_axisangle,
-    quat_to_mat,
     shuffle_valid,
 )
+from geocond.geometry import POSE, axisangle_to_quat, mat_to_quat, quat_mul, quat_to_axisangle, quat_to_mat, rot_z
 from geocond.sim.frame import FrameRelabel
 
 
@@ -47,7 +46,7 @@ def test_quaternion_helpers_round_trip():
 def test_shapes_match_registry():
     rng = np.random.default_rng(1)
     poses, actions = random_episode(rng)
-    f = compute_features(poses, prev_gripper_commands(actions), max_steps=220)
+    f = compute_features(poses, prev_gripper_commands(actions))
     for fam, dim in FEATURE_DIMS.items():
         assert f[fam].shape == (len(poses), dim)
     assert np.all(f["g"][0, :4] == 0) and f["g"][0, 4] == 0
@@ -57,7 +56,8 @@ def test_shapes_match_registry():
 def test_event_flags_are_causal_sign_changes():
     cmd = prev_gripper_commands(np.array([[0] * 6 + [g] for g in (-1, -1, 1, 1, -1)], float))
     assert cmd.tolist() == [-1, -1, -1, 1, 1]
-    assert event_flags(cmd).tolist() == [0, 0, 0, 1, 0]
+    assert gripper_events(cmd).tolist() == [False, False, False, True, False]
+    assert gripper_events([0.0, -1.0, 0.5]).tolist() == [False, False, True]  # zero counts as open
 
 
 @pytest.mark.parametrize("angle", [45.0, 90.0, -30.0])
@@ -76,17 +76,53 @@ def test_relative_features_invariant_absolute_changed(angle):
 
 def test_online_equals_offline_with_invalid_frames():
     rng = np.random.default_rng(3)
-    poses, actions = random_episode(rng, T=60)
-    valid = np.ones(60, bool)
+    poses, actions = random_episode(rng, T=300)
+    valid = np.ones(300, bool)
     valid[[5, 6, 30]] = False
     cmd = prev_gripper_commands(actions)
-    off = compute_features(poses, cmd, valid, max_steps=100)
-    on = OnlineFeatures(max_steps=100)
-    rows = [on.update(poses[t], cmd[t], bool(valid[t])) for t in range(60)]
-    for fam in ("g", "rel14", "clock"):
-        assert np.allclose(np.stack([r[fam] for r in rows]), off[fam], atol=1e-12), fam
+    off = compute_features(poses, cmd, valid)
+    on = OnlineFeatures()
+    rows = [on.update(poses[t], cmd[t], bool(valid[t])) for t in range(300)]
+    for fam in FEATURE_FAMILIES:  # the same functions on the same rows: equal to the last bit
+        assert np.array_equal(np.stack([r[fam] for r in rows]), off[fam]), fam
     assert np.all(off["g"][[5, 6, 30]] == 0) and np.all(off["g"][[7, 31], :4] == 0)
     assert np.all(off["rel14"][[5, 6, 30]] == 0)
+
+
+def test_a_row_reads_only_its_frame_and_the_one_before():
+    rng = np.random.default_rng(4)
+    poses, actions = random_episode(rng, T=50)
+    cmd = prev_gripper_commands(actions)
+    frames = EpisodeFrames.from_arrays(poses, cmd)
+    scrambled = poses.copy()
+    scrambled[:48] = rng.normal(size=(48, 21))  # every frame before t - 1 = 48
+    other = EpisodeFrames.from_arrays(scrambled, cmd)
+    for fam in FEATURE_FAMILIES.values():
+        assert np.array_equal(fam.fn(frames, np.array([49])), fam.fn(other, np.array([49]))), fam.name
+
+
+def test_conditions_and_cache_take_the_families_widths():
+    assert FEATURE_DIMS == {"g": 6, "rel14": 14, "clock": 6}
+    for cond in CONDITIONS.values():
+        assert set(cond.feature_families) <= set(FEATURE_FAMILIES)
+
+
+def test_pose_layout_names_every_slice():
+    assert POSE.dim == 21 and POSE.pos("obj") == slice(7, 10) and POSE.quat("goal") == slice(17, 21)
+    row = POSE.pack(ee_pos=[1, 2, 3], ee_quat=[0, 0, 0, 1], obj_pos=[4, 5, 6], obj_quat=[0, 0, 1, 0],
+                    goal_pos=[7, 8, 9], goal_quat=[0, 1, 0, 0])
+    assert row[POSE.pos("goal")].tolist() == [7, 8, 9] and POSE.split(row)["obj_quat"].tolist() == [0, 0, 1, 0]
+
+
+def test_rotate_action_is_the_relabelings_rotation():
+    rng = np.random.default_rng(5)
+    a = rng.uniform(-1, 1, (20, 7))
+    r = np.stack([rot_z(x) for x in rng.uniform(-3, 3, 20)])
+    out = rotate_action(a, r)
+    assert np.allclose(out[:, :3], np.einsum("nij,nj->ni", r, a[:, :3]))
+    assert np.allclose(out[:, 3:6], np.einsum("nij,nj->ni", r, a[:, 3:6])) and np.array_equal(out[:, 6], a[:, 6])
+    fr = FrameRelabel(30.0)
+    assert np.array_equal(fr.action_to_world(a[0]), rotate_action(a[0], fr.R.T))
 
 
 def test_shuffle_valid_keeps_invalid_rows():

@@ -59,7 +59,7 @@ def _cache(path, lengths):
 
 def test_vision_features_command(tmp_path, capsys):
     _cache(tmp_path / "cache.h5", {"0": 3, "1": 5})
-    rc = main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--backbone", "tiny",
+    rc = main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--settings", '{"backbone": {"source": "tiny"}}',
                "--out", str(tmp_path / "vision.h5"), "--batch", "2"])
     assert rc == 0
     err = capsys.readouterr().err
@@ -77,7 +77,7 @@ def test_vision_features_command(tmp_path, capsys):
 def test_vision_features_names_a_missing_camera(tmp_path, capsys):
     with h5py.File(tmp_path / "cache.h5", "w") as f:
         f.create_dataset("episodes/7/images/agentview", data=np.zeros((2, 32, 32, 3), np.uint8))
-    rc = main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--backbone", "tiny",
+    rc = main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--settings", '{"backbone": {"source": "tiny"}}',
                "--out", str(tmp_path / "vision.h5")])
     assert rc == 2
     assert "episodes/7/images/wrist" in capsys.readouterr().err
@@ -91,7 +91,7 @@ def test_vision_features_reads_top_level_demo_groups(tmp_path):
             for cam in ("agentview", "wrist"):
                 f.create_dataset(f"{name}/images/{cam}", data=rng.integers(0, 256, (T, 32, 32, 3), dtype=np.uint8))
             f.create_dataset(f"{name}/actions", data=np.zeros((T, 7), np.float32))
-    assert main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--backbone", "tiny",
+    assert main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--settings", '{"backbone": {"source": "tiny"}}',
                  "--out", str(tmp_path / "vision.h5")]) == 0
     with h5py.File(tmp_path / "vision.h5") as out:
         assert list(out["episodes"]) == ["demo_10", "demo_2"]

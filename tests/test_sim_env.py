@@ -88,11 +88,11 @@ def test_online_equals_offline_on_expert_demo(expert_rollout0):
 
     poses = np.stack([o.poses() for o in expert_rollout0.observations])
     cmd = prev_gripper_commands(expert_rollout0.actions)
-    off = compute_features(poses, cmd, max_steps=220)
-    on = OnlineFeatures(max_steps=220)
+    off = compute_features(poses, cmd)
+    on = OnlineFeatures()
     rows = [on.update(poses[t], cmd[t]) for t in range(len(poses))]
     for fam in off:
-        assert np.allclose(np.stack([r[fam] for r in rows]), off[fam], atol=1e-12)
+        assert np.array_equal(np.stack([r[fam] for r in rows]), off[fam])
     assert off["g"][:, 5].sum() >= 2  # close and open events
 
 

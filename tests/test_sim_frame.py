@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from geocond.features import quat_to_axisangle, quat_to_mat, rot_z
-from geocond.sim.env import make_proprio
+from geocond.geometry import quat_to_axisangle, quat_to_mat, rot_z
+from geocond.geometry import PROPRIO
 from geocond.sim.frame import FrameRelabel
 
 
@@ -25,7 +25,7 @@ def test_relabeled_quaternions_and_axis_angles_stay_continuous():
     qs = gripper_down_sequence()
     rq = np.stack([relabel.quat(q) for q in qs])
     assert np.abs(np.diff(rq, axis=0)).max() < 0.01
-    proprio = np.stack([make_proprio(np.zeros(3), q, np.zeros(2)) for q in qs])
+    proprio = np.stack([PROPRIO.make(np.zeros(3), q, np.zeros(2)) for q in qs])
     relabeled = relabel.proprio(proprio)
     assert np.abs(np.diff(relabeled[:, 3:6], axis=0)).max() < 0.05
     np.testing.assert_allclose(relabeled[:, 3:6], quat_to_axisangle(rq), atol=1e-5)

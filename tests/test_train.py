@@ -19,7 +19,7 @@ from geocond.train.trainer import (
     chunk_targets,
     event_weights,
     train_policy,
-    write_outputs,
+    write_summary,
 )
 
 torch.set_num_threads(1)
@@ -126,24 +126,41 @@ def test_killed_run_resumes_from_its_checkpoint_to_the_same_adapter(tmp_path):
     assert resumed_result.curve == full_result.curve
 
 
-def test_outputs_hold_adapter_summary_and_curve(tmp_path):
+def test_outputs_hold_policy_summary_and_curve(tmp_path):
     policy, result = run(tmp_path, condition="c1")
-    write_outputs(result, policy, tmp_path / "adapter", tmp_path / "summary.json", tmp_path / "curve.tsv")
+    policy.save_pretrained(tmp_path / "policy")
+    write_summary(result, tmp_path / "summary.json", tmp_path / "curve.tsv")
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["steps"] == 6 and summary["trainable_parameters"] == policy.trainable_parameters()
     assert summary["converged"] == (summary["final_l1"] <= summary["converged_max_l1"])
     lines = (tmp_path / "curve.tsv").read_text().splitlines()
     assert lines[0] == "step\tl1" and len(lines) == 1 + 3
-    assert (tmp_path / "adapter" / "lora" / "adapter_model.safetensors").is_file()
+    assert (tmp_path / "policy" / "lora" / "adapter_model.safetensors").is_file()
+
+
+def test_saved_policy_folder_is_the_same_bytes_in_every_run(tmp_path):
+    """peft keeps LoRA targets in a set; the saved config must not depend on Python's string hashing."""
+    import subprocess
+    import sys
+
+    script = ("import sys, torch; torch.set_num_threads(1); from geocond.model.backbone import BackboneConfig; "
+              "from geocond.model.policy import PolicyConfig, build_policy; "
+              "build_policy(PolicyConfig(condition='c0'), BackboneConfig('tiny')).save_pretrained(sys.argv[1])")
+    for seed in ("1", "2"):
+        subprocess.run([sys.executable, "-c", script, str(tmp_path / seed)], check=True,
+                       env={**__import__("os").environ, "PYTHONHASHSEED": seed})
+    from geocond.evaluate.rollout import checkpoint_sha256
+
+    assert checkpoint_sha256(tmp_path / "1") == checkpoint_sha256(tmp_path / "2")
 
 
 def test_device_auto_falls_back_to_cpu_and_unknown_devices_are_named():
     from geocond.errors import InputError
-    from geocond.train.trainer import resolve_device
+    from geocond.settings import resolve_device
 
     assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
     with pytest.raises(InputError, match="not a torch device"):
         resolve_device("tpu-ish")
     if not torch.cuda.is_available():
         with pytest.raises(InputError, match="CUDA is not available"):
-            TrainConfig(device="cuda")
+            resolve_device("cuda")

@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import copy_workflow
+
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = [sys.executable, "-m", "snakemake"]
 
@@ -41,22 +43,75 @@ def write_config(tmp_path, **sections):
     return str(path)
 
 
+def planned_cells(output: str) -> dict[str, int]:
+    """Evaluation cells planned per experiment (from each job's output path)."""
+    cells: dict[str, int] = {}
+    for line in output.splitlines():
+        parts = line.strip().split("/")
+        if line.strip().startswith("output: results/eval/") and len(parts) > 2:
+            cells[parts[2]] = cells.get(parts[2], 0) + 1
+    return cells
+
+
 def test_default_config_dry_run_plans_the_whole_study(workdir):
     proc = snakemake("-n", "all", cwd=workdir)
     counts = job_counts(proc.stdout)
-    assert counts["train"] == 6 * 3
-    assert counts["evaluate_main"] == 6 * 3 * 3
-    assert counts["evaluate_layout"] == 4 * 2
-    assert counts["evaluate_knockout"] == 2 * 3
-    assert counts["train_state_policy"] == 3 and counts["evaluate_frame"] == 3
+    assert counts["train"] == 6 * 3 and counts["train_state_policy"] == 3
+    assert planned_cells(proc.stdout) == {"main": 6 * 3 * 3, "layout": 4 * 2, "knockout": 2 * 3, "frame": 3}
+    assert counts["evaluate"] == 54 + 8 + 6 + 3
     assert counts["verify_manifest"] == 1 and counts["analyze"] == 1
 
 
-def test_smoke_config_dry_run_runs_every_rule(workdir):
-    counts = job_counts(snakemake("-n", "all", "--configfile", "config/smoke.yaml", cwd=workdir).stdout)
-    rules = {"demos", "manifest", "verify_manifest", "cache", "vision_features", "train", "evaluate_main",
-             "evaluate_layout", "evaluate_knockout", "train_state_policy", "evaluate_frame", "analyze"}
-    assert rules <= set(counts)
+def test_smoke_config_dry_run_runs_every_rule_and_experiment(workdir):
+    proc = snakemake("-n", "all", "--configfile", "config/smoke.yaml", cwd=workdir)
+    rules = {"demos", "manifest", "verify_manifest", "cache", "vision_features", "train", "train_state_policy",
+             "evaluate", "analyze"}
+    assert rules <= set(job_counts(proc.stdout))
+    assert set(planned_cells(proc.stdout)) == {"main", "frame", "layout", "knockout"}
+
+
+def test_one_main_cell_is_one_job(workdir):
+    cell = "results/eval/main/f0/seed1/task4.jsonl"
+    proc = snakemake("-n", cell, cwd=workdir)
+    assert planned_cells(proc.stdout) == {"main": 1}
+
+
+def test_rules_read_the_vocabulary_from_the_registries():
+    """No list of conditions, state policies, experiments or knockout modes outside the library."""
+    from geocond.conditions import CONDITIONS
+    from geocond.experiments import KNOCKOUT_MODES
+    from geocond.policies import STATE_POLICIES
+
+    schema = yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text())
+    assert "enum" not in schema["definitions"]["condition"]
+    for path in [ROOT / "Snakefile", *sorted((ROOT / "workflow/rules").glob("*.smk"))]:
+        text = path.read_text()
+        for name in [*CONDITIONS, *STATE_POLICIES, *KNOCKOUT_MODES]:
+            assert f'"{name}"' not in text and f"'{name}'" not in text, (path, name)
+
+
+def test_a_new_condition_is_one_registry_entry(tmp_path):
+    """Add a condition to a copy of the library and dry-run a study that uses it: nothing else changes."""
+    import os
+    import shutil
+
+    src = tmp_path / "src"
+    shutil.copytree(ROOT / "src", src, ignore=shutil.ignore_patterns("*.egg-info", "__pycache__"))
+    conditions = src / "geocond/conditions.py"
+    text = conditions.read_text()
+    closing = "    )\n}"
+    entry = '        Condition("c3", "tokens", "g_t raw (6-d concat)", "new control", token_features="g"),\n'
+    assert closing in text
+    conditions.write_text(text.replace(closing, entry + closing, 1))
+    workdir = copy_workflow(tmp_path)
+    override = write_config(tmp_path, study={"conditions": ["c0", "c3"], "seeds": [0], "tasks": [0]},
+                            analysis={"records_dir": None, "baseline": "c0", "contrasts": [["c3", "c0"]]})
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    proc = subprocess.run([*SNAKEMAKE, "-n", "all", "--configfile", override], cwd=workdir, capture_output=True,
+                          text=True, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "results/train/c3/seed0/policy" in proc.stdout
+    assert "results/eval/main/c3/seed0/task0.jsonl" in proc.stdout
 
 
 def test_paper_config_dry_run_uses_official_demos_and_paper_sizes(tmp_path, workdir):
@@ -68,7 +123,7 @@ def test_paper_config_dry_run_uses_official_demos_and_paper_sizes(tmp_path, work
     proc = snakemake("-n", "-p", "all", "--configfile", "config/paper.yaml", override, cwd=workdir)
     counts = job_counts(proc.stdout)
     assert "demos" not in counts  # official files replace the scripted expert
-    assert counts["train"] == 18 and counts["evaluate_main"] == 54
+    assert counts["train"] == 18 and planned_cells(proc.stdout)["main"] == 54
     assert "--n-train 35 --n-heldout 10" in proc.stdout
     assert '"steps":3000' in proc.stdout and '"batch_size":32' in proc.stdout
 
