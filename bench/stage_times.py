@@ -17,12 +17,17 @@ import pandas as pd
 
 
 def stage_of(path: Path, root: Path) -> str:
+    from geocond.policies import STATE_POLICIES
+
     rel = path.relative_to(root)
     parts = list(rel.parts[:-1])
     name = rel.stem
-    # results/benchmarks/data/demos_task0.tsv -> data/demos; eval/main/c0_seed0_task0 -> eval/main
-    if parts and parts[0] in ("data", "frame"):
+    # data/demos_task0.tsv -> data/demos; eval/main/c0_seed0_task0 -> eval/main;
+    # train/state-rel_seed0 -> train/frame (the frame diagnostic's state-only policies)
+    if parts and parts[0] == "data":
         parts.append(name.split("_")[0])
+    if parts == ["train"] and name.rsplit("_seed", 1)[0] in STATE_POLICIES:
+        parts.append("frame")
     return "/".join(parts) or name
 
 

@@ -105,7 +105,7 @@ def test_training_changes_trainable_but_no_base_parameters(tmp_path):
     assert any(not torch.equal(p, before[n]) for n, p in trainable_state(policy).items())
 
 
-def test_same_seed_gives_the_same_adapter_and_summary(tmp_path):
+def test_same_seed_gives_the_same_weights_and_summary(tmp_path):
     a, ra = run(tmp_path, workdir="a")
     b, rb = run(tmp_path, workdir="b")
     for n, p in trainable_state(a).items():
@@ -116,7 +116,7 @@ def test_same_seed_gives_the_same_adapter_and_summary(tmp_path):
     assert any(not torch.equal(p, trainable_state(c)[n]) for n, p in trainable_state(a).items())
 
 
-def test_killed_run_resumes_from_its_checkpoint_to_the_same_adapter(tmp_path):
+def test_killed_run_resumes_from_its_checkpoint_to_the_same_weights(tmp_path):
     full, full_result = run(tmp_path, workdir="full")
     _, partial = run(tmp_path, workdir="resumed", stop_after=4)
     assert partial.summary == {} and (tmp_path / "resumed" / "checkpoint.pt").is_file()

@@ -19,7 +19,7 @@ Layout (as LIBERO's ``scripts/create_dataset.py`` writes it)::
                                           orientation (upright = img[::-1, ::-1])
           ee_pos (T,3), ee_ori (T,3) axis-angle, ee_states (T,6) = [ee_pos, ee_ori],
           gripper_states (T,2), joint_states (T,7)
-          geocond_poses (T, 21)           ours only: EE/object/goal poses (geocond.features layout)
+          geocond_poses (T, 21)           ours only: EE/object/goal poses (geocond.geometry.POSE)
 
 Frame t of a demo is the observation *before* ``actions[t]`` is executed; ``states[t]`` is the
 simulator state at that observation. :func:`read_demos` returns images upright.

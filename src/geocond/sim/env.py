@@ -19,7 +19,7 @@ Choices (documented, tested):
   robosuite's own camera observables are disabled. ``multisample`` (MSAA, the MuJoCo
   default of 4 samples) and ``reflections`` are off by default: on 2 CPU cores (llvmpipe)
   at 128x128 with two cameras an ``env.step`` costs ~200 ms with both on, ~63 ms with both
-  off and ~13-16 ms physics only (facts.md). With geocond's renderer at 32x32 (task 0, machine
+  off and ~13-16 ms physics only (docs/benchmarks.md). With geocond's renderer at 32x32 (task 0, machine
   under load, 3 steps, indicative only): 15 ms physics, ~330 ms MSAA+reflections, ~90 ms
   without; ``bench/bench_env.py`` re-measures on a quiet machine.
   Images are returned upright (uint8, HxWx3), keys ``"agentview"`` and ``"wrist"``.

@@ -18,7 +18,7 @@ over valid targets, so it is comparable across recipes; the optimised objective 
 Resumption: every ``checkpoint_every`` steps the trainer writes the trainable weights, the
 optimizer state, every random generator it draws from and the loss history to ``checkpoint.pt``
 (atomically). Started again with the same arguments, it continues from there and ends with the
-same adapter as an uninterrupted run.
+same saved policy as an uninterrupted run.
 """
 
 from __future__ import annotations
