@@ -54,8 +54,9 @@ def test_replay_from_model_file_like_official_demos(tmp_path):
         r = run_expert(env, 1, seed=4, max_steps=25)
         demo = rollout_to_demo(env, r, 1, 4)
         official = dataclasses.replace(demo, init_state_id=None, seed=None)
-        _, poses, imgs = replay_demo(env, official, render=False)
-        assert imgs == {}
+        observations = replay_demo(env, official, render=False)
+        assert all(o.images == {} for o in observations)
+        poses = np.stack([o.poses() for o in observations])
         assert np.allclose(poses, demo.poses, atol=1e-5)  # XML round trip rounds floats
     finally:
         env.close()

@@ -154,7 +154,7 @@ class SceneInputEncoder:
 
         if knockout is not None and knockout not in KNOCKOUT_MODES:
             raise InputError(f"knockout: {knockout!r}; expected one of {KNOCKOUT_MODES}")
-        if knockout is not None and self.condition.gate_features is None:
+        if knockout is not None and not self.condition.uses_gate:
             raise InputError(f"knockout: condition {self.condition.name!r} has no gate adapter to knock out")
         self.features.reset()
         self.knockout, self._rng, self._gate_history = knockout, rng, []

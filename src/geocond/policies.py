@@ -100,18 +100,18 @@ def build_policy(spec: PolicySpec, backbone_cfg, seed: int, values: dict[str, An
         for key, width in data_widths.items():
             values.setdefault(key, width)
     else:
-        values.update(proprio_dim=kind.width, num_cameras=0)
-        values.setdefault("chunk", 8)
+        values["proprio_dim"] = kind.width
     if spec.model == "mlp":
         from geocond.model.state_mlp import StateMLPConfig, StateMLPPolicy, mlp_tokenizer
 
-        values.pop("num_cameras", None)
         cfg = dataclass_from_dict(StateMLPConfig, values, f"policy {spec.name}: MLP config")
         return LoadedPolicy(spec, StateMLPPolicy(cfg), mlp_tokenizer())
     from geocond.model.backbone import load_backbone
     from geocond.model.policy import GeocondPolicy, PolicyConfig
     from geocond.model.tokenizer import load_tokenizer
 
+    if not kind.needs_vision:
+        values["num_cameras"] = 0  # the host without cameras: a (B, T, 0) vision input
     cfg = dataclass_from_dict(PolicyConfig, values, f"policy {spec.name}: policy config")
     backbone = load_backbone(backbone_cfg)
     return LoadedPolicy(spec, GeocondPolicy(cfg, backbone), load_tokenizer(backbone), backbone)

@@ -33,7 +33,7 @@ import numpy as np
 
 from geocond.errors import InputError
 from geocond.features import FEATURE_FAMILIES
-from geocond.geometry import POSE, POSE_DIM, PROPRIO
+from geocond.geometry import POSE
 
 CACHE_VERSION = 1
 
@@ -75,7 +75,7 @@ class EpisodeFeatures:
 
 
 def replay_demo(env, demo, render: bool = True):
-    """Replay one demo's stored states; returns (proprio, poses, images dict)."""
+    """Replay one demo's stored states; returns the observation of every frame."""
     if demo.init_state_id is not None and demo.seed is not None:
         env.reset(demo.init_state_id, demo.seed, settle=False)
     elif demo.model_file:
@@ -84,17 +84,7 @@ def replay_demo(env, demo, render: bool = True):
         raise InputError(
             f"{demo.source}: demo_{demo.demo_id} has neither init_state_id/seed nor model_file; cannot rebuild its scene"
         )
-    T = len(demo.states)
-    proprio = np.zeros((T, PROPRIO.dim), np.float32)
-    poses = np.zeros((T, POSE_DIM))
-    imgs: dict[str, list] = {}
-    for t in range(T):
-        obs = env.set_state(demo.states[t], render=render)
-        proprio[t] = obs.proprio
-        poses[t] = obs.poses()
-        for k, v in obs.images.items():
-            imgs.setdefault(k, []).append(v)
-    return proprio, poses, {k: np.stack(v) for k, v in imgs.items()}
+    return [env.set_state(state, render=render) for state in demo.states]
 
 
 def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64, log=sys.stderr) -> Path:
@@ -102,7 +92,7 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
 
     from geocond.data.hdf5 import read_demos
     from geocond.data.manifest import load_manifest, sha256_file, training_split
-    from geocond.features import CLOCK_HORIZON_STEPS, compute_features, prev_gripper_commands
+    from geocond.features import CLOCK_HORIZON_STEPS
     from geocond.sim.env import LiberoTaskEnv, SimConfig
 
     m = load_manifest(manifest_path)
@@ -128,23 +118,21 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
                 max_steps=CLOCK_HORIZON_STEPS,
             )
             for k, demo in enumerate(demos):
-                proprio, poses, imgs = replay_demo(env, demo)
-                valid = POSE.valid(poses)
-                feats = compute_features(poses, prev_gripper_commands(demo.actions), valid)
+                ep = EpisodeFeatures.from_observations(replay_demo(env, demo), demo.actions, env.instruction,
+                                                       int(task), int(demo.demo_id))
                 g = f.create_group(f"demo_{demo.demo_id}")
                 g.attrs.update(
                     demo_id=int(demo.demo_id),
                     init_state_id=-1 if demo.init_state_id is None else int(demo.init_state_id),
                     task_id=int(task), instruction=env.instruction, num_samples=len(demo.actions),
                 )
-                g.create_dataset("actions", data=demo.actions.astype(np.float32))
-                g.create_dataset("proprio", data=proprio)
-                g.create_dataset("poses", data=poses)
-                for fam, arr in feats.items():
-                    g.create_dataset(fam, data=arr.astype(np.float32))
-                g.create_dataset("valid", data=valid)
+                for name in ("actions", "proprio", "poses"):
+                    g.create_dataset(name, data=getattr(ep, name))
+                for fam, arr in ep.features.items():
+                    g.create_dataset(fam, data=arr)
+                g.create_dataset("valid", data=ep.valid)
                 ig = g.create_group("images")
-                for name, arr in imgs.items():
+                for name, arr in ep.images.items():
                     ig.create_dataset(name, data=arr, compression="gzip", compression_opts=1)
                 print(f"cache: task {task} demo_{demo.demo_id} ({k + 1}/{len(demos)}): "
                       f"{len(demo.actions)} frames", file=log, flush=True)
