@@ -179,8 +179,9 @@ def increments_g(frames: EpisodeFrames, rows: np.ndarray) -> np.ndarray:
         return g
     prev = np.maximum(rows - 1, 0)
     valid = frames.valid
-    po, ro, pg, rg = relative_poses(frames.poses[rows])
-    po0, ro0, pg0, rg0 = relative_poses(frames.poses[prev])
+    both = relative_poses(frames.poses[np.concatenate([rows, prev])])  # one call: rows, then their previous
+    po, ro, pg, rg = (x[: len(rows)] for x in both)
+    po0, ro0, pg0, rg0 = (x[len(rows):] for x in both)
     g[:, 0] = np.linalg.norm(po - po0, axis=-1) / TRANS_SCALE_M
     g[:, 1] = np.linalg.norm(pg - pg0, axis=-1) / TRANS_SCALE_M
     g[:, 2] = rotation_angle(np.swapaxes(ro0, -1, -2) @ ro) / np.pi

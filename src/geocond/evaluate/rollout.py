@@ -30,7 +30,7 @@ import torch
 from geocond.actions import ACTION_FRAMES, NOOP_ACTION
 from geocond.errors import InputError
 from geocond.experiments import get_experiment
-from geocond.records import EpisodeRecord, identity_key, parse_record
+from geocond.records import STAGES, EpisodeRecord, identity_key, parse_record
 
 
 def checkpoint_sha256(policy_dir: Path) -> str:
@@ -148,16 +148,11 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
             except Exception:
                 pass
     stages = tracker.result()
-    success = bool(stages["place"]) and out["error"] is None
-    out.update(
-        success=success,
-        reach=bool(stages["reach"]),
-        grasp=bool(stages["grasp"]),
-        transport=bool(stages["transport"]),
-        place=bool(stages["place"]) and success,
-        min_ee_obj_dist=float(stages["min_ee_obj_dist"]) if np.isfinite(stages["min_ee_obj_dist"]) else None,
-        wall_s=time.perf_counter() - started,
-    )
+    success = bool(stages[STAGES[-1]]) and out["error"] is None  # the last stage is the task's success
+    out.update(success=success, **{s: bool(stages[s]) for s in STAGES})
+    out[STAGES[-1]] = success
+    dist = stages["min_ee_obj_dist"]
+    out.update(min_ee_obj_dist=float(dist) if np.isfinite(dist) else None, wall_s=time.perf_counter() - started)
     return out
 
 
