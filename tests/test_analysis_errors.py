@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from geocond.analysis.commands import run_analysis
+from geocond.analysis.run import run_analysis
 from geocond.cli import main as cli_main
 from geocond.errors import InputError
 

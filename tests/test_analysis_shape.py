@@ -10,7 +10,7 @@ import random
 import pytest
 from scipy.stats import binomtest, norm
 
-from geocond.analysis.commands import run_analysis
+from geocond.analysis.run import run_analysis
 
 SEEDS = (7, 3)  # deliberately not in order: keys must come out sorted numerically
 TASKS = (5, 1)

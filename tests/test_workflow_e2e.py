@@ -39,7 +39,7 @@ def read_records(folder: Path) -> list[dict]:
 
 
 def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
-    from geocond.analysis.commands import run_analysis
+    from geocond.analysis.run import run_analysis
 
     summary = json.loads((smoke_run / "results/analysis/summary.json").read_text())
     main = read_records(smoke_run / "results/eval/main")

@@ -60,8 +60,12 @@ def parse_settings(text: str, allowed: set[str]) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # Command plumbing shared by every ``geocond`` command that runs a model or the simulator
 # ---------------------------------------------------------------------------------------------
-def add_run_options(parser, sections: tuple[str, ...], out_help: str, device: bool = True, threads: bool = True) -> None:
-    """``--settings`` (a JSON object with ``sections``), ``--device``, ``--threads`` and ``--out``."""
+def add_run_options(parser, sections: tuple[str, ...], out_help: str, device: bool = True, threads: bool = True,
+                    manifest: str | None = None) -> None:
+    """``--settings`` (a JSON object with ``sections``), ``--device``, ``--threads``, ``--out`` and,
+    with ``manifest`` (its help text), ``--manifest``."""
+    if manifest is not None:
+        parser.add_argument("--manifest", required=True, help=manifest)
     parser.add_argument("--settings", default="{}", help=f"JSON object with sections {', '.join(sections)}")
     if device:
         parser.add_argument("--device", default="auto", help="auto (CUDA when available) or a torch device")

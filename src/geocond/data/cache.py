@@ -1,7 +1,8 @@
 """Per-frame feature/image cache: replay training demos once so training renders nothing.
 
 ``build_cache(demos_file, manifest, task, out, camera_size)`` replays each training demo of
-``task`` listed in the manifest: for every frame it sets the stored simulator state
+``task`` listed in the manifest (``demos_file`` None: the manifest's file for ``task``): for every
+frame it sets the stored simulator state
 (``states[t]``), reads EE/object/goal poses, renders both cameras once at ``camera_size``, and
 computes the features of :mod:`geocond.features`. The simulator scene is rebuilt like the
 recording: for our demos with ``init_state_id``/``seed`` attrs by ``env.reset(init_state_id,
@@ -87,7 +88,7 @@ def replay_demo(env, demo, render: bool = True):
     return [env.set_state(state, render=render) for state in demo.states]
 
 
-def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64, log=sys.stderr) -> Path:
+def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64, log=None) -> Path:
     import h5py
 
     from geocond.data.hdf5 import read_demos
@@ -97,6 +98,7 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
 
     m = load_manifest(manifest_path)
     split = training_split(m, task)
+    demos_file = split["file"] if demos_file is None else demos_file  # default: the manifest's file
     sha = sha256_file(demos_file)
     listed = {Path(e["path"]).name: e["sha256"] for e in m["files"]}
     if Path(demos_file).name in listed and listed[Path(demos_file).name] != sha:
@@ -135,7 +137,7 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
                 for name, arr in ep.images.items():
                     ig.create_dataset(name, data=arr, compression="gzip", compression_opts=1)
                 print(f"cache: task {task} demo_{demo.demo_id} ({k + 1}/{len(demos)}): "
-                      f"{len(demo.actions)} frames", file=log, flush=True)
+                      f"{len(demo.actions)} frames", file=log or sys.stderr, flush=True)
         tmp.replace(out)
     finally:
         env.close()

@@ -36,10 +36,7 @@ def _manifest_verify(args) -> int:
 def _cache(args) -> int:
     from geocond.data.cache import build_cache
 
-    from geocond.data.manifest import load_manifest, training_split
-
-    demos = args.demos or training_split(load_manifest(args.manifest), args.task)["file"]
-    out = build_cache(demos, args.manifest, args.task, args.out, camera_size=args.camera_size)
+    out = build_cache(args.demos, args.manifest, args.task, args.out, camera_size=args.camera_size)
     print(f"wrote {out}")
     return 0
 

@@ -11,12 +11,11 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("evaluate", help="closed-loop rollouts of one saved policy on one task (one cell)")
     p.add_argument("--experiment", required=True, help="main | frame | layout | knockout (geocond.experiments)")
     p.add_argument("--policy", required=True, help="a saved policy folder (geocond train's OUT/policy)")
-    p.add_argument("--manifest", required=True)
     p.add_argument("--task", type=int, required=True)
     p.add_argument("--seed", type=int, required=True, help="the policy's training seed (also seeds the simulator)")
     p.add_argument("--variants", nargs="+", default=[], help="the experiment's variant values (angles, shifts in cm, knockout modes)")
     p.add_argument("--episodes", type=int, default=None, help="only the first N initial states (required by frame)")
-    add_run_options(p, ("backbone", "sim"), "episode records (.jsonl)")
+    add_run_options(p, ("backbone", "sim"), "episode records (.jsonl)", manifest="split manifest (initial states)")
     p.set_defaults(func=run)
 
 

@@ -12,21 +12,18 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("train", help="behaviour-clone one policy of geocond.policies.POLICIES")
     p.add_argument("--policy", required=True, help="a condition (c0, c1, ...) or a state policy (state-abs, ...)")
     p.add_argument("--seed", type=int, required=True)
-    p.add_argument("--manifest", required=True, help="split manifest; verified before training")
     p.add_argument("--cache", nargs="+", required=True, help="per-task frame caches (geocond cache)")
     p.add_argument("--vision", nargs="+", default=None, help="per-task vision features, same order (conditions only)")
-    add_run_options(p, ("backbone", "policy", "train"), "output folder: policy/, summary.json, curve.tsv, checkpoint.pt")
+    add_run_options(p, ("backbone", "policy", "train"), "output folder: policy/, summary.json, curve.tsv, checkpoint.pt",
+                    manifest="split manifest; verified before training")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from geocond.data.manifest import verify_manifest
     from geocond.settings import resolve_device, run_settings
     from geocond.train.run import train_registered_policy
 
-    settings = run_settings(args)
-    verify_manifest(args.manifest)
-    s = train_registered_policy(args.policy, args.seed, args.cache, args.vision, settings,
+    s = train_registered_policy(args.policy, args.seed, args.manifest, args.cache, args.vision, run_settings(args),
                                 resolve_device(args.device), args.out)
     print(json.dumps({k: s[k] for k in ("policy", "seed", "steps", "final_l1", "converged", "trainable_parameters")}))
     return 0

@@ -12,11 +12,12 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def train_registered_policy(name: str, seed: int, caches: list[str], visions: list[str] | None,
+def train_registered_policy(name: str, seed: int, manifest, caches: list[str], visions: list[str] | None,
                             settings, device, out) -> dict:
-    """Train policy ``name`` with ``settings`` (:class:`geocond.settings.RunSettings`) on ``device``;
-    returns the training summary."""
+    """Train policy ``name`` with ``settings`` (:class:`geocond.settings.RunSettings`) on ``device``,
+    after verifying the split ``manifest``; returns the training summary."""
     from geocond.data.cache import load_cache
+    from geocond.data.manifest import verify_manifest
     from geocond.errors import InputError
     from geocond.inputs import INPUTS, training_episodes
     from geocond.model.policy import PolicyConfig
@@ -25,6 +26,7 @@ def train_registered_policy(name: str, seed: int, caches: list[str], visions: li
     from geocond.train.trainer import train_policy, write_summary
 
     spec = get_policy(name)
+    verify_manifest(manifest)
     needs_vision = INPUTS[spec.inputs].needs_vision
     if needs_vision and (not visions or len(visions) != len(caches)):
         raise InputError(f"training data: {len(caches)} caches but {len(visions or [])} vision files "
