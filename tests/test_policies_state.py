@@ -173,7 +173,7 @@ def test_mlp_saves_and_loads_with_identical_actions(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# The real simulator: expert demo -> cache -> train-state -> evaluate-frame -> a frame record
+# The real simulator: expert demo -> cache -> geocond train -> geocond evaluate --experiment frame -> a record
 # ---------------------------------------------------------------------------------------------
 def _write_cache(path, episodes):
     import h5py

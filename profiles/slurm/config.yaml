@@ -19,13 +19,7 @@ set-resources:
     runtime: 480
   vision_features:
     gres: "gpu:a100:1"
-  evaluate_main:
-    gres: "gpu:a100:1"
-    cpus_per_task: 2
-  evaluate_layout:
-    gres: "gpu:a100:1"
-    cpus_per_task: 2
-  evaluate_knockout:
+  evaluate:                     # every experiment's cells (main, frame, layout, knockout)
     gres: "gpu:a100:1"
     cpus_per_task: 2
   train_state_policy:
