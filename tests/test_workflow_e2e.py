@@ -78,7 +78,7 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     tasks = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]["tasks"]
     assert counts == {"train": 1, "evaluate": len(tasks), "analyze": 1, "all": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]
-    assert wildcards and all("condition=c1," in w for w in wildcards), wildcards
+    assert wildcards and all("condition=c1," in w or "name=c1," in w for w in wildcards), wildcards
 
 
 def test_report_holds_tables_figures_and_training_curves(smoke_run):
