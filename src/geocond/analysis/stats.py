@@ -60,6 +60,16 @@ def paired_test(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool], keys) -> d
     return {"wins": wins, "losses": losses, "p": mcnemar_p(wins, losses), "diff_pp": diff_pp(a, b, keys)}
 
 
+def _leave_one_out(keys, position: int, fn) -> dict:
+    """``fn(keys without value v at position)`` for every value v there (sorted), where any keys remain."""
+    out = {}
+    for v in sorted({k[position] for k in keys}):
+        rest = [k for k in keys if k[position] != v]
+        if rest:
+            out[v] = fn(rest)
+    return out
+
+
 def contrast_stats(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool]) -> dict:
     """Everything Table 2 and Sec. 3 report for one contrast, over the (identical) key set.
 
@@ -70,22 +80,12 @@ def contrast_stats(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool]) -> dict
     keys = sorted(a)
     out = paired_test(a, b, keys)
     seeds = sorted({k[0] for k in keys})
-    tasks = sorted({k[1] for k in keys})
     out["per_seed_pp"] = {s: diff_pp(a, b, [k for k in keys if k[0] == s]) for s in seeds}
-    loso = {}
-    for s in seeds:
-        rest = [k for k in keys if k[0] != s]
-        if rest:
-            loso[s] = paired_test(a, b, rest)
+    loso = _leave_one_out(keys, 0, lambda rest: paired_test(a, b, rest))
     out["loso"] = loso
     diffs = [v["diff_pp"] for v in loso.values()]
     out["loso_range_pp"] = [min(diffs), max(diffs)] if diffs else None
-    without = {}
-    for t in tasks:
-        rest = [k for k in keys if k[1] != t]
-        if rest:
-            without[t] = diff_pp(a, b, rest)
-    out["without_task_pp"] = without
+    out["without_task_pp"] = _leave_one_out(keys, 1, lambda rest: diff_pp(a, b, rest))
     out["cell_signs"] = cell_signs(a, b, keys)
     return out
 
