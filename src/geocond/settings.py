@@ -1,7 +1,10 @@
-"""Typed settings from the workflow: JSON objects -> the library's config dataclasses.
+"""Typed settings from the workflow, and the command plumbing every ``geocond`` command shares.
 
 Rules pass a rule's config values as one JSON object (``--settings``) so that Snakemake's
-``params:`` track them; this turns each part into its dataclass and names any key it rejects.
+``params:`` track them; :class:`RunSettings` turns each section into its dataclass and names any key
+it rejects. :func:`add_run_options` declares ``--settings``, ``--device``, ``--threads``, ``--out``
+(and ``--manifest``) once for every command; :func:`run_settings` parses them and pins torch's
+threads; :func:`resolve_device` is the one way a device name becomes a torch device.
 """
 
 from __future__ import annotations

@@ -4,9 +4,15 @@
 import json
 from pathlib import Path
 
-from geocond.conditions import CONDITIONS
-from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES
-from geocond.policies import POLICIES, STATE_POLICIES
+try:
+    from geocond.conditions import CONDITIONS
+    from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES
+    from geocond.policies import POLICIES, STATE_POLICIES
+except ImportError as err:
+    raise ImportError(
+        f"the workflow reads its conditions, policies and experiments from the geocond library ({err}); "
+        "run snakemake from the environment scripts/install.sh makes (. .venv/bin/activate)"
+    ) from None
 
 RESULTS = "results"
 
