@@ -35,3 +35,18 @@ def test_ensure_libero_pins_assets():
     assert os.environ["MUJOCO_GL"]
     assert Path(ll.get_assets_path()) == assets_dir()
     assert Path(ll.get_libero_path("assets")) == assets_dir()
+
+
+def test_each_installation_gets_its_own_libero_config(tmp_path, monkeypatch):
+    """Two checkouts running at once must not rewrite each other's asset paths."""
+    from geocond.sim import libero_setup
+
+    monkeypatch.delenv("LIBERO_CONFIG_PATH", raising=False)
+    monkeypatch.setattr(libero_setup, "DEFAULT_CONFIG_DIR", tmp_path)
+    mine = libero_setup.write_config()
+    assert mine.parent.parent == tmp_path.resolve()
+    other = dict(libero_setup.config_paths(), assets="/elsewhere/assets")
+    monkeypatch.setattr(libero_setup, "config_paths", lambda: other)
+    theirs = libero_setup.write_config()
+    assert theirs.parent != mine.parent and mine.is_file()
+    assert yaml.safe_load(mine.read_text())["assets"] == str(libero_setup.assets_dir())

@@ -58,17 +58,21 @@ def config_paths() -> dict[str, str]:
 
 
 def write_config(config_dir: str | os.PathLike | None = None) -> Path:
-    """Write ``config.yaml`` into ``config_dir`` (default ``$LIBERO_CONFIG_PATH`` or
-    ``~/.cache/geocond/libero``) and return its path. Existing files are rewritten only when
-    their content differs."""
+    """Write ``config.yaml`` into ``config_dir`` (default ``$LIBERO_CONFIG_PATH``, else a folder
+    of ``~/.cache/geocond/libero`` named by the config's content, so two installations running at
+    once never rewrite each other's paths) and return its path. Existing files are rewritten only
+    when their content differs."""
+    import hashlib
+
     import yaml
 
+    text = yaml.safe_dump(config_paths(), sort_keys=True)
     if config_dir is None:
-        config_dir = os.environ.get("LIBERO_CONFIG_PATH") or DEFAULT_CONFIG_DIR
+        config_dir = os.environ.get("LIBERO_CONFIG_PATH") or (
+            DEFAULT_CONFIG_DIR / hashlib.sha256(text.encode()).hexdigest()[:12])
     config_dir = Path(config_dir).expanduser().resolve()
     config_dir.mkdir(parents=True, exist_ok=True)
     path = config_dir / "config.yaml"
-    text = yaml.safe_dump(config_paths(), sort_keys=True)
     if not path.exists() or path.read_text() != text:
         tmp = path.with_suffix(f".tmp{os.getpid()}")
         tmp.write_text(text)
