@@ -86,11 +86,11 @@ INPUTS: dict[str, InputKind] = {
 # ---------------------------------------------------------------------------------------------
 # Training episodes (from the frame cache)
 # ---------------------------------------------------------------------------------------------
-def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None = None) -> list:
+def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None = None, source: str = "") -> list:
     """Trainer episodes (:class:`geocond.train.trainer.TrainingEpisode`) of one policy
     (:class:`geocond.policies.PolicySpec`) from cached demonstrations
     (:class:`geocond.data.cache.EpisodeFeatures`); ``vision``: ``demo_<N>`` -> (T, cameras * D_v)
-    for the kinds that need it. State kinds: vision (T, 0), proprio = the state vector (all zero on
+    for the kinds that need it; ``source`` names the files in messages. State kinds: vision (T, 0), proprio = the state vector (all zero on
     invalid frames), actions in the policy's action frame, no features."""
     from geocond.actions import ACTION_FRAMES
     from geocond.train.trainer import TrainingEpisode
@@ -108,7 +108,7 @@ def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None
         valid = np.asarray(ep.valid, dtype=bool)
         if kind.needs_vision:
             if vision is None or name not in vision:
-                raise InputError(f"vision features: none for {name} of task {ep.task_id}")
+                raise InputError(f"{source or 'vision features'}: no vision features for {name} of task {ep.task_id}")
             proprio, features = np.asarray(ep.proprio, dtype=np.float32), {
                 fam: np.asarray(arr, dtype=np.float32) for fam, arr in ep.features.items()}
             frames_vision = np.asarray(vision[name], dtype=np.float32)

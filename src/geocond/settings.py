@@ -63,17 +63,14 @@ def parse_settings(text: str, allowed: set[str]) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # Command plumbing shared by every ``geocond`` command that runs a model or the simulator
 # ---------------------------------------------------------------------------------------------
-def add_run_options(parser, sections: tuple[str, ...], out_help: str, device: bool = True, threads: bool = True,
-                    manifest: str | None = None) -> None:
+def add_run_options(parser, sections: tuple[str, ...], out_help: str, manifest: str | None = None) -> None:
     """``--settings`` (a JSON object with ``sections``), ``--device``, ``--threads``, ``--out`` and,
     with ``manifest`` (its help text), ``--manifest``."""
     if manifest is not None:
         parser.add_argument("--manifest", required=True, help=manifest)
     parser.add_argument("--settings", default="{}", help=f"JSON object with sections {', '.join(sections)}")
-    if device:
-        parser.add_argument("--device", default="auto", help="auto (CUDA when available) or a torch device")
-    if threads:
-        parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--device", default="auto", help="auto (CUDA when available) or a torch device")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", required=True, help=out_help)
     parser.set_defaults(settings_sections=tuple(sections))
 
@@ -109,13 +106,12 @@ class RunSettings:
 
 def run_settings(args) -> RunSettings:
     """Parse ``--settings`` and pin ``--threads`` (torch's intra-op threads) for this process."""
-    settings = RunSettings(parse_settings(args.settings, set(args.settings_sections)))
-    if getattr(args, "threads", None) is not None:
-        import torch
+    import torch
 
-        if args.threads < 1:
-            raise InputError(f"--threads {args.threads}: must be >= 1")
-        torch.set_num_threads(args.threads)
+    settings = RunSettings(parse_settings(args.settings, set(args.settings_sections)))
+    if args.threads < 1:
+        raise InputError(f"--threads {args.threads}: must be >= 1")
+    torch.set_num_threads(args.threads)
     return settings
 
 

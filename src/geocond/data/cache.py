@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from geocond.errors import InputError
-from geocond.features import FEATURE_FAMILIES
+from geocond.features import FEATURE_FAMILIES, compute_features, prev_gripper_commands
 from geocond.geometry import POSE
 
 CACHE_VERSION = 1
@@ -62,8 +62,6 @@ class EpisodeFeatures:
                           demo_id: int = 0) -> "EpisodeFeatures":
         """What the cache stores for a rollout's observations (frame t before ``actions[t]``), e.g.
         an expert rollout: the same poses, proprio and features, images as rendered."""
-        from geocond.features import compute_features, prev_gripper_commands
-
         actions = np.asarray(actions, dtype=np.float64).reshape(-1, 7)
         poses = np.stack([o.poses() for o in observations])
         valid = POSE.valid(poses)

@@ -40,10 +40,8 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
         if not cached:
             raise InputError(f"{cache_path}: no demonstrations")
         vision = load_vision_features(visions[k]) if needs_vision else None
-        missing = [f"demo_{ep.demo_id}" for ep in cached if vision is not None and f"demo_{ep.demo_id}" not in vision]
-        if missing:
-            raise InputError(f"{visions[k]}: no vision features for {', '.join(missing)} of {cache_path}")
-        episodes += training_episodes(spec, cached, vision)
+        source = f"{visions[k]} ({cache_path})" if needs_vision else str(cache_path)
+        episodes += training_episodes(spec, cached, vision, source=source)
     num_cameras = values.get("num_cameras", PolicyConfig.num_cameras)
     widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
               "vision_dim": int(episodes[0].vision.shape[1]) // max(num_cameras, 1)}
