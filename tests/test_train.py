@@ -56,11 +56,14 @@ def trainable_state(policy):
     return {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
 
 
-def run(tmp_path, condition="f0", seed=0, stop_after=None, workdir="w"):
-    policy, tok = make(condition, seed)
-    eps = synthetic_episodes(vision_width=2 * policy.config.vision_dim)
-    result = train_policy(policy, eps, tok, TrainConfig(**CFG), seed, tmp_path / workdir,
-                          log=lambda s: None, stop_after=stop_after)
+def run(tmp_path, condition="f0", seed=0, stop_after=None, workdir="w", log=lambda s: None, policy_args=None,
+        episodes=None, **train_args):
+    backbone = load_backbone(BackboneConfig(source="tiny"))
+    policy = GeocondPolicy(PolicyConfig(condition=condition, seed=seed, vision_dim=backbone.vision_dim,
+                                        **(policy_args or {})), backbone)
+    eps = episodes or synthetic_episodes(vision_width=2 * policy.config.vision_dim)
+    result = train_policy(policy, eps, load_tokenizer(backbone), TrainConfig(**{**CFG, **train_args}), seed,
+                          tmp_path / workdir, log=log, stop_after=stop_after)
     return policy, result
 
 
@@ -124,6 +127,51 @@ def test_killed_run_resumes_from_its_checkpoint_to_the_same_weights(tmp_path):
     for n, p in trainable_state(full).items():
         assert torch.equal(p, trainable_state(resumed)[n]), n
     assert resumed_result.curve == full_result.curve
+
+
+@pytest.mark.parametrize("change", [
+    {"lr": 1e-2},  # an override of one condition's settings
+    {"steps": 2},  # fewer steps than the checkpoint had done
+    {"policy_args": {"lora_rank": 4}},  # other trainable shapes
+    {"episodes": "other"},  # other demonstrations
+])
+def test_checkpoint_of_a_run_with_other_settings_or_data_is_discarded_not_resumed(tmp_path, change):
+    _, partial = run(tmp_path, workdir="w", stop_after=4)
+    assert partial.summary == {} and (tmp_path / "w" / "checkpoint.pt").is_file()
+    change = dict(change)
+    if change.get("episodes") == "other":
+        change["episodes"] = synthetic_episodes(n=2)
+    messages = []
+    changed, result = run(tmp_path, workdir="w", log=messages.append, **change)
+    fresh, fresh_result = run(tmp_path, workdir="fresh", **change)
+    assert any("made by another run; starting fresh" in m for m in messages), messages
+    assert not any("resumed" in m for m in messages)
+    assert result.summary["steps"] == fresh_result.summary["steps"] == change.get("steps", CFG["steps"])
+    for n, p in trainable_state(fresh).items():
+        assert torch.equal(p, trainable_state(changed)[n]), n
+
+
+def test_discarded_checkpoint_log_names_the_setting_that_changed(tmp_path):
+    run(tmp_path, workdir="w", stop_after=4)
+    messages = []
+    run(tmp_path, workdir="w", log=messages.append, lr=1e-2)
+    assert any("train.lr: 0.001 -> 0.01" in m for m in messages), messages
+
+
+def test_unreadable_checkpoint_is_replaced_by_a_fresh_run(tmp_path):
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "checkpoint.pt").write_bytes(b"cut off")
+    messages = []
+    _, result = run(tmp_path, workdir="w", log=messages.append)
+    assert result.summary["steps"] == CFG["steps"]
+    assert any("unreadable" in m for m in messages)
+
+
+def test_checkpoint_every_that_is_not_a_multiple_of_log_every_is_rejected_at_once():
+    from geocond.errors import InputError
+
+    with pytest.raises(InputError, match="'checkpoint_every' \\(3\\) must be a multiple of 'log_every' \\(2\\)"):
+        TrainConfig(**{**CFG, "checkpoint_every": 3})
 
 
 def test_outputs_hold_policy_summary_and_curve(tmp_path):

@@ -61,6 +61,11 @@ def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
     assert train["steps"] == smoke["train"]["steps"] and "converged" in train
 
 
+def test_finished_training_runs_leave_no_checkpoint_to_resume_from(smoke_run):
+    summaries = sorted((smoke_run / "results/train").rglob("summary.json"))
+    assert summaries and not sorted((smoke_run / "results/train").rglob("checkpoint.pt"))
+
+
 def test_targeted_rerun_recomputes_only_that_cell_and_its_consumers(smoke_run):
     cell = "results/eval/main/f0/seed0/task0.jsonl"
     counts = job_counts(snakemake(smoke_run, "-n", "all", "--forcerun", cell).stdout)

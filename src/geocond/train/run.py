@@ -4,11 +4,14 @@ The policy's entry decides what it is trained on (:func:`geocond.inputs.training
 study's conditions read every given task's frame cache and vision features; the frame diagnostic's
 state-only policies read one task's cache and no vision. The result is the saved policy
 (``OUT/policy``, :func:`geocond.policies.save_policy`), ``OUT/summary.json`` and ``OUT/curve.tsv``;
-``OUT/checkpoint.pt`` makes a killed run resumable.
+``OUT/checkpoint.pt`` makes a killed run resumable: it is reused only by a run with the same
+fingerprint (settings, data, backbone; :func:`geocond.train.trainer.run_fingerprint`) and deleted
+once the outputs are written.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 
@@ -23,7 +26,8 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
     from geocond.model.policy import PolicyConfig
     from geocond.model.vision import load_vision_features
     from geocond.policies import build_policy, get_policy, save_policy
-    from geocond.train.trainer import train_policy, write_summary
+    from geocond.data.manifest import sha256_file
+    from geocond.train.trainer import CHECKPOINT_FILE, train_policy, write_summary
 
     spec = get_policy(name)
     verify_manifest(manifest)
@@ -47,9 +51,15 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
               "vision_dim": int(episodes[0].vision.shape[1]) // max(num_cameras, 1)}
     loaded = build_policy(spec, backbone_cfg, seed, values, widths)
     out = Path(out)
-    result = train_policy(loaded.model, episodes, loaded.tokenizer, train_cfg, seed, out, device=device)
+    provenance = {"policy": name, "backbone": asdict(backbone_cfg),
+                  "manifest_sha256": sha256_file(manifest),
+                  "caches_sha256": [sha256_file(p) for p in caches],
+                  "visions_sha256": [sha256_file(p) for p in visions or []]}
+    result = train_policy(loaded.model, episodes, loaded.tokenizer, train_cfg, seed, out, device=device,
+                          provenance=provenance)
     result.summary.update(policy=spec.name, inputs=spec.inputs, action_frame=spec.action_frame,
                           model=spec.model, tasks=sorted({e.task for e in episodes}))
     save_policy(loaded, out / "policy")
     write_summary(result, out / "summary.json", out / "curve.tsv")
+    (out / CHECKPOINT_FILE).unlink(missing_ok=True)  # the outputs are complete; nothing to resume
     return result.summary

@@ -17,12 +17,16 @@ over valid targets, so it is comparable across recipes; the optimised objective 
 
 Resumption: every ``checkpoint_every`` steps the trainer writes the trainable weights, the
 optimizer state, every random generator it draws from and the loss history to ``checkpoint.pt``
-(atomically). Started again with the same arguments, it continues from there and ends with the
-same saved policy as an uninterrupted run.
+(atomically), together with the run's fingerprint (:func:`run_fingerprint`: the train and policy
+settings, the seed, a hash of the training data, the trainable tensors' shapes, the geocond and torch
+versions, and what the caller adds, such as the backbone). Started again with the same fingerprint,
+it continues from there and ends with the same saved policy as an uninterrupted run. A checkpoint
+with any other fingerprint is deleted and the run starts fresh, saying which fields differ.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -68,6 +72,10 @@ class TrainConfig:
                 raise InputError(f"train config: field {name!r} must be >= 1; got {getattr(self, name)}")
         if self.lr <= 0:
             raise InputError(f"train config: field 'lr' must be > 0; got {self.lr}")
+        if self.checkpoint_every % self.log_every:
+            # Checkpoints sit on log boundaries so the curve survives a resume unchanged.
+            raise InputError(f"train config: field 'checkpoint_every' ({self.checkpoint_every}) must be a "
+                             f"multiple of 'log_every' ({self.log_every})")
 
 
 @dataclass
@@ -223,16 +231,85 @@ def _rng_state(generator: torch.Generator) -> dict:
     return {"torch_generator": generator.get_state(), "torch_global": torch.get_rng_state()}
 
 
-def _save_checkpoint(path: Path, policy, optimizer, scheduler, generator, step: int, history: list, elapsed: float) -> None:
+def episodes_sha256(episodes: list[TrainingEpisode]) -> str:
+    """One hash of everything the trainer reads from its demonstrations, in order."""
+    h = hashlib.sha256()
+    for ep in episodes:
+        h.update(f"{ep.episode_id}\0{ep.task}\0{ep.instruction}\0".encode())
+        arrays = [ep.actions, ep.proprio, ep.vision, ep.valid] + [ep.features[f] for f in sorted(ep.features)]
+        for a in arrays:
+            a = np.ascontiguousarray(a)
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def run_fingerprint(policy, episodes: list[TrainingEpisode], cfg: TrainConfig, seed: int,
+                    provenance: dict | None = None) -> dict:
+    """What a checkpoint belongs to: resuming is exact only when all of it is the same."""
+    import geocond
+
+    return json.loads(json.dumps({
+        "train": asdict(cfg),
+        "policy": asdict(policy.config),
+        "seed": int(seed),
+        "data_sha256": episodes_sha256(episodes),
+        "trainable": {n: list(p.shape) for n, p in policy.named_parameters() if p.requires_grad},
+        "geocond": geocond.__version__,
+        "torch": torch.__version__,
+        "provenance": provenance or {},
+    }, default=str))
+
+
+def fingerprint_differences(saved: dict | None, current: dict) -> list[str]:
+    """Dotted names of the fingerprint fields that differ (one level into dicts), for the log."""
+    if not isinstance(saved, dict):
+        return ["fingerprint (the checkpoint has none)"]
+    out = []
+    for key in sorted(set(saved) | set(current)):
+        a, b = saved.get(key), current.get(key)
+        if a == b:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict) and key != "trainable":
+            out += [f"{key}.{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        elif key in ("trainable", "data_sha256"):
+            out.append(f"{key} (changed)")
+        else:
+            out.append(f"{key}: {a!r} -> {b!r}")
+    return out
+
+
+def _save_checkpoint(path: Path, fingerprint: dict, policy, optimizer, scheduler, generator, step: int,
+                     history: list, elapsed: float) -> None:
     trainable = {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
     tmp = path.with_suffix(".tmp")
     torch.save(
-        {"step": step, "trainable": trainable, "optimizer": optimizer.state_dict(),
+        {"fingerprint": fingerprint, "step": step, "trainable": trainable, "optimizer": optimizer.state_dict(),
          "scheduler": scheduler.state_dict(), "rng": _rng_state(generator), "history": history,
          "elapsed_s": elapsed},
         tmp,
     )
     os.replace(tmp, path)
+
+
+def _load_matching_checkpoint(path: Path, fingerprint: dict, device, log) -> dict | None:
+    """The checkpoint at ``path`` if it was made by this very run; otherwise delete it and say why."""
+    if not path.is_file():
+        return None
+    try:
+        ckpt = torch.load(path, weights_only=False, map_location=device)
+        saved = ckpt.get("fingerprint") if isinstance(ckpt, dict) else None
+    except Exception as err:  # a truncated or foreign file: nothing to resume from
+        ckpt, saved = None, None
+        log(f"[train] {path} is unreadable ({type(err).__name__}: {err}); starting fresh")
+        path.unlink()
+        return None
+    differences = fingerprint_differences(saved, fingerprint)
+    if differences:
+        log(f"[train] {path} was made by another run; starting fresh. Differs: " + "; ".join(differences))
+        path.unlink()
+        return None
+    return ckpt
 
 
 def train_policy(
@@ -245,10 +322,11 @@ def train_policy(
     device: torch.device | str = "cpu",
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
     stop_after: int | None = None,
+    provenance: dict | None = None,
 ) -> TrainResult:
     """Train ``policy`` in place on ``device``; checkpoints go to ``workdir``. ``stop_after`` ends
     the run early after that many steps (as if killed right after a checkpoint; used by the resume
-    test)."""
+    test). ``provenance`` (JSON-able) joins the checkpoint's fingerprint: what else the run depends on."""
     device = torch.device(device)
     policy.to(device)
     workdir = Path(workdir)
@@ -265,8 +343,9 @@ def train_policy(
     )
     step, history, elapsed = 0, [], 0.0
     ckpt_path = workdir / CHECKPOINT_FILE
-    if ckpt_path.is_file():
-        ckpt = torch.load(ckpt_path, weights_only=False, map_location=device)
+    fingerprint = run_fingerprint(policy, episodes, cfg, seed, provenance)
+    ckpt = _load_matching_checkpoint(ckpt_path, fingerprint, device, log)
+    if ckpt is not None:
         with torch.no_grad():
             named = dict(policy.named_parameters())
             for n, v in ckpt["trainable"].items():
@@ -299,10 +378,7 @@ def train_policy(
             interval = []
             log(f"[train] step {step}/{cfg.steps} l1 {mean_l1:.4f} ({time.perf_counter() - started:.0f} s)")
         if step % cfg.checkpoint_every == 0 and step < cfg.steps:
-            # Checkpoints sit on log boundaries so the curve survives a resume unchanged.
-            if interval:
-                raise InputError("train config: checkpoint_every must be a multiple of log_every")
-            _save_checkpoint(ckpt_path, policy, optimizer, scheduler, generator, step, history,
+            _save_checkpoint(ckpt_path, fingerprint, policy, optimizer, scheduler, generator, step, history,
                              time.perf_counter() - started)
             if stop_after is not None and step >= stop_after:
                 log(f"[train] stopping after step {step} (stop_after)")
