@@ -42,6 +42,54 @@ def test_unknown_sources_are_clear_errors(tmp_path):
         BackboneConfig("tiny", dtype="int8")
 
 
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    from transformers import Qwen3_5ForConditionalGeneration
+
+    folder = tmp_path_factory.mktemp("ckpt") / "tiny"
+    Qwen3_5ForConditionalGeneration._from_config(architecture_config("tiny")).save_pretrained(folder)
+    return folder
+
+
+def broken_copy(src, dest, damage):
+    import shutil
+
+    shutil.copytree(src, dest)
+    damage(dest)
+    return str(dest)
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda d: (d / "config.json").write_text('{"model_type": "qwen3_5", '), "config.json: not valid JSON"),
+    (lambda d: (d / "config.json").write_text("[1, 2]"), "field 'model_type' missing"),
+    (lambda d: (d / "model.safetensors").unlink(), "folder has no weights"),
+    (lambda d: (d / "model.safetensors").write_bytes(b"\x00" * 64), "could not be loaded as Qwen3.5"),
+])
+def test_broken_checkpoint_folder_gets_one_message_naming_the_folder(tiny_checkpoint, tmp_path, damage, message):
+    folder = broken_copy(tiny_checkpoint, tmp_path / "broken", damage)
+    with pytest.raises(InputError, match=message) as err:
+        load_backbone(BackboneConfig(folder))
+    assert "broken" in str(err.value)
+
+
+def test_checkpoint_folder_without_a_tokenizer_is_named(tiny_checkpoint):
+    from geocond.model.tokenizer import load_tokenizer
+
+    with pytest.raises(InputError, match="no tokenizer files"):
+        load_tokenizer(load_backbone(BackboneConfig(str(tiny_checkpoint))))
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda d: (d / "policy.safetensors").unlink(), "missing policy weights"),
+    (lambda d: (d / "lora" / "adapter_model.safetensors").write_bytes(b"xx"), "LoRA weights unreadable"),
+])
+def test_incomplete_saved_policy_folder_is_named(tmp_path, damage, message):
+    build_policy(PolicyConfig(), BackboneConfig("tiny")).save_pretrained(tmp_path / "p")
+    folder = broken_copy(tmp_path / "p", tmp_path / "broken", damage)
+    with pytest.raises(InputError, match=message):
+        GeocondPolicy.from_pretrained(folder, BackboneConfig("tiny"))
+
+
 def test_a_backbone_wraps_one_policy_only_and_can_be_reused_for_loading(tmp_path):
     bb = load_backbone(BackboneConfig("tiny"))
     policy = GeocondPolicy(PolicyConfig(), bb)

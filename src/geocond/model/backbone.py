@@ -128,11 +128,42 @@ def _freeze(model) -> None:
     model.eval()
 
 
+WEIGHT_PATTERNS = ("model.safetensors", "model-*-of-*.safetensors", "pytorch_model.bin", "pytorch_model-*-of-*.bin")
+
+
+def check_checkpoint_folder(path: Path, source: str) -> None:
+    """A checkpoint folder must hold a readable ``config.json`` of a model and its weight files;
+    checked here so a bad download gets one message instead of a transformers traceback."""
+    where = f"backbone source {source}"
+    cfg_path = path / "config.json"
+    if not cfg_path.is_file():
+        raise InputError(f"{where}: folder has no config.json (expected a Qwen3.5 checkpoint)")
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(f"{cfg_path}: not valid JSON ({err}); expected the checkpoint's model config") from None
+    if not isinstance(cfg, dict) or "model_type" not in cfg:
+        raise InputError(f"{cfg_path}: field 'model_type' missing; expected a transformers model config")
+    for index_name in ("model.safetensors.index.json", "pytorch_model.bin.index.json"):
+        index = path / index_name
+        if index.is_file():
+            try:
+                shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
+            except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as err:
+                raise InputError(f"{index}: field 'weight_map' unreadable ({err})") from None
+            missing = [s for s in shards if not (path / s).is_file()]
+            if missing:
+                raise InputError(f"{where}: {index_name} lists weight files that are missing: {missing}")
+            return
+    if not any(any(path.glob(p)) for p in WEIGHT_PATTERNS):
+        raise InputError(f"{where}: folder has no weights (expected one of {', '.join(WEIGHT_PATTERNS)} "
+                         "or a *.index.json with its shards)")
+
+
 def _resolve_checkpoint(source: str) -> Path:
     path = Path(source).expanduser()
     if path.is_dir():
-        if not (path / "config.json").is_file():
-            raise InputError(f"backbone source {source}: folder has no config.json (expected a Qwen3.5 checkpoint)")
+        check_checkpoint_folder(path, source)
         return path
     if path.exists():
         raise InputError(f"backbone source {source}: not a folder (expected a checkpoint folder)")
@@ -171,10 +202,16 @@ def load_backbone(cfg: BackboneConfig, meta: bool = False) -> Backbone:
     else:
         if meta:
             raise InputError(f"backbone source {cfg.source!r}: meta builds need a shipped architecture name")
+        from safetensors import SafetensorError
+
         folder = _resolve_checkpoint(cfg.source)
-        full = Qwen3_5ForConditionalGeneration.from_pretrained(
-            folder, local_files_only=True, dtype=cfg.torch_dtype, attn_implementation=cfg.attn_implementation
-        )
+        try:
+            full = Qwen3_5ForConditionalGeneration.from_pretrained(
+                folder, local_files_only=True, dtype=cfg.torch_dtype, attn_implementation=cfg.attn_implementation
+            )
+        except (OSError, ValueError, KeyError, RuntimeError, SafetensorError) as err:  # corrupt weights, wrong type
+            raise InputError(f"backbone source {cfg.source}: checkpoint folder {folder} could not be loaded "
+                             f"as Qwen3.5 ({type(err).__name__}: {str(err).splitlines()[0][:300]})") from None
         model, config = full.model, full.config  # lm_head is tied to the embeddings: not needed
         del full
     _freeze(model)

@@ -14,6 +14,22 @@ from pathlib import Path
 
 from torch import nn
 
+from geocond.errors import InputError
+
+
+def load_weights(path: Path, what: str) -> dict:
+    """The tensors of a saved policy's safetensors file, or one message naming the file."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: missing {what} (the policy folder {path.parent} is incomplete; retrain it)")
+    try:
+        return load_file(path)
+    except (SafetensorError, OSError, ValueError) as err:
+        raise InputError(f"{path}: {what} unreadable ({err}); retrain the policy") from None
+
 
 class PreTrainedPolicy(nn.Module, abc.ABC):
     """``config`` is the policy's config dataclass (``condition``, ``chunk``, ``action_dim``,

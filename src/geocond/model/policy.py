@@ -446,7 +446,8 @@ class GeocondPolicy(PreTrainedPolicy):
         """Rebuild a saved policy on the host ``backbone_cfg`` describes (or on ``backbone``, an already
         loaded, not yet wrapped host of that config: lets a caller reuse its vision tower/tokenizer)."""
         from peft.utils import set_peft_model_state_dict
-        from safetensors.torch import load_file
+
+        from geocond.model.interface import load_weights
 
         directory = Path(directory)
         cfg_path = directory / CONFIG_FILE
@@ -459,13 +460,11 @@ class GeocondPolicy(PreTrainedPolicy):
             raise InputError(f"{cfg_path}: field 'policy_config' unreadable ({err})") from None
         policy = GeocondPolicy(pcfg, backbone) if backbone is not None else build_policy(pcfg, backbone_cfg)
         lora_file = directory / LORA_DIR / "adapter_model.safetensors"
-        if not lora_file.is_file():
-            raise InputError(f"{lora_file}: missing LoRA weights")
-        result = set_peft_model_state_dict(policy.text, load_file(lora_file))
+        result = set_peft_model_state_dict(policy.text, load_weights(lora_file, "LoRA weights"))
         missing_lora = [k for k in getattr(result, "missing_keys", []) if "lora_" in k]
         if missing_lora or getattr(result, "unexpected_keys", []):
             raise InputError(f"{lora_file}: LoRA keys do not match the policy config ({missing_lora[:3]} ...)")
-        state = load_file(directory / WEIGHTS_FILE)
+        state = load_weights(directory / WEIGHTS_FILE, "policy weights")
         for name, mod in policy.own_modules().items():
             sub = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
             try:

@@ -111,7 +111,7 @@ class StateMLPPolicy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(cls, directory) -> "StateMLPPolicy":
-        from safetensors.torch import load_file
+        from geocond.model.interface import load_weights
 
         directory = Path(directory)
         cfg_path = directory / MLP_CONFIG_FILE
@@ -127,10 +127,8 @@ class StateMLPPolicy(PreTrainedPolicy):
             raise InputError(f"{cfg_path}: unknown config fields {unknown}; expected a subset of {sorted(known)}")
         policy = cls(StateMLPConfig(**values))
         weights = directory / MLP_WEIGHTS_FILE
-        if not weights.is_file():
-            raise InputError(f"{weights}: missing MLP weights")
         try:
-            policy.load_state_dict(load_file(weights), strict=True)
+            policy.load_state_dict(load_weights(weights, "MLP weights"), strict=True)
         except RuntimeError as err:
             raise InputError(f"{weights}: tensors do not match {cfg_path} ({err})") from None
         return policy

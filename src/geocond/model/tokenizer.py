@@ -6,6 +6,7 @@ the last instruction token for every row (the step tokens follow it directly).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Sequence
 
 import torch
@@ -37,7 +38,18 @@ class HFTokenizer:
     def __init__(self, folder):
         from transformers import AutoTokenizer
 
-        self.tok = AutoTokenizer.from_pretrained(folder, local_files_only=True)
+        expected = "tokenizer.json, or vocab.json with merges.txt"
+        folder = Path(folder)
+        has_files = (folder / "tokenizer.json").is_file() or (
+            (folder / "vocab.json").is_file() and (folder / "merges.txt").is_file())
+        if not has_files:
+            # transformers would build an empty tokenizer here, and every instruction would vanish
+            raise InputError(f"checkpoint folder {folder}: no tokenizer files (expected {expected})")
+        try:
+            self.tok = AutoTokenizer.from_pretrained(folder, local_files_only=True)
+        except (OSError, ValueError, TypeError, KeyError) as err:
+            raise InputError(f"checkpoint folder {folder}: the tokenizer does not load offline "
+                             f"({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''})") from None
         pad = self.tok.pad_token_id
         if pad is None:
             pad = self.tok.eos_token_id if self.tok.eos_token_id is not None else 0
