@@ -23,6 +23,10 @@ include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/analysis.smk"
 
 
+onstart:
+    check_demos_at_start()
+
+
 rule all:
     input:
         all_targets(),

@@ -11,6 +11,7 @@ study:
 data:
   source: scripted        # scripted (geocond demos) | official (LIBERO-Spatial HDF5 in official_dir)
   official_dir: null
+  official_lock: config/official-demos.lock.json  # pins the official files at their first verification
   demos_per_task: 4       # scripted demonstrations generated per task
   n_train: 3              # training demonstrations per task (paper: 35)
   n_heldout: 2            # held-out initial states per task (paper: 10)

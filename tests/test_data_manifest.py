@@ -1,6 +1,7 @@
 """HDF5 round trip and split manifest (synthetic files, no simulator)."""
 
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -145,3 +146,70 @@ def test_manifest_verify_detects_tamper_missing_extra(demo_dir, tmp_path, monkey
     (demo_dir / "task9.hdf5").unlink()
     monkeypatch.chdir(demo_dir)
     assert cli_main(["manifest", "verify", str(tmp_path / "m.json"), "--root", str(tmp_path)]) == 0
+
+
+def test_demos_geocond_made_for_tasks_no_longer_studied_are_not_extra_files(demo_dir, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    make_manifest(["demos/task0.hdf5"], 3, 5, seed=0, out="m.json")  # task4.hdf5 is left from a larger run
+    verify_manifest("m.json")
+
+
+def test_demo_lock_is_written_at_first_use_and_then_checked(demo_dir, tmp_path):
+    from geocond.data.manifest import check_demo_lock
+
+    files = sorted(demo_dir.glob("*.hdf5"))
+    lock = tmp_path / "config" / "official-demos.lock.json"
+    assert check_demo_lock(lock, files) == "created"
+    assert json.loads(lock.read_text())["files"]["task0.hdf5"]["sha256"] == sha256_file(files[0])
+    assert check_demo_lock(lock, files) == "verified"
+    with h5py.File(files[0], "r+") as f:
+        f["data/demo_0/actions"][0, 0] += 0.5
+    with pytest.raises(InputError, match="task0.hdf5 changed .*--update"):
+        check_demo_lock(lock, files)
+    with pytest.raises(InputError, match="task4.hdf5 is missing"):
+        check_demo_lock(lock, files[:1])
+    (demo_dir / "task9.hdf5").write_bytes(b"x")
+    with pytest.raises(InputError, match="task9.hdf5 is not pinned"):
+        check_demo_lock(lock, files + [demo_dir / "task9.hdf5"])
+
+
+def test_manifest_lock_update_accepts_a_deliberate_change(demo_dir, tmp_path, capsys):
+    files = [str(p) for p in sorted(demo_dir.glob("*.hdf5"))]
+    lock = str(tmp_path / "lock.json")
+    assert cli_main(["manifest", "lock", "--demos", *files, "--lock", lock]) == 0
+    assert cli_main(["manifest", "lock", "--demos", files[0], "--lock", lock]) == 2
+    assert "--update" in capsys.readouterr().err
+    assert cli_main(["manifest", "lock", "--demos", files[0], "--lock", lock, "--update"]) == 0
+    assert cli_main(["manifest", "lock", "--demos", files[0], "--lock", lock]) == 0
+
+
+@pytest.mark.parametrize("change", ["tamper", "delete", "extra"])
+def test_changed_missing_or_extra_demo_stops_the_workflow_before_any_job(workdir, change):
+    """Without the check, Snakemake would re-make the manifest from the altered file and go on."""
+    import os
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(2)
+    demos = workdir / "results/data/demos"
+    for t in (0, 8):
+        write_fake(demos / f"task{t}.hdf5", t, 2, rng)
+    subprocess.run([sys.executable, "-m", "geocond.cli", "manifest", "make", "--demos", "results/data/demos/task0.hdf5",
+                    "results/data/demos/task8.hdf5", "--n-train", "1", "--n-heldout", "1", "--seed", "0",
+                    "--out", "results/data/manifest.json"], cwd=workdir, check=True, capture_output=True)
+    manifest = (workdir / "results/data/manifest.json").read_bytes()
+    if change == "tamper":
+        with h5py.File(demos / "task0.hdf5", "r+") as f:
+            f["data/demo_0/actions"][0, 0] += 0.5
+    elif change == "delete":
+        (demos / "task0.hdf5").unlink()
+    else:
+        (demos / "task5.hdf5").write_bytes(b"not ours")
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-j1", "results/data/manifest.verified",
+                           "--configfile", "config/smoke.yaml"], cwd=workdir, capture_output=True, text=True, env=env)
+    assert proc.returncode != 0
+    named = {"tamper": "task0.hdf5 changed", "delete": "task0.hdf5 is missing", "extra": "task5.hdf5"}[change]
+    assert named in proc.stderr and "delete results/data/manifest.json" in proc.stderr, proc.stderr[-3000:]
+    assert (workdir / "results/data/manifest.json").read_bytes() == manifest
+    assert not (workdir / "results/data/manifest.verified").exists()

@@ -77,6 +77,35 @@ def demo_files():
     return expand(f"{RESULTS}/data/demos/task{{task}}.hdf5", task=config["study"]["tasks"])
 
 
+def official_lock_args():
+    """Official files are checked against (or, the first time, pinned in) the lock file."""
+    if config["data"]["source"] != "official":
+        return ""
+    return f"--lock {config['data']['official_lock']}"
+
+
+def check_demos_at_start():
+    """Before any job: a changed, missing or extra demo file stops the run (the manifest rule would
+    otherwise re-make the manifest from the altered files). Only the main process checks."""
+    from snakemake.exceptions import WorkflowError
+    from snakemake.logging import logger
+    from snakemake_interface_executor_plugins.settings import ExecMode
+
+    from geocond.data.manifest import check_demos_before_work
+    from geocond.errors import InputError
+
+    if analysis_only() or workflow.exec_mode != ExecMode.DEFAULT:
+        return
+    official = config["data"]["source"] == "official"
+    try:
+        checked = check_demos_before_work(MANIFEST, official_demo_files() if official else None,
+                                          config["data"]["official_lock"] if official else None)
+    except InputError as err:
+        raise WorkflowError(f"demonstrations: {err}") from None
+    for line in checked:
+        logger.info(f"geocond: {line}")
+
+
 MANIFEST = f"{RESULTS}/data/manifest.json"
 VERIFIED = f"{RESULTS}/data/manifest.verified"
 

@@ -28,13 +28,14 @@ rule manifest:
         n_train=config["data"]["n_train"],
         n_heldout=config["data"]["n_heldout"],
         seed=config["data"]["split_seed"],
+        lock=official_lock_args(),
     log:
         f"{RESULTS}/logs/data/manifest.log",
     conda:
         "../envs/geocond.yaml"
     shell:
         "geocond manifest make --demos {input} --n-train {params.n_train} --n-heldout {params.n_heldout} "
-        "--seed {params.seed} --out {output} > {log} 2>&1"
+        "--seed {params.seed} {params.lock} --out {output} > {log} 2>&1"
 
 
 # Runs before anything is trained: a changed, missing or extra demo file stops the workflow here.

@@ -59,11 +59,12 @@ properties:
     properties:
       source: {type: string, enum: [scripted, official], description: scripted expert demos or the official LIBERO-Spatial HDF5 files}
       official_dir: {type: ["string", "null"], description: folder of the official libero_spatial *_demo.hdf5 files (source official)}
+      official_lock: {type: string, description: "lock file pinning the official files' SHA-256 (written at their first verification; commit it)"}
       demos_per_task: {type: integer, minimum: 1, description: scripted demonstrations per task}
       n_train: {type: integer, minimum: 1, description: training demonstrations per task}
       n_heldout: {type: integer, minimum: 1, description: held-out initial states per task}
       split_seed: {type: integer}
-    required: [source, official_dir, demos_per_task, n_train, n_heldout, split_seed]
+    required: [source, official_dir, official_lock, demos_per_task, n_train, n_heldout, split_seed]
   sim:
     description: geocond.sim.env.SimConfig fields
     type: object

@@ -1,4 +1,4 @@
-"""CLI: ``geocond demos``, ``geocond manifest make|verify``, ``geocond cache``."""
+"""CLI: ``geocond demos``, ``geocond manifest make|verify|lock``, ``geocond cache``."""
 
 from __future__ import annotations
 
@@ -15,8 +15,13 @@ def _demos(args) -> int:
 
 
 def _manifest_make(args) -> int:
-    from geocond.data.manifest import make_manifest
+    from geocond.data.manifest import check_demo_lock, make_manifest
 
+    if args.lock:
+        state = check_demo_lock(args.lock, args.demos, create=True)
+        if state == "created":
+            print(f"first verification of these demo files: pinned them in {args.lock}; commit it and "
+                  "share it, later runs check the files against it", file=sys.stderr)
     m = make_manifest(args.demos, args.n_train, args.n_heldout, args.seed, out=args.out)
     for t, e in m["tasks"].items():
         print(f"task {t}: {len(e['train_demos'])} training demos, "
@@ -30,6 +35,17 @@ def _manifest_verify(args) -> int:
 
     verify_manifest(args.manifest, root=args.root)
     print("manifest ok")
+    return 0
+
+
+def _manifest_lock(args) -> int:
+    from geocond.data.manifest import check_demo_lock, write_demo_lock
+
+    if args.update:
+        write_demo_lock(args.lock, args.demos)
+        print(f"pinned {len(args.demos)} demo files in {args.lock}")
+    else:
+        print(f"{check_demo_lock(args.lock, args.demos, create=True)}: {len(args.demos)} demo files, {args.lock}")
     return 0
 
 
@@ -59,11 +75,18 @@ def register(subparsers) -> None:
     mk.add_argument("--n-heldout", type=int, required=True)
     mk.add_argument("--seed", type=int, required=True)
     mk.add_argument("--out", required=True)
+    mk.add_argument("--lock", default=None, metavar="LOCK",
+                    help="demo lock file: check the demos against it first (written if absent)")
     mk.set_defaults(func=_manifest_make)
     vf = ms.add_parser("verify", help="check every listed file's SHA-256; exit 2 on any difference")
     vf.add_argument("manifest")
     vf.add_argument("--root", default=None, help="folder that relative paths are relative to (default: cwd)")
     vf.set_defaults(func=_manifest_verify)
+    lk = ms.add_parser("lock", help="check demo files against a lock file (written if absent); --update re-pins them")
+    lk.add_argument("--demos", nargs="+", required=True, help="every demonstration file of the data set")
+    lk.add_argument("--lock", required=True, help="lock file (e.g. config/official-demos.lock.json)")
+    lk.add_argument("--update", action="store_true", help="accept the files as they are now (a deliberate change)")
+    lk.set_defaults(func=_manifest_lock)
 
     c = subparsers.add_parser("cache", help="replay training demos into a per-frame feature/image cache")
     c.add_argument("--demos", default=None, help="the task's demonstration file (default: the manifest's file for --task)")

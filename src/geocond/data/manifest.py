@@ -22,7 +22,15 @@ and exclude nothing; the manifest says so in ``notes``.
 
 Paths are stored as given (relative paths are relative to the working directory, or to
 ``--root`` at verification). Verification fails on a changed or missing listed file and on an
-*extra* ``.hdf5`` in any folder that holds a listed file.
+*extra* ``.hdf5`` in any folder that holds a listed file, unless geocond's own demo writer made that
+file (a larger earlier run leaves the demos of tasks it no longer uses; nothing reads them).
+
+Official data is pinned by a lock file (:func:`check_demo_lock`, ``config/official-demos.lock.json``
+in the workflow): the first verification of a user's official files writes their names, sizes and
+SHA-256 to it, to be committed and shared; every later run checks the files against it, and a
+deliberate change takes ``geocond manifest lock --update``. The LIBERO release publishes no
+checksums we could find (its zip files are served from a Box share without any), so the first
+verification is the anchor.
 """
 
 from __future__ import annotations
@@ -167,11 +175,92 @@ def verify_manifest(path: str | Path, root: str | Path | None = None) -> None:
             )
     for folder in sorted(folders):
         for extra in sorted(folder.glob("*.hdf5")):
-            if extra.resolve() not in listed:
+            if extra.resolve() not in listed and not _made_by_geocond(extra):
                 raise InputError(
                     f"{path}: extra file {extra} in demos folder {folder} is not listed "
                     f"(manifest sha256 none, file sha256 {sha256_file(extra)})"
                 )
+
+
+def _made_by_geocond(path: Path) -> bool:
+    try:
+        return bool(read_info(path).ours)
+    except InputError:
+        return False
+
+
+LOCK_VERSION = 1
+UPDATE_LOCK = "geocond manifest lock --demos {demos} --lock {lock} --update"
+
+
+def _lock_entries(demo_paths) -> dict[str, dict]:
+    entries = {}
+    for p in sorted(Path(p) for p in demo_paths):
+        if p.name in entries:
+            raise InputError(f"{p}: two demo files named {p.name!r}; a lock identifies files by name")
+        entries[p.name] = {"size": p.stat().st_size, "sha256": sha256_file(p)}
+    return entries
+
+
+def write_demo_lock(lock: str | Path, demo_paths) -> dict:
+    """Pin ``demo_paths`` (by file name, size and SHA-256) in the lock file ``lock``."""
+    content = {"version": LOCK_VERSION, "files": _lock_entries(demo_paths)}
+    lock = Path(lock)
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    lock.write_text(json.dumps(content, indent=2, sort_keys=True) + "\n")
+    return content
+
+
+def check_demo_lock(lock: str | Path, demo_paths, create: bool = True) -> str:
+    """Check demonstration files against a lock file: ``"created"`` when there was none (and
+    ``create``), ``"verified"`` when every file matches; InputError on a changed, missing or extra
+    file, naming it and the command that accepts a deliberate change."""
+    lock, demo_paths = Path(lock), [Path(p) for p in demo_paths]
+    if not lock.is_file():
+        if not create:
+            raise InputError(f"{lock}: demo lock file not found")
+        write_demo_lock(lock, demo_paths)
+        return "created"
+    try:
+        pinned = json.loads(lock.read_text())
+        files = pinned["files"]
+        if pinned.get("version") != LOCK_VERSION or not isinstance(files, dict):
+            raise TypeError(f"expected version {LOCK_VERSION} and a 'files' object")
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise InputError(f"{lock}: not a demo lock file ({err})") from None
+    folder = demo_paths[0].parent if demo_paths else Path(".")
+    accept = UPDATE_LOCK.format(demos=f"{folder}/*.hdf5", lock=lock)
+    by_name = {p.name: p for p in demo_paths}
+    for name in sorted(set(files) - set(by_name)):
+        raise InputError(f"{lock}: pinned demo file {name} is missing from {folder}. If that is deliberate, "
+                         f"accept the new set of files with: {accept}")
+    for name in sorted(set(by_name) - set(files)):
+        raise InputError(f"{lock}: demo file {by_name[name]} is not pinned (an extra file). If that is "
+                         f"deliberate, accept the new set of files with: {accept}")
+    for name, p in sorted(by_name.items()):
+        actual = sha256_file(p)
+        if actual != files[name].get("sha256"):
+            raise InputError(f"{lock}: demo file {p} changed (pinned sha256 {files[name].get('sha256')}, file "
+                             f"sha256 {actual}). If that is deliberate, accept it with: {accept}")
+    return "verified"
+
+
+def check_demos_before_work(manifest: str | Path, official_demos=None, lock: str | Path | None = None) -> list[str]:
+    """The workflow's check at start, before any job: the official files against their lock, and the
+    files of an existing manifest against it. Returns what was checked; raises InputError."""
+    done = []
+    if official_demos is not None and lock is not None and Path(lock).is_file():
+        check_demo_lock(lock, official_demos, create=False)
+        done.append(f"official demos match {lock}")
+    if Path(manifest).is_file():
+        try:
+            verify_manifest(manifest)
+        except InputError as err:
+            raise InputError(f"{err}. Nothing was run. If the change is deliberate, delete {manifest}; the next "
+                             "run makes a new manifest from the files as they are and redoes everything "
+                             "downstream of it") from None
+        done.append(f"demos match {manifest}")
+    return done
 
 
 def training_split(manifest: dict, task: int) -> dict:
