@@ -15,6 +15,11 @@ sim:
 backbone:
   source: models/Qwen3.5-0.8B         # local folder with config.json, safetensors, tokenizer
   dtype: bfloat16
+# Sec. 2 feeds "previous actions" (plural); 7 of them, with no input-projection bias, give Table 1's
+# trainable-parameter counts exactly (c0 = 6,215,224). The default profile keeps 1, with bias.
+policy:
+  prev_action_steps: 7
+  input_proj_bias: false
 train:
   steps: 3000
   batch_size: 32

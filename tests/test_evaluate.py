@@ -54,6 +54,25 @@ def test_a_failing_episode_is_recorded_with_its_error_and_the_cell_goes_on(env, 
     assert [json.loads(line)["episode"] for line in out.read_text().splitlines()] == [3, 7]
 
 
+def test_executed_action_is_clipped_with_the_gripper_as_its_sign():
+    from geocond.actions import executed_action
+
+    np.testing.assert_array_equal(executed_action([3, -2, 0.5, 0, 0, -1.5, 0.3]), [1, -1, 0.5, 0, 0, -1, 1])
+    assert executed_action([0, 0, 0, 0, 0, 0, -0.01])[6] == -1 and executed_action(np.zeros(7))[6] == 0
+
+
+def test_the_policy_is_told_the_actions_the_simulator_executed_not_its_raw_predictions(env):
+    from geocond.evaluate.rollout import run_episode
+
+    run = runner()
+    with torch.no_grad():  # every predicted entry 3.0: out of range, gripper not exactly 1
+        run.policy.head.fc2.weight.zero_()
+        run.policy.head.fc2.bias.fill_(3.0)
+    outcome = run_episode(env, run, EpisodeSpec("main", episode=3, seed=0))
+    assert outcome["error"] is None and outcome["steps"] == MAX_STEPS
+    np.testing.assert_array_equal(run.history.executed, np.ones((MAX_STEPS, 7)))
+
+
 def test_records_carry_the_contract_fields_and_knockout_modes(env, tmp_path):
     specs = [EpisodeSpec("knockout", episode=3, seed=0, variant=m) for m in ("zero", "shuffle")]
     records = cell(env, runner(), specs, {"condition": "f0", "task": 0}, tmp_path / "ko.jsonl")

@@ -77,6 +77,14 @@ def test_an_input_width_of_1593_without_bias_reproduces_table_1_exactly():
     assert parameter_counts("qwen3.5-0.8b", cfg) == PAPER_COUNTS
 
 
+def test_paper_profile_policy_settings_give_table_1s_counts():
+    import yaml
+    from pathlib import Path
+
+    paper = yaml.safe_load((Path(__file__).resolve().parents[1] / "config/paper.yaml").read_text())
+    assert parameter_counts("qwen3.5-0.8b", PolicyConfig(**paper["policy"])) == PAPER_COUNTS
+
+
 def test_decay_projections_are_refused_as_lora_targets():
     from geocond.errors import InputError
 

@@ -126,15 +126,15 @@ def test_outputs_are_causal_over_steps():
     assert not torch.allclose(oa[:, 4:], ob[:, 4:])
 
 
-@pytest.mark.parametrize("condition", ["f0", "c1"])
-def test_streaming_equals_full_sequence(condition):
-    policy = build_policy(PolicyConfig(condition=condition), TINY)
+@pytest.mark.parametrize("condition, prev_steps", [("f0", 1), ("c1", 1), ("f0", 7)])
+def test_streaming_equals_full_sequence(condition, prev_steps):
+    policy = build_policy(PolicyConfig(condition=condition, prev_action_steps=prev_steps), TINY)
     perturb(policy)
     policy.eval()
     if policy.gate is not None:
         assert policy.gate.scale.abs().min() > 0  # the gate adapter is exercised in both modes
     T = 12
-    inp = make_inputs(B=1, T=T, L=6)
+    inp = make_inputs(B=1, T=T, L=6, prev_steps=prev_steps)
     with torch.no_grad():
         full = policy(inp)[0]
         state = policy.start_episode(inp.instruction_ids)

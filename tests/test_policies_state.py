@@ -70,25 +70,24 @@ def test_state_rel_inputs_and_world_actions_are_invariant_under_relabeling():
         a_run, b_run = PolicyRunner(policy), PolicyRunner(policy)
         a_run.start("pick up the black bowl")
         b_run.start("pick up the black bowl")
-        prev_a = prev_b = np.array([0, 0, 0, 0, 0, 0, -1.0])
         for obs in observations:
             seen = relabel.observation(obs)
             np.testing.assert_allclose(
                 kind.state_vector(seen.poses()[None], seen.proprio[None, PROPRIO.gripper]),
                 kind.state_vector(obs.poses()[None], obs.proprio[None, PROPRIO.gripper]), atol=1e-9)
-            a = a_run.act(obs, prev_a)
-            b = b_run.act(seen, prev_b)  # the action in the relabeled frame
+            a = a_run.act(obs)
+            b = b_run.act(seen)  # the action in the relabeled frame
             np.testing.assert_allclose(relabel.action_to_world(b), a, atol=1e-5)
             assert np.abs(a[:6]).max() > 1e-3  # not trivially zero
-            prev_a, prev_b = a, b
+            a_run.executed(a)  # each told it executed its own action, in its own frame
+            b_run.executed(b)
     # Negative control: the absolute-state host's actions are not related by the relabeling.
     absolute = _randomize(_build("state-abs"))
     relabel = FrameRelabel(45.0)
     a_run, b_run = PolicyRunner(absolute), PolicyRunner(absolute)
     a_run.start("pick up the black bowl")
     b_run.start("pick up the black bowl")
-    noop = np.array([0, 0, 0, 0, 0, 0, -1.0])
-    a, b = a_run.act(observations[0], noop), b_run.act(relabel.observation(observations[0]), noop)
+    a, b = a_run.act(observations[0]), b_run.act(relabel.observation(observations[0]))
     assert np.abs(relabel.action_to_world(b) - a).max() > 1e-3
 
 
@@ -150,10 +149,10 @@ def test_mlp_saves_and_loads_with_identical_actions(tmp_path):
     def actions(p):
         run = PolicyRunner(p)
         run.start("pick up the black bowl")
-        prev, out = np.array([0, 0, 0, 0, 0, 0, -1.0]), []
+        out = []
         for obs in observations:
-            prev = run.act(obs, prev)
-            out.append(prev)
+            out.append(run.act(obs))
+            run.executed(out[-1])
         return np.stack(out)
 
     from geocond.train.trainer import TrainConfig, train_policy
@@ -243,3 +242,27 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     assert "no gate adapter" in json.loads((tmp_path / "ko.jsonl").read_text().splitlines()[0])["error"]
     assert main(["train", "--policy", "state-rel", "--manifest", str(manifest), "--cache", str(cache), "--seed", "1",
                  "--settings", json.dumps({"train": {"stepz": 1}}), "--out", str(tmp_path / "x")]) == 2
+
+
+@pytest.mark.parametrize("steps", [1, 7])
+def test_rollout_feeds_the_policy_the_same_action_history_as_training(steps):
+    """The runner's previous-action input is previous_actions() of the executed actions, each in the
+    policy's frame (state-rel acts in the EE frame) converted with the orientation it was chosen at."""
+    from geocond.actions import previous_actions
+
+    rng = np.random.default_rng(5)
+    loaded = _randomize(_build("state-rel", prev_action_steps=steps))
+    seen_inputs = []
+    step = loaded.model.step
+    loaded.model.step = lambda state, inputs: seen_inputs.append(inputs.prev_action[0, 0].numpy()) or step(state, inputs)
+    run = PolicyRunner(loaded)
+    run.start("pick up the black bowl")
+    observations = [_obs(rng, t=t) for t in range(9)]
+    executed_policy_frame = []
+    for obs in observations:
+        action = run.act(obs)
+        executed = np.clip(action + rng.normal(0, 0.1, 7), -1, 1)  # what the simulator did differs
+        run.executed(executed)
+        executed_policy_frame.append(ACTION_FRAMES["ee"].to_policy(executed, obs.ee_quat))
+    expected = previous_actions(np.array(executed_policy_frame), steps)
+    np.testing.assert_allclose(np.array(seen_inputs), expected, atol=1e-6)

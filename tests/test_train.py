@@ -96,6 +96,33 @@ def test_shuffled_condition_permutes_gate_features_only_over_valid_steps():
     np.testing.assert_array_equal(plain.features_of(0, "g"), original)
 
 
+@pytest.mark.parametrize("steps", [1, 7])
+def test_batches_hold_the_last_n_executed_actions_noised_except_the_gripper(steps):
+    from geocond.actions import NOOP_ACTION, previous_actions
+
+    policy, tok = make("f0")
+    eps = synthetic_episodes(vision_width=2 * policy.config.vision_dim)
+    clean = EpisodeBatcher(eps, "f0", 8, tok, TrainConfig(**CFG, prev_action_noise_std=0.0),
+                           torch.Generator().manual_seed(0), prev_action_steps=steps)
+    noisy = EpisodeBatcher(eps, "f0", 8, tok, TrainConfig(**CFG), torch.Generator().manual_seed(0),
+                           prev_action_steps=steps)
+    prev, noised = clean.sample().inputs.prev_action, noisy.sample().inputs.prev_action
+    assert prev.shape[-1] == 7 * steps
+    # the first row of whichever episode was drawn first: all no-ops; its step 3: actions 3-steps .. 2
+    first = torch.randint(len(eps), (CFG["batch_size"],), generator=torch.Generator().manual_seed(0))[0]
+    expected = previous_actions(eps[first].actions, steps)
+    np.testing.assert_allclose(prev[0, : len(expected)].numpy(), expected, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(prev[0, 0].numpy(), np.tile(NOOP_ACTION, steps), atol=0)
+    np.testing.assert_array_equal(noised[..., 6::7], prev[..., 6::7])  # every gripper slot exact
+    assert not torch.equal(noised, prev)
+
+
+@pytest.mark.parametrize("steps", [1, 7])
+def test_a_policy_with_n_previous_actions_trains(tmp_path, steps):
+    _, result = run(tmp_path, policy_args={"prev_action_steps": steps})
+    assert result.summary["steps"] == CFG["steps"] and np.isfinite(result.summary["final_l1"])
+
+
 def test_training_changes_trainable_but_no_base_parameters(tmp_path):
     policy, tok = make("f0")
     base = {n: p.detach().clone() for n, p in policy.named_parameters() if not p.requires_grad}

@@ -32,10 +32,53 @@ GRIPPER = 6
 NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 
 
-def previous_actions(actions: np.ndarray) -> np.ndarray:
-    """The action executed before each step of an episode; the no-op before the first."""
+def previous_actions(actions: np.ndarray, steps: int = 1) -> np.ndarray:
+    """(T, steps * 7): for each step t of an episode, the ``steps`` actions executed before it,
+    oldest first and the most recent (t-1) last. Before the episode starts the history is padded
+    with the no-op (zero motion, gripper open: what the reset's settling executed).
+
+    Training calls it on a demonstration's actions; rollouts call it on the actions executed so far
+    (:class:`ActionHistory`), so both see the same rows."""
     actions = np.asarray(actions)
-    return np.concatenate([NOOP_ACTION[None, : actions.shape[1]].astype(actions.dtype), actions[:-1]], axis=0)
+    T, width = actions.shape
+    if steps < 0:
+        raise ValueError(f"previous actions: steps must be >= 0, got {steps}")
+    padded = np.concatenate([np.repeat(NOOP_ACTION[None, :width].astype(actions.dtype), steps, axis=0), actions])
+    # row t holds padded[t : t + steps] = actions t-steps .. t-1
+    return np.concatenate([padded[k: k + T] for k in range(steps)], axis=1) if steps else np.zeros((T, 0), actions.dtype)
+
+
+class ActionHistory:
+    """The executed actions of the episode so far, as the policy's ``prev_action`` input of the next
+    step: :func:`previous_actions` of that episode, its newest row."""
+
+    def __init__(self, steps: int):
+        self.steps = int(steps)
+        self._executed: list[np.ndarray] = []
+
+    def append(self, executed: np.ndarray) -> None:
+        self._executed.append(np.asarray(executed, dtype=np.float64).reshape(ACTION_DIM))
+
+    @property
+    def executed(self) -> np.ndarray:
+        """(t, 7): the executed actions so far, oldest first."""
+        return np.array(self._executed, dtype=np.float64).reshape(-1, ACTION_DIM)
+
+    def next_input(self) -> np.ndarray:
+        """(steps * 7,) for the step about to be taken."""
+        recent = self._executed[-self.steps:] if self.steps else []
+        # the row of a virtual next step, so the padding and order are previous_actions' own
+        rows = np.array(recent + [np.zeros(ACTION_DIM)], dtype=np.float64).reshape(-1, ACTION_DIM)
+        return previous_actions(rows, self.steps)[-1]
+
+
+def executed_action(action) -> np.ndarray:
+    """What the simulator executes for a commanded action: each entry clipped to [-1, 1] (the OSC
+    controller's input range) and the gripper as its sign (robosuite's Panda gripper moves by
+    ``sign(command)``; 0 holds it). Demonstrations consist of such actions; rollouts feed this back."""
+    a = np.clip(np.asarray(action, dtype=np.float64).reshape(ACTION_DIM), -1.0, 1.0)
+    a[GRIPPER] = np.sign(a[GRIPPER])
+    return a
 
 
 def gripper_sign(commands) -> np.ndarray:

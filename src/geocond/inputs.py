@@ -17,10 +17,11 @@ One :data:`INPUTS` entry per kind of input:
 ``relative``  (16) the 14-d relative geometry (object and goal in the EE frame) and the
                     gripper qpos (2): invariant under a frame relabeling.
 
-The previous-action input is given in the policy's action frame (:data:`geocond.actions.ACTION_FRAMES`):
-in training ``actions[t]`` is converted with the EE orientation of frame t, so the trainer's
-previous action ``actions[t-1]`` is the action the policy produced at t-1 in its own frame, which
-is exactly what :class:`geocond.evaluate.rollout.PolicyRunner` feeds back.
+The previous-action input (the last N executed actions, :func:`geocond.actions.previous_actions`)
+is given in the policy's action frame (:data:`geocond.actions.ACTION_FRAMES`): in training
+``actions[t]`` is converted with the EE orientation of frame t, so the trainer's previous action
+``actions[t-1]`` is the action executed at t-1 in the policy's own frame, which is exactly what
+:class:`geocond.evaluate.rollout.PolicyRunner` feeds back.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from geocond.actions import ACTION_FRAMES, NOOP_ACTION
+from geocond.actions import ACTION_FRAMES, ActionHistory, executed_action
 from geocond.errors import InputError
 from geocond.experiments import get_experiment
 from geocond.records import STAGES, EpisodeRecord, identity_key, parse_record
@@ -49,10 +49,12 @@ def checkpoint_sha256(policy_dir: Path) -> str:
 
 class PolicyRunner:
     """Turns observations into actions for one loaded policy (:class:`geocond.policies.LoadedPolicy`),
-    one episode at a time: ``start(instruction)``, then ``act(obs, prev_action)`` -> the action in
-    the frame of ``obs`` (the relabeled frame in the frame diagnostic). ``prev_action`` is the
-    action ``act`` returned last (the no-op before the first step); it reaches the policy in the
-    policy's own action frame, converted with the EE orientation observed when it was chosen."""
+    one episode at a time: ``start(instruction)``, then per step ``act(obs)`` -> the action in the
+    frame of ``obs`` (the relabeled frame in the frame diagnostic), and ``executed(action)`` with
+    what the simulator then executed, in that same frame. The executed actions reach the policy as
+    its previous-action history (:class:`geocond.actions.ActionHistory`), each in the policy's own
+    action frame, converted with the EE orientation observed when it was chosen: the rows
+    :func:`geocond.actions.previous_actions` gives the trainer for a demonstration."""
 
     def __init__(self, loaded, vision_encoder=None):
         from geocond.inputs import input_encoder
@@ -63,29 +65,36 @@ class PolicyRunner:
         self.frame = ACTION_FRAMES[loaded.spec.action_frame]
         self.inputs = input_encoder(loaded.spec, self.policy, vision_encoder)
         self.state = None
-        self._prev_quat: np.ndarray | None = None
+        self.history = ActionHistory(self.policy.config.prev_action_steps)
+        self._quat: np.ndarray | None = None  # EE orientation of the observation acted on last
 
     def start(self, instruction: str, knockout: str | None = None, rng: np.random.Generator | None = None) -> None:
         self.inputs.start(knockout, rng)
         ids, mask = (t.to(self.policy.device) for t in self.tokenizer.encode([instruction]))
         with torch.no_grad():
             self.state = self.policy.start_episode(ids, mask)
-        self._prev_quat = None
+        self.history = ActionHistory(self.policy.config.prev_action_steps)
+        self._quat = None
 
     @torch.no_grad()
-    def act(self, obs, prev_action: np.ndarray) -> np.ndarray:
+    def act(self, obs) -> np.ndarray:
         """The action to execute now, in the frame of ``obs``."""
         if self.state is None:
             raise InputError("PolicyRunner.act: call start() first")
         quat = np.asarray(obs.ee_quat, dtype=np.float64)
-        prev_quat = quat if self._prev_quat is None else self._prev_quat
-        prev_p = self.frame.to_policy(np.asarray(prev_action, dtype=np.float64), prev_quat)
-        chunk = self.policy.step(self.state, self.inputs(obs, prev_p).to(self.policy.device))
+        chunk = self.policy.step(self.state, self.inputs(obs, self.history.next_input()).to(self.policy.device))
         action = chunk[0].double().cpu().numpy()
         if not np.all(np.isfinite(action)):
             raise FloatingPointError(f"policy produced a non-finite action {action.tolist()}")
-        self._prev_quat = quat
+        self._quat = quat
         return self.frame.to_observed(action, quat)
+
+    def executed(self, action: np.ndarray) -> None:
+        """Record what was executed after the last ``act`` (in the frame of that observation)."""
+        if self._quat is None:
+            raise InputError("PolicyRunner.executed: call act() first")
+        self.history.append(self.frame.to_policy(np.asarray(action, dtype=np.float64), self._quat))
+        self._quat = None
 
 
 @dataclass
@@ -129,13 +138,13 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
             raise RuntimeError(f"displacement of {float(variant.shift_cm)} cm invalid: {'; '.join(disp.reasons)}")
         rng = np.random.default_rng([spec.seed, spec.episode])
         runner.start(env.instruction, knockout=variant.knockout, rng=rng)
-        prev = NOOP_ACTION.copy()
         for _ in range(env.cfg.max_steps):
             seen = relabel.observation(obs) if relabel else obs
-            action = runner.act(seen, prev)
-            obs = env.step(relabel.action_to_world(action) if relabel else action)
+            action = runner.act(seen)
+            executed = executed_action(relabel.action_to_world(action) if relabel else action)
+            obs = env.step(executed)
+            runner.executed(relabel.action_to_policy(executed) if relabel else executed)
             tracker.update(obs)
-            prev = action
             out["steps"] += 1
             if obs.success:
                 break

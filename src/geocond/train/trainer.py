@@ -148,7 +148,7 @@ class EpisodeBatcher:
     """
 
     def __init__(self, episodes: list[TrainingEpisode], condition: str, chunk: int, tokenizer,
-                 cfg: TrainConfig, generator: torch.Generator):
+                 cfg: TrainConfig, generator: torch.Generator, prev_action_steps: int = 1):
         if not episodes:
             raise InputError("training: no demonstrations to train on")
         self.cond = get_condition(condition)  # the registry entry (what the condition feeds where)
@@ -173,7 +173,8 @@ class EpisodeBatcher:
             chunk_targets(event_weights(ep.actions, cfg.event_weight, cfg.event_tau)[:, None], chunk)[0][..., 0]
             for ep in episodes
         ]
-        self._prev = [previous_actions(ep.actions) for ep in episodes]
+        self.prev_action_steps = int(prev_action_steps)
+        self._prev = [previous_actions(ep.actions, self.prev_action_steps) for ep in episodes]
 
     def features_of(self, i: int, family: str) -> np.ndarray:
         if family == self.cond.gate_features and i in self.gate_override:
@@ -196,7 +197,9 @@ class EpisodeBatcher:
 
         prev = pad([self._prev[i] for i in idx])
         noise = torch.randn(prev.shape, generator=self.generator) * self.cfg.prev_action_noise_std
-        noise[..., -1] = 0.0  # the gripper command is binary; noise only the arm's motion
+        # the gripper command is binary; noise only the arm's motion, in every step of the history
+        if self.prev_action_steps:
+            noise.view(B, T, self.prev_action_steps, -1)[..., GRIPPER] = 0.0
         targets = pad([self._targets[i][0] for i in idx])
         mask = pad([self._targets[i][1] for i in idx]).bool()
         weights = pad([self._weights[i] for i in idx])
@@ -333,7 +336,8 @@ def train_policy(
     workdir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
-    batcher = EpisodeBatcher(episodes, policy.config.condition, policy.config.chunk, tokenizer, cfg, generator)
+    batcher = EpisodeBatcher(episodes, policy.config.condition, policy.config.chunk, tokenizer, cfg, generator,
+                             prev_action_steps=policy.config.prev_action_steps)
     params = [p for p in policy.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     warmup = max(1, cfg.warmup_steps)
