@@ -86,6 +86,7 @@ class LoadedPolicy:
     model: Any  # a PreTrainedPolicy
     tokenizer: Any
     backbone: Any = None  # geocond.model.backbone.Backbone for host policies
+    rendering: dict | None = None  # render settings of the training images (policies that see them)
 
 
 def build_policy(spec: PolicySpec, backbone_cfg, seed: int, values: dict[str, Any], data_widths: dict[str, int]) -> LoadedPolicy:
@@ -117,8 +118,15 @@ def build_policy(spec: PolicySpec, backbone_cfg, seed: int, values: dict[str, An
     return LoadedPolicy(spec, GeocondPolicy(cfg, backbone), load_tokenizer(backbone), backbone)
 
 
+RENDERING_FILE = "rendering.json"
+
+
 def save_policy(loaded: LoadedPolicy, directory) -> Path:
+    """The model (``save_pretrained``), the state-policy marker, and the render settings of the
+    images it was trained on (``rendering.json``), which every evaluation must match."""
     directory = loaded.model.save_pretrained(directory)
+    if loaded.rendering is not None:
+        (Path(directory) / RENDERING_FILE).write_text(json.dumps(loaded.rendering, indent=1, sort_keys=True) + "\n")
     spec = loaded.spec
     if spec.state_only:
         meta = {"format": MARKER_FORMAT, "policy": spec.name, "state": spec.inputs,
@@ -170,6 +178,15 @@ def load_policy(directory, backbone_cfg) -> LoadedPolicy:
         backbone = load_backbone(backbone_cfg)
         model = GeocondPolicy.from_pretrained(directory, backbone_cfg, backbone=backbone)
         loaded = LoadedPolicy(spec, model, load_tokenizer(backbone), backbone)
+    rendering = directory / RENDERING_FILE
+    if INPUTS[spec.inputs].needs_vision:
+        if not rendering.is_file():
+            raise InputError(f"{rendering}: missing (the render settings of the policy's training images; "
+                             "retrain the policy)")
+        try:
+            loaded.rendering = json.loads(rendering.read_text())
+        except json.JSONDecodeError as err:
+            raise InputError(f"{rendering}: not valid JSON ({err})") from None
     width = INPUTS[spec.inputs].width
     if width is not None and int(loaded.model.config.proprio_dim) != width:
         raise InputError(f"{directory}: proprio_dim {loaded.model.config.proprio_dim} != {spec.name}'s state width {width}")

@@ -61,7 +61,7 @@ rule cache:
     output:
         cache_file("{task}"),
     params:
-        camera_size=config["sim"]["camera_size"],
+        settings=as_json({"sim": config["sim"]}),
     log:
         f"{RESULTS}/logs/data/cache_task{{task}}.log",
     benchmark:
@@ -71,7 +71,7 @@ rule cache:
         "../envs/geocond.yaml"
     shell:
         "geocond cache --manifest {input.manifest} --task {wildcards.task} "
-        "--camera-size {params.camera_size} --out {output} > {log} 2>&1"
+        "--settings {params.settings} --out {output} > {log} 2>&1"
 
 
 # Frozen vision-tower features, once per cached frame, shared by every condition and seed.

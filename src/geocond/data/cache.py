@@ -1,10 +1,11 @@
 """Per-frame feature/image cache: replay training demos once so training renders nothing.
 
-``build_cache(demos_file, manifest, task, out, camera_size)`` replays each training demo of
-``task`` listed in the manifest (``demos_file`` None: the manifest's file for ``task``): for every
-frame it sets the stored simulator state
-(``states[t]``), reads EE/object/goal poses, renders both cameras once at ``camera_size``, and
-computes the features of :mod:`geocond.features`. The simulator scene is rebuilt like the
+``build_cache(demos_file, manifest, task, out, sim)`` replays each training demo of ``task`` listed
+in the manifest (``demos_file`` None: the manifest's file for ``task``): for every frame it sets the
+stored simulator state (``states[t]``), reads EE/object/goal poses, renders both cameras once with
+the rollouts' own :class:`geocond.sim.env.SimConfig` (size, multisampling, reflections, shadows:
+recorded as ``rendering``, and checked against the evaluation's before a rollout), and computes the
+features of :mod:`geocond.features`. The simulator scene is rebuilt like the
 recording: for our demos with ``init_state_id``/``seed`` attrs by ``env.reset(init_state_id,
 seed)`` (LIBERO's fixture placement is seeded); for official demos from their ``model_file``
 XML.
@@ -12,6 +13,7 @@ XML.
 Cache layout (HDF5)::
 
     /                      attrs: geocond_cache_version, task_id, instruction, camera_size,
+                                  rendering (JSON of SimConfig.rendering()),
                                   demos_file, demos_sha256, max_steps (the clock's H)
     /demo_<N>/             attrs: demo_id, init_state_id (-1 if unknown), task_id, instruction,
                                   num_samples
@@ -86,7 +88,12 @@ def replay_demo(env, demo, render: bool = True):
     return [env.set_state(state, render=render) for state in demo.states]
 
 
-def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64, log=None) -> Path:
+def build_cache(demos_file, manifest_path, task: int, out, sim=None, log=None) -> Path:
+    """Write the cache of ``task``'s training demos, rendered with ``sim`` (a SimConfig; default
+    SimConfig())."""
+    import dataclasses
+    import json
+
     import h5py
 
     from geocond.data.hdf5 import read_demos
@@ -106,7 +113,8 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
     demos = read_demos(demos_file, images=False, demo_ids=split["train_demos"])
     if demos and demos[0].task_id != int(task):
         raise InputError(f"{demos_file}: holds task {demos[0].task_id}, --task is {task}")
-    env = LiberoTaskEnv(int(task), SimConfig(camera_size=int(camera_size), max_steps=CLOCK_HORIZON_STEPS))
+    sim = dataclasses.replace(sim or SimConfig(), max_steps=CLOCK_HORIZON_STEPS)
+    env = LiberoTaskEnv(int(task), sim)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
@@ -114,7 +122,8 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
         with h5py.File(tmp, "w") as f:
             f.attrs.update(
                 geocond_cache_version=CACHE_VERSION, task_id=int(task), instruction=env.instruction,
-                camera_size=int(camera_size), demos_file=str(demos_file), demos_sha256=sha,
+                camera_size=int(sim.camera_size), rendering=json.dumps(sim.rendering(), sort_keys=True),
+                demos_file=str(demos_file), demos_sha256=sha,
                 max_steps=CLOCK_HORIZON_STEPS,
             )
             for k, demo in enumerate(demos):
@@ -142,6 +151,23 @@ def build_cache(demos_file, manifest_path, task: int, out, camera_size: int = 64
         if tmp.exists():
             tmp.unlink()
     return out
+
+
+def cache_rendering(path) -> dict:
+    """The render settings a cache's images were made with (:meth:`SimConfig.rendering`)."""
+    import json
+
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: cache file not found")
+    with h5py.File(path, "r") as f:
+        text = f.attrs.get("rendering")
+    if text is None:
+        raise InputError(f"{path}: attr 'rendering' missing (a cache made before render settings were "
+                         "recorded); rebuild it")
+    return json.loads(text)
 
 
 def load_cache(path, *, images: bool = True) -> list[EpisodeFeatures]:

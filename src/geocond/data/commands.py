@@ -51,8 +51,10 @@ def _manifest_lock(args) -> int:
 
 def _cache(args) -> int:
     from geocond.data.cache import build_cache
+    from geocond.settings import RunSettings, parse_settings
 
-    out = build_cache(args.demos, args.manifest, args.task, args.out, camera_size=args.camera_size)
+    sim = RunSettings(parse_settings(args.settings, {"sim"})).sim()
+    out = build_cache(args.demos, args.manifest, args.task, args.out, sim=sim)
     print(f"wrote {out}")
     return 0
 
@@ -93,5 +95,6 @@ def register(subparsers) -> None:
     c.add_argument("--manifest", required=True)
     c.add_argument("--task", type=int, required=True)
     c.add_argument("--out", required=True)
-    c.add_argument("--camera-size", type=int, default=64)
+    c.add_argument("--settings", default="{}",
+                   help='JSON object {"sim": {...}}: the SimConfig the rollouts use (the same images)')
     c.set_defaults(func=_cache)

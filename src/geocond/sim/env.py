@@ -71,6 +71,20 @@ class SimConfig:
         if self.camera_size <= 0:
             raise InputError(f"SimConfig.camera_size: expected a positive int, got {self.camera_size}")
 
+    def rendering(self) -> dict:
+        """The settings that shape the images (:data:`RENDER_FIELDS`), as JSON values."""
+        return {name: list(v) if isinstance(v := getattr(self, name), tuple) else v for name in RENDER_FIELDS}
+
+
+# What a policy's images depend on: its training frames (the cache) and its rollouts must agree.
+RENDER_FIELDS = ("camera_size", "cameras", "multisample", "reflections", "shadows")
+
+
+def rendering_differences(trained: dict, evaluated: dict) -> list[str]:
+    """``sim.<field>: <trained> (training) vs <evaluated> (here)`` for every render setting that differs."""
+    return [f"sim.{k}: {trained.get(k)!r} in training vs {evaluated.get(k)!r} here"
+            for k in RENDER_FIELDS if trained.get(k) != evaluated.get(k)]
+
 
 @dataclass
 class Observation:

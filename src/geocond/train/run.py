@@ -11,6 +11,7 @@ once the outputs are written.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict
 from pathlib import Path
 
@@ -19,7 +20,7 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
                             settings, device, out) -> dict:
     """Train policy ``name`` with ``settings`` (:class:`geocond.settings.RunSettings`) on ``device``,
     after verifying the split ``manifest``; returns the training summary."""
-    from geocond.data.cache import load_cache
+    from geocond.data.cache import cache_rendering, load_cache
     from geocond.data.manifest import verify_manifest
     from geocond.errors import InputError
     from geocond.inputs import INPUTS, training_episodes
@@ -50,6 +51,11 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
     widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
               "vision_dim": int(episodes[0].vision.shape[1]) // max(num_cameras, 1)}
     loaded = build_policy(spec, backbone_cfg, seed, values, widths)
+    if needs_vision:
+        renderings = {json.dumps(cache_rendering(p), sort_keys=True): p for p in caches}
+        if len(renderings) > 1:
+            raise InputError(f"training data: the caches were rendered with different settings: {renderings}")
+        loaded.rendering = json.loads(next(iter(renderings)))
     out = Path(out)
     provenance = {"policy": name, "backbone": asdict(backbone_cfg),
                   "manifest_sha256": sha256_file(manifest),
