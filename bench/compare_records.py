@@ -28,7 +28,7 @@ def load(folder: Path) -> dict[tuple, dict]:
         for lineno, line in enumerate(path.read_text().splitlines(), 1):
             if line.strip():
                 obj = json.loads(line)
-                out[parse_record(obj, f"{path}:{lineno}", strict=False).key] = obj
+                out[parse_record(obj, f"{path}:{lineno}").key] = obj
     return out
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -151,3 +152,99 @@ def test_missing_path_and_empty_input(tmp_path):
     with pytest.raises(InputError, match="no episode records"):
         run_analysis([tmp_path / "empty"], tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def no_observation(**over):
+    """An episode whose simulator failed at reset, as the rollouts write it."""
+    return {**good(**over), "success": False, "reach": False, "grasp": False, "transport": False, "place": False,
+            "min_ee_obj_dist": None, "error": "RuntimeError: reset failed", "steps": 0}
+
+
+def test_an_episode_without_an_observation_is_a_failure_left_out_of_the_distances(tmp_path, capsys):
+    recs = grid()
+    recs[0] = no_observation(**{k: recs[0][k] for k in ("condition", "seed", "task", "episode")})
+    layout = [good(experiment="layout", shift_cm=5, episode=e, min_ee_obj_dist=0.1 * (e + 1)) for e in range(2)]
+    layout.append(no_observation(experiment="layout", shift_cm=5, episode=2))
+    layout.append(no_observation(experiment="layout", shift_cm=10, episode=0))  # no distance in the group
+    frame = [good("state-rel", experiment="frame", angle_deg=0), no_observation(experiment="frame", angle_deg=90)]
+    f = write(tmp_path / "r.jsonl", recs + layout + frame)
+    out = tmp_path / "out"
+    assert cli_main(["analyze", str(f), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["records"] == {"episodes": len(recs) + 6, "no_observation": 4}
+    assert (out / "figures" / "frame.png").is_file()
+    c0 = s["main"]["conditions"]["c0"]
+    assert c0["n"] == 6 and c0["errors"] == 1 and c0["successes"] == 3  # 4 of 6, less seed 0 episode 0
+    assert s["layout"]["c0"]["5"]["n"] == 3 and s["layout"]["c0"]["5"]["mean_min_dist_m"] == pytest.approx(0.15)
+    assert s["layout"]["c0"]["10"]["mean_min_dist_m"] is None
+    assert "---" in (out / "tables" / "layout.tex").read_text()
+    assert "4 of 18 episodes ended before their first observation" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("over,field", [
+    ({"error": None}, "'min_ee_obj_dist' is null but 'error' is not set"),
+    ({"reach": True}, "'min_ee_obj_dist' is null but a stage is reached"),
+])
+def test_a_null_distance_is_only_an_errored_episode_without_stages(tmp_path, over, field):
+    recs = grid()
+    recs[3] = {**no_observation(**{k: recs[3][k] for k in ("condition", "seed", "task", "episode")}), **over}
+    f = write(tmp_path / "r.jsonl", recs)
+    assert f"{f}:4: field {field}" in reject([f], tmp_path / "out", "null")
+
+
+@pytest.mark.parametrize("over,expected", [
+    ({"min_ee_obj_dist": -0.01}, "field 'min_ee_obj_dist' must be a finite number >= 0"),
+    ({"success": True, "place": False}, "field 'place' is false but 'success' is true"),
+    ({"success": False, "place": True}, "field 'place' is true but 'success' is false"),
+    ({"reach": False, "grasp": True}, "field 'reach' is false but 'grasp' is true"),
+    ({"grasp": False, "transport": True}, "field 'grasp' is false but 'transport' is true"),
+    ({"success": True, "place": True, "grasp": True, "transport": True, "error": "ValueError: x"},
+     "field 'error' is set but 'success' is true"),
+    ({"episode": -1}, "field 'episode' must be a non-negative integer"),
+    ({"steps": -3}, "field 'steps' must be a non-negative integer"),
+    ({"wall_s": "fast"}, "field 'wall_s' must be a finite number >= 0"),
+])
+def test_impossible_values_are_rejected_naming_file_line_and_field(tmp_path, over, expected):
+    recs = grid()
+    recs[4].update(over)
+    f = write(tmp_path / "r.jsonl", recs)
+    assert f"{f}:5: {expected}" in reject([f], tmp_path / "out", re.escape(expected))
+
+
+def test_a_condition_outside_the_registry_is_rejected_unless_allowed(tmp_path, capsys):
+    recs = grid(conds=("c0", "c1")) + grid(conds=("C1",))
+    f = write(tmp_path / "r.jsonl", recs)
+    msg = reject([f], tmp_path / "out", "not a registered name")
+    assert f"{f}:13: field 'condition' is 'C1'" in msg and "c0, c1, c2, f0" in msg and "state-rel" in msg
+    assert "--allow-unknown-names" in msg
+    out = tmp_path / "out"
+    assert cli_main(["analyze", str(f), "--out", str(out), "--allow-unknown-names"]) == 0
+    report = capsys.readouterr().out
+    assert f"warning: condition 'C1' is not a registered name (6 record(s), first at {f}:13)" in report
+    assert "C1" in json.loads((out / "summary.json").read_text())["main"]["conditions"]
+
+
+def test_an_unknown_knockout_mode_is_rejected(tmp_path):
+    recs = grid() + [good("f0", experiment="knockout", knockout=m, episode=e)
+                     for e, m in enumerate(("zero", "Zero"))]
+    f = write(tmp_path / "r.jsonl", recs)
+    msg = reject([f], tmp_path / "out", "field 'knockout' is 'Zero'")
+    assert f"{f}:14" in msg and "zero, shuffle" in msg
+
+
+def test_analyze_out_pointing_at_an_existing_file_is_a_clear_error(tmp_path, capsys):
+    f = write(tmp_path / "r.jsonl", grid())
+    out = tmp_path / "summary.json"
+    out.write_text("keep me")
+    assert cli_main(["analyze", str(f), "--out", str(out)]) == 2
+    assert f"--out {out}: exists and is not a folder" in capsys.readouterr().err
+    assert out.read_text() == "keep me"
+
+
+def test_analyze_into_an_unwritable_folder_is_a_clear_error(tmp_path, capsys):
+    f = write(tmp_path / "r.jsonl", grid())
+    blocker = tmp_path / "results"
+    blocker.write_text("a file where the output's parent folder should be")
+    out = blocker / "analysis"
+    assert cli_main(["analyze", str(f), "--out", str(out)]) == 2
+    assert f"--out {out}: cannot write in {blocker}" in capsys.readouterr().err

@@ -67,7 +67,8 @@ def data(tmp_path_factory):
         p = src / name
         p.parent.mkdir(exist_ok=True)
         p.write_text("\n".join(json.dumps(r) for r in part) + "\n\n")  # trailing blank line
-    result = run_analysis([src], root / "out", baseline="base", contrasts=[("x", "y")])
+    result = run_analysis([src], root / "out", baseline="base", contrasts=[("x", "y")],
+                          allow_unknown_names=True)  # made-up names: the analysis is name-agnostic
     summary = json.loads((root / "out" / "summary.json").read_text())
     assert summary == json.loads(json.dumps(result.summary))
     return recs, summary
@@ -190,7 +191,7 @@ def test_knockout_table_written(data, tmp_path):
     recs, _ = data
     p = tmp_path / "r.jsonl"
     p.write_text("\n".join(json.dumps(r) for r in recs))
-    res = run_analysis([p], tmp_path / "out", baseline="base")
+    res = run_analysis([p], tmp_path / "out", baseline="base", allow_unknown_names=True)
     tex = (tmp_path / "out" / "tables" / "knockout.tex").read_text()
     assert "zero" in tex and "shuffle" in tex and r"\bottomrule" in tex
     assert res.skipped_tables == []
@@ -205,7 +206,7 @@ def test_frame_layout_only_records_without_main(tmp_path, capsys):
     p = tmp_path / "r.jsonl"
     p.write_text("\n".join(json.dumps(r) for r in recs))
     out = tmp_path / "out"
-    assert cli_main(["analyze", str(p), "--out", str(out), "--contrast", "c1", "f0"]) == 0
+    assert cli_main(["analyze", str(p), "--out", str(out), "--contrast", "c1", "f0", "--allow-unknown-names"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["main"] is None and s["knockout"] == {}
     assert s["layout"]["abs"]["2.5"]["n"] == 4

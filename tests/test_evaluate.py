@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import fcntl
 import json
 
 import numpy as np
 import pytest
 import torch
 
+from geocond.errors import GeocondError
 from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, checkpoint_sha256, evaluate_cell
 from geocond.model.backbone import BackboneConfig, load_backbone
 from geocond.model.policy import GeocondPolicy, PolicyConfig
@@ -73,18 +76,60 @@ def test_rollouts_are_deterministic_for_a_task_state_and_seed(env, tmp_path):
     assert a[0]["min_ee_obj_dist"] == b[0]["min_ee_obj_dist"]
 
 
-def test_a_killed_cell_continues_from_its_partial_records(env, tmp_path):
+def stored_sim_settings(cfg) -> dict:
+    """A SimConfig as a record's eval_settings.sim holds it (JSON: tuples are lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def partial_record(env, **over) -> dict:
+    rec = {"condition": "c0", "task": 0, "checkpoint_sha256": "abc",
+           "eval_settings": {"sim": stored_sim_settings(env.cfg)}, "experiment": "main", "seed": 0, "episode": 3,
+           "steps": 1, "error": None, "success": True, "reach": True, "grasp": True, "transport": True,
+           "place": True, "min_ee_obj_dist": 0.01, "wall_s": 123.0}
+    return {**rec, **over}
+
+
+def test_a_killed_cell_continues_from_the_partial_records_made_with_the_same_settings(env, tmp_path):
     out = tmp_path / "cell.jsonl"
     key = {"condition": "c0", "task": 0, "checkpoint_sha256": "abc"}
-    done = {**key, "experiment": "main", "seed": 0, "episode": 3, "steps": 1, "error": None, "success": True,
-            "reach": True, "grasp": True, "transport": True, "place": True, "min_ee_obj_dist": 0.01, "wall_s": 123.0}
-    stale = {**done, "episode": 7, "checkpoint_sha256": "another checkpoint"}
-    out.with_name("cell.jsonl.partial").write_text(json.dumps(done) + "\n" + json.dumps(stale) + "\n")
-    specs = [EpisodeSpec("main", episode=e, seed=0) for e in (3, 7)]
-    records = cell(env, runner("c0"), specs, key, out)
+    done = partial_record(env)
+    stale = partial_record(env, episode=7, checkpoint_sha256="another checkpoint")
+    longer = partial_record(env, episode=5, steps=30,
+                            eval_settings={"sim": stored_sim_settings(dataclasses.replace(env.cfg, max_steps=30))})
+    out.with_name("cell.jsonl.partial").write_text("".join(json.dumps(r) + "\n" for r in (done, stale, longer)))
+    specs = [EpisodeSpec("main", episode=e, seed=0) for e in (3, 7, 5)]
+    logs = []
+    records = cell(env, runner("c0"), specs, key, out, log=logs.append)
     assert records[0] == done  # kept, not rerun
     assert records[1]["wall_s"] != 123.0 and records[1]["checkpoint_sha256"] == "abc"  # stale one rerun
+    assert records[2]["wall_s"] != 123.0 and records[2]["steps"] <= MAX_STEPS  # another horizon: rerun
+    assert records[2]["eval_settings"]["sim"]["max_steps"] == MAX_STEPS
+    assert any("reused 1 of 3 records" in line for line in logs)
+    assert any("discarded 2 records made with other settings" in line and "eval_settings.sim.max_steps: 30" in line
+               for line in logs)
     assert not out.with_name("cell.jsonl.partial").exists()
+
+
+def test_a_cell_resumes_past_a_last_partial_line_cut_off_by_a_kill(env, tmp_path):
+    out = tmp_path / "cell.jsonl"
+    done = partial_record(env)
+    cut = json.dumps(partial_record(env, episode=7))[:60]
+    out.with_name("cell.jsonl.partial").write_text(json.dumps(done) + "\n" + cut)
+    logs = []
+    records = cell(env, runner("c0"), [EpisodeSpec("main", episode=3, seed=0)],
+                   {"condition": "c0", "task": 0, "checkpoint_sha256": "abc"}, out, log=logs.append)
+    assert records == [done]
+    assert any("dropped an incomplete last line" in line for line in logs)
+
+
+def test_a_second_evaluation_of_a_cell_being_evaluated_stops_at_once(env, tmp_path):
+    out = tmp_path / "cell.jsonl"
+    partial = out.with_name("cell.jsonl.partial")
+    with open(partial, "a") as first_run:  # what a running evaluation holds
+        fcntl.flock(first_run.fileno(), fcntl.LOCK_EX)
+        with pytest.raises(GeocondError, match=f"{partial}: locked by another geocond evaluate"):
+            cell(env, runner("c0"), [EpisodeSpec("main", episode=3, seed=0)], {"condition": "c0", "task": 0}, out)
+    assert not out.exists()
 
 
 def test_checkpoint_hash_changes_with_the_weights(tmp_path):

@@ -233,6 +233,8 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     assert (rec["experiment"], rec["condition"], rec["seed"], rec["task"], rec["episode"], rec["angle_deg"]) == \
         ("frame", "state-rel", 1, 0, 0, 45)
     assert rec["init_states_from"] == "train_init_states" and 1 <= rec["steps"] <= 20
+    assert rec["eval_settings"]["sim"]["max_steps"] == 20 and rec["eval_settings"]["sim"]["cameras"] == []
+    assert rec["eval_settings"]["backbone"]["source"] == "tiny"
     parsed = parse_record(rec, "frame.jsonl:1")
     assert parsed.level == 45 and parsed.min_ee_obj_dist > 0
 

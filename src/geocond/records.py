@@ -8,12 +8,23 @@ One JSON object per line (``.jsonl``). :class:`EpisodeRecord` owns the fields:
   ``shift_cm`` or ``knockout``), the *level*;
 * outcome -- ``success``, the stages :data:`STAGES`, ``min_ee_obj_dist`` (m), ``steps``, ``error``
   (the episode's exception text, or null) and ``wall_s``;
-* provenance and details -- ``checkpoint_sha256``, ``init_states_from``, ``displacement``,
-  ``traceback``: written when known, kept but not interpreted when read.
+* provenance and details -- ``checkpoint_sha256``, ``init_states_from``, ``eval_settings`` (the
+  sim and backbone settings the rollout ran with), ``displacement``, ``traceback``: written when
+  known, kept but not interpreted when read.
+
+The outcome's contract (what the rollouts guarantee, and reading rejects as impossible):
+
+* ``place`` is the task's success predicate, so ``place == success``; stages are cumulative
+  (place => transport => grasp => reach, :mod:`geocond.sim.stages`); a success has no ``error``;
+* ``min_ee_obj_dist`` is >= 0, or null when the episode ended before its first observation
+  (the simulator failed at reset): such an episode has an ``error`` and reached no stage. The
+  analysis counts it as a failure and leaves it out of the mean distances.
 
 Reading validates every field; blank lines are skipped; extra fields are kept in ``extra``. Every
 problem raises :class:`geocond.errors.InputError` naming the file and line (or both lines for a
-duplicate key).
+duplicate key). Condition names and knockout modes are checked against the registries
+(:data:`geocond.policies.POLICIES`, :data:`geocond.experiments.KNOCKOUT_MODES`) by
+:func:`check_names`.
 """
 
 from __future__ import annotations
@@ -25,7 +36,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from geocond.errors import InputError
-from geocond.experiments import EXPERIMENTS, normalize_number
+from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES, normalize_number
 
 STAGES = ("reach", "grasp", "transport", "place")
 BOOL_FIELDS = ("success",) + STAGES
@@ -34,6 +45,9 @@ INT_FIELDS = ("seed", "task", "episode")
 IDENTITY_FIELDS = ("experiment", "seed", "episode") + tuple(
     e.variant_field for e in EXPERIMENTS.values() if e.variant_field is not None
 )
+
+# Written first on a line, in this order, when known.
+PROVENANCE_FIELDS = ("checkpoint_sha256", "init_states_from", "eval_settings")
 
 Number = int | float
 
@@ -83,7 +97,7 @@ class EpisodeRecord:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of one line (provenance first, outcome last)."""
-        prov = {k: v for k, v in self.extra.items() if k in ("checkpoint_sha256", "init_states_from")}
+        prov = {k: self.extra[k] for k in PROVENANCE_FIELDS if k in self.extra}
         details = {k: v for k, v in self.extra.items() if k not in prov}
         out: dict[str, Any] = {"condition": self.condition, "task": self.task, **prov,
                                "experiment": self.experiment, "seed": self.seed, "episode": self.episode}
@@ -125,16 +139,18 @@ def _type_name(value: object) -> str:
     return "object"
 
 
-def parse_record(obj: object, where: str, strict: bool = True) -> EpisodeRecord:
-    """Validate one decoded JSON value; ``where`` is "file:line" for messages. ``strict=False``
-    also accepts a null ``min_ee_obj_dist`` (an episode that errored before its first observation,
-    as a rollout writes it; the analysis needs a number)."""
+def parse_record(obj: object, where: str) -> EpisodeRecord:
+    """Validate one decoded JSON value against the record's contract (module docstring);
+    ``where`` is "file:line" for messages."""
     if not isinstance(obj, dict):
         raise InputError(f"{where}: expected a JSON object, got {_type_name(obj)}")
 
     def need(name: str, ok, expected: str):
         if name not in obj:
             raise InputError(f"{where}: missing field '{name}' ({expected})")
+        return check(name, ok, expected)
+
+    def check(name: str, ok, expected: str):
         value = obj[name]
         if not ok(value):
             raise InputError(
@@ -142,6 +158,9 @@ def parse_record(obj: object, where: str, strict: bool = True) -> EpisodeRecord:
                 + ("" if value is None else f" {json.dumps(value)}")
             )
         return value
+
+    def optional(name: str, ok, expected: str, default):
+        return check(name, ok, expected) if name in obj else default
 
     def is_int(v):
         return isinstance(v, int) and not isinstance(v, bool)
@@ -155,10 +174,15 @@ def parse_record(obj: object, where: str, strict: bool = True) -> EpisodeRecord:
             f"{where}: unknown experiment {experiment!r} (expected one of {', '.join(EXPERIMENTS)})"
         )
     condition = need("condition", lambda v: isinstance(v, str) and v != "", "a non-empty string")
-    ints = {f: need(f, is_int, "an integer") for f in INT_FIELDS}
+    ints = {f: need(f, lambda v: is_int(v) and v >= 0, "a non-negative integer") for f in INT_FIELDS}
     bools = {f: need(f, lambda v: isinstance(v, bool), "a boolean (true/false)") for f in BOOL_FIELDS}
-    dist = need("min_ee_obj_dist", is_number if strict else (lambda v: v is None or is_number(v)),
-                "a finite number (metres)")
+    dist = need("min_ee_obj_dist", lambda v: v is None or (is_number(v) and v >= 0),
+                "a finite number >= 0 (metres), or null for an episode without an observation")
+    steps = optional("steps", lambda v: is_int(v) and v >= 0, "a non-negative integer", 0)
+    wall_s = optional("wall_s", lambda v: is_number(v) and v >= 0, "a finite number >= 0 (seconds)", 0.0)
+    error = optional("error", lambda v: v is None or v is False or isinstance(v, str),
+                     "null or the episode's error text (a string)", None)
+    _check_outcome(bools, dist, error not in (None, False, ""), where)
     exp = EXPERIMENTS[experiment]
     level_field = exp.variant_field
     level: Number | str | None = None
@@ -173,9 +197,44 @@ def parse_record(obj: object, where: str, strict: bool = True) -> EpisodeRecord:
              *INT_FIELDS, *BOOL_FIELDS}
     return EpisodeRecord(
         experiment=experiment, condition=condition, **ints, **bools,
-        min_ee_obj_dist=None if dist is None else float(dist), level=level, steps=obj.get("steps", 0), error=obj.get("error"),
-        wall_s=obj.get("wall_s", 0.0), extra={k: v for k, v in obj.items() if k not in known}, source=where,
+        min_ee_obj_dist=None if dist is None else float(dist), level=level, steps=steps, error=error,
+        wall_s=wall_s, extra={k: v for k, v in obj.items() if k not in known}, source=where,
     )
+
+
+def _check_outcome(bools: dict[str, bool], dist: float | None, errored: bool, where: str) -> None:
+    """The outcome's contract (module docstring): what no rollout can produce is rejected."""
+    if bools["success"] != bools[STAGES[-1]]:
+        raise InputError(
+            f"{where}: field '{STAGES[-1]}' is {json.dumps(bools[STAGES[-1]])} but 'success' is "
+            f"{json.dumps(bools['success'])}; expected them equal ('{STAGES[-1]}' is the task's success predicate)"
+        )
+    for earlier, later in zip(STAGES, STAGES[1:]):
+        if bools[later] and not bools[earlier]:
+            raise InputError(
+                f"{where}: field '{earlier}' is false but '{later}' is true; expected cumulative stages "
+                f"({' <= '.join(STAGES)}: a later stage implies the earlier ones, geocond.sim.stages)"
+            )
+    if bools["success"] and errored:
+        raise InputError(f"{where}: field 'error' is set but 'success' is true; expected an episode "
+                         "that raised an error to be a failure")
+    if dist is None and not errored:
+        raise InputError(f"{where}: field 'min_ee_obj_dist' is null but 'error' is not set; expected a "
+                         "distance, or null only for an episode that failed before its first observation")
+    if dist is None and any(bools[s] for s in STAGES):
+        raise InputError(f"{where}: field 'min_ee_obj_dist' is null but a stage is reached; expected a "
+                         "distance for an episode that observed the scene")
+
+
+def parse_line(line: str | bytes, where: str) -> EpisodeRecord:
+    """One line of a record file (the analysis's input and an evaluation's ``.partial``)."""
+    try:
+        obj = json.loads(line)
+    except UnicodeDecodeError as err:
+        raise InputError(f"{where}: not UTF-8 text ({err.reason} at byte {err.start})") from err
+    except json.JSONDecodeError as err:
+        raise InputError(f"{where}: malformed JSON: {err.msg} (column {err.colno})") from err
+    return parse_record(obj, where)
 
 
 def iter_record_files(paths: Iterable[str | Path]) -> list[Path]:
@@ -206,11 +265,7 @@ def load_records(paths: Iterable[str | Path]) -> list[EpisodeRecord]:
             if not line.strip():
                 continue
             where = f"{f}:{lineno}"
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as err:
-                raise InputError(f"{where}: malformed JSON: {err.msg} (column {err.colno})") from err
-            rec = parse_record(obj, where)
+            rec = parse_line(line, where)
             if rec.key in seen:
                 raise InputError(
                     f"{where}: duplicate episode key {describe_key(rec)}; first seen at {seen[rec.key]}"
@@ -229,3 +284,38 @@ def describe_key(rec: EpisodeRecord) -> str:
     if rec.variant_field is not None:
         parts.append(f"{rec.variant_field}={key_str(rec.level)}")
     return "(" + ", ".join(parts) + ")"
+
+
+def registered_names(field_name: str) -> tuple[str, ...]:
+    """The names a record's ``condition`` or ``knockout`` may take (the library's registries)."""
+    if field_name == "condition":
+        from geocond.policies import POLICIES
+
+        return tuple(POLICIES)
+    return KNOCKOUT_MODES
+
+
+def check_names(records: Iterable[EpisodeRecord], allow_unknown: bool = False) -> list[str]:
+    """Condition names and knockout modes outside the registries (a typo such as 'C1' would become
+    an extra condition). Raises InputError naming the first record with one; with
+    ``allow_unknown``, returns one warning per unknown name instead."""
+    registry = {f: registered_names(f) for f in ("condition", "knockout")}
+    first: dict[tuple[str, str], list] = {}
+    for rec in records:
+        named = [("condition", rec.condition)]
+        if rec.variant_field == "knockout":
+            named.append(("knockout", rec.level))
+        for field_name, name in named:
+            if name not in registry[field_name]:
+                first.setdefault((field_name, name), [rec.source, 0])[1] += 1
+    warnings = []
+    for (field_name, name), (where, count) in first.items():
+        expected = ", ".join(registry[field_name])
+        if not allow_unknown:
+            raise InputError(
+                f"{where}: field '{field_name}' is {name!r}, not a registered name (expected one of "
+                f"{expected}); pass --allow-unknown-names to analyse it as a name of its own"
+            )
+        warnings.append(f"{field_name} {name!r} is not a registered name ({count} record(s), first at "
+                        f"{where}); analysed as a name of its own")
+    return warnings

@@ -9,7 +9,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from geocond.analysis.run import format_report, run_analysis
 
     result = run_analysis(args.paths, args.out, baseline=args.baseline,
-                          contrasts=[tuple(c) for c in (args.contrast or [])])
+                          contrasts=[tuple(c) for c in (args.contrast or [])],
+                          allow_unknown_names=args.allow_unknown_names)
     print(format_report(result))
     return 0
 
@@ -27,4 +28,7 @@ def register(subparsers) -> None:
     p.add_argument("--baseline", default="c0", help="condition every other condition is compared with (default c0)")
     p.add_argument("--contrast", nargs=2, action="append", metavar=("A", "B"),
                    help="extra paired contrast A vs B (repeatable)")
+    p.add_argument("--allow-unknown-names", action="store_true",
+                   help="analyse conditions and knockout modes outside the registries (with a warning) "
+                        "instead of rejecting them")
     p.set_defaults(func=_cmd_analyze)

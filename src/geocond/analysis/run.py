@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from geocond.errors import InputError
+
 OUTPUT_NAMES = ("summary.json", "tables", "figures")
 SKIP_REASONS = {
     "main": "no main-experiment records",
@@ -31,29 +33,44 @@ class AnalysisResult:
     tables: list[str] = field(default_factory=list)  # table names written
     skipped_tables: list[str] = field(default_factory=list)  # names skipped (no records)
     figures: list[str] = field(default_factory=list)  # figure file names written
+    warnings: list[str] = field(default_factory=list)  # e.g. names outside the registries (allowed)
+
+
+def record_counts(records) -> dict:
+    """summary.json's ``records``: how many episodes, and how many ended before their first
+    observation (null ``min_ee_obj_dist``: failures, left out of the mean distances)."""
+    return {"episodes": len(records), "no_observation": sum(r.min_ee_obj_dist is None for r in records)}
 
 
 def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "c0",
-                 contrasts: Sequence[tuple[str, str]] = ()) -> AnalysisResult:
+                 contrasts: Sequence[tuple[str, str]] = (), allow_unknown_names: bool = False) -> AnalysisResult:
     """Load, validate and summarise records, then write summary, tables and figures under ``out``.
 
-    Raises geocond.errors.InputError (writing nothing) for any rejected input.
+    Raises geocond.errors.InputError (writing nothing) for any rejected input, including a
+    condition or knockout mode outside the registries unless ``allow_unknown_names``.
     """
     from geocond.analysis import figures, tables
-    from geocond.records import load_records
+    from geocond.records import check_names, load_records
     from geocond.analysis.summary import summarize
 
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder; expected an output folder")
     records = load_records(paths)
-    summary = summarize(records, baseline=baseline, contrasts=[tuple(c) for c in contrasts])
+    warnings = check_names(records, allow_unknown=allow_unknown_names)
+    summary = {"records": record_counts(records),
+               **summarize(records, baseline=baseline, contrasts=[tuple(c) for c in contrasts])}
     summary_text = json.dumps(summary, indent=2, allow_nan=False) + "\n"
     built = tables.build_tables(summary)
     rendered = {n: (t.to_latex(), t.to_html()) for n, t in built.items() if t is not None}
 
-    out = Path(out)
     result = AnalysisResult(summary, out, tables=list(rendered),
-                            skipped_tables=[n for n, t in built.items() if t is None])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+                            skipped_tables=[n for n, t in built.items() if t is None], warnings=warnings)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    except OSError as err:
+        raise InputError(f"--out {out}: cannot write in {out.parent}: {err.strerror or err}") from None
     try:
         (tmp / "summary.json").write_text(summary_text, encoding="utf-8")
         (tmp / "tables").mkdir()
@@ -61,7 +78,10 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
             (tmp / "tables" / f"{name}.tex").write_text(tex, encoding="utf-8")
             (tmp / "tables" / f"{name}.html").write_text(page, encoding="utf-8")
         result.figures = [p.name for p in figures.make_figures(summary, tmp / "figures")]
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise InputError(f"--out {out}: cannot create the folder: {err.strerror or err}") from None
         for name in OUTPUT_NAMES:
             target = out / name
             if target.is_dir() and not target.is_symlink():
@@ -79,7 +99,11 @@ def format_report(result: AnalysisResult) -> str:
     from geocond.analysis.tables import fnum, fp, fwl
 
     s = result.summary
-    lines = []
+    lines = [f"warning: {w}" for w in result.warnings]
+    counts = s["records"]
+    if counts["no_observation"]:
+        lines.append(f"{counts['no_observation']} of {counts['episodes']} episodes ended before their first "
+                     "observation (null min_ee_obj_dist): counted as failures, left out of the mean distances")
     main = s["main"]
     if main:
         lines.append(f"main experiment (baseline {main['baseline']}):")

@@ -34,15 +34,17 @@ def _sort_levels(values: Iterable) -> list:
 
 
 def group_stats(recs: Sequence[EpisodeRecord]) -> dict:
-    """successes, n, rate_pct, stages_pct, mean_min_dist_m, errors of a group of records."""
+    """successes, n, rate_pct, stages_pct, mean_min_dist_m, errors of a group of records.
+    The mean distance is over the episodes that observed the scene (None if none did)."""
     n = len(recs)
     k = sum(r.success for r in recs)
+    dists = [r.min_ee_obj_dist for r in recs if r.min_ee_obj_dist is not None]
     return {
         "successes": k,
         "n": n,
         "rate_pct": k / n * 100.0,
         "stages_pct": {s: sum(r.stage(s) for r in recs) / n * 100.0 for s in STAGES},
-        "mean_min_dist_m": sum(r.min_ee_obj_dist for r in recs) / n,
+        "mean_min_dist_m": sum(dists) / len(dists) if dists else None,
         "errors": sum(r.errored for r in recs),
     }
 

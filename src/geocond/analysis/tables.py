@@ -17,7 +17,9 @@ NONE = "---"
 
 
 # ---------------------------------------------------------------- number formatting
-def fnum(x: float, nd: int = 1) -> str:
+def fnum(x: float | None, nd: int = 1) -> str:
+    if x is None:  # e.g. a mean distance of episodes that all ended before their first observation
+        return NONE
     s = f"{x:.{nd}f}"
     if s.startswith("-"):
         s = s[1:] if float(s) == 0 else MINUS + s[1:]  # no "-0.0"

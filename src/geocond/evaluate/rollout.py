@@ -14,9 +14,9 @@ failure with its error text in ``error``; it never aborts the cell.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
-import json
-import os
 import sys
 import time
 import traceback
@@ -29,8 +29,9 @@ import torch
 
 from geocond.actions import ACTION_FRAMES, NOOP_ACTION
 from geocond.errors import InputError
+from geocond.evaluate.partial import CellOutput, as_json
 from geocond.experiments import get_experiment
-from geocond.records import STAGES, EpisodeRecord, identity_key, parse_record
+from geocond.records import STAGES, EpisodeRecord, identity_key
 
 
 def checkpoint_sha256(policy_dir: Path) -> str:
@@ -156,6 +157,11 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
     return out
 
 
+def sim_settings(cfg) -> dict:
+    """A :class:`geocond.sim.env.SimConfig` as the records' ``eval_settings.sim`` store it."""
+    return as_json(dataclasses.asdict(cfg))
+
+
 def evaluate_cell(
     env,
     runner: PolicyRunner,
@@ -163,25 +169,23 @@ def evaluate_cell(
     provenance: dict,
     out_path: Path,
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+    output: CellOutput | None = None,
 ) -> list[EpisodeRecord]:
     """Roll out every spec and write one record per line to ``out_path``.
 
     ``provenance``: ``condition`` (the policy's registry name), ``task``, ``checkpoint_sha256``
-    and, where known, ``init_states_from``. Records go to ``out_path + '.partial'`` as they are
-    made, so a killed cell restarted with the same checkpoint continues where it stopped; the
-    output appears only when the cell is complete.
+    and, where known, ``init_states_from`` and ``eval_settings`` (``backbone``: the host's
+    settings); ``eval_settings.sim`` is always ``env``'s config. Records go to
+    ``out_path + '.partial'`` as they are made, so a killed cell restarted with the same
+    provenance continues where it stopped (:mod:`geocond.evaluate.partial`); the output appears
+    only when the cell is complete. ``output``: the cell's :class:`CellOutput`, already entered
+    (the caller took the lock before loading the policy); by default it is opened here.
     """
-    out_path = Path(out_path)
-    partial = out_path.with_name(out_path.name + ".partial")
-    done: dict[tuple, EpisodeRecord] = {}
-    if partial.is_file():
-        for lineno, line in enumerate(partial.read_text().splitlines(), 1):
-            rec = parse_record(json.loads(line), f"{partial}:{lineno}", strict=False)
-            if rec.extra.get("checkpoint_sha256") == provenance.get("checkpoint_sha256"):
-                done[identity_key(rec.to_json())] = rec
-    extra = {k: v for k, v in provenance.items() if k not in ("condition", "task")}
-    records, errors = [], 0
-    with open(partial, "a") as fh:
+    provenance = {**provenance, "eval_settings": {**provenance.get("eval_settings", {}), "sim": sim_settings(env.cfg)}}
+    with contextlib.nullcontext(output) if output is not None else CellOutput(out_path, log) as cell:
+        done = cell.reusable(provenance, [identity_key(s.identity) for s in specs])
+        extra = {k: v for k, v in provenance.items() if k not in ("condition", "task")}
+        records, errors = [], 0
         for i, spec in enumerate(specs, 1):
             rec_key = identity_key(spec.identity)
             if rec_key in done:
@@ -192,8 +196,7 @@ def evaluate_cell(
                 rec = EpisodeRecord(experiment=spec.experiment, condition=provenance["condition"], seed=spec.seed,
                                     task=int(provenance["task"]), episode=spec.episode, level=spec.variant,
                                     extra={**extra, **details}, **outcome)
-                fh.write(rec.to_line())
-                fh.flush()
+                cell.append(rec)
             records.append(rec)
             errors += rec.errored
             log(
@@ -201,11 +204,10 @@ def evaluate_cell(
                 f"({i}/{len(specs)}): {'success' if rec.success else 'failure'} in {rec.steps} steps, "
                 f"{rec.wall_s:.1f} s" + (f", error: {rec.error}" if rec.error else "")
             )
-    tmp = out_path.with_name(out_path.name + ".tmp")
-    tmp.write_text("".join(r.to_line() for r in records))
-    os.replace(tmp, out_path)
-    partial.unlink()
-    log(f"[evaluate] done: {sum(r.success for r in records)}/{len(records)} successes, {errors} episode errors")
+        cell.complete(records)
+    no_obs = sum(r.min_ee_obj_dist is None for r in records)
+    log(f"[evaluate] done: {sum(r.success for r in records)}/{len(records)} successes, {errors} episode errors"
+        + (f" ({no_obs} before the first observation)" if no_obs else ""))
     return records
 
 
@@ -214,19 +216,32 @@ def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, task: int,
     """One cell of ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`): the policy saved in
     ``policy_dir`` on ``task``'s initial states (as the experiment says), once per variant, with
     ``seed`` seeding the simulator's resets; writes the records to ``out``."""
+    exp = get_experiment(experiment)
+    if exp.variant_field is None and variants:
+        raise InputError(f"evaluate --experiment {experiment}: takes no --variants (got {variants})")
+    if exp.variant_field is not None and not variants:
+        raise InputError(f"evaluate --experiment {experiment}: needs --variants (values of {exp.variant_field})")
+    if n_states is not None and n_states < 1:
+        raise InputError(f"evaluate --episodes {n_states}: expected a positive number of initial states")
+    # The lock and a writable --out first: a second run on the same cell stops before loading anything.
+    log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    with CellOutput(out, log) as output:
+        return _evaluate_locked(exp, policy_dir, manifest_path, task, seed, variants, n_states, settings,
+                                device, out, output, log)
+
+
+def _evaluate_locked(exp, policy_dir, manifest_path, task, seed, variants, n_states, settings, device, out,
+                     output, log) -> list[EpisodeRecord]:
     from geocond.data.manifest import initial_states, load_manifest
     from geocond.inputs import INPUTS
     from geocond.model.vision import VisionEncoder
     from geocond.policies import load_policy
     from geocond.sim.env import LiberoTaskEnv
 
-    exp = get_experiment(experiment)
-    if exp.variant_field is None and variants:
-        raise InputError(f"evaluate --experiment {experiment}: takes no --variants (got {variants})")
-    if exp.variant_field is not None and not variants:
-        raise InputError(f"evaluate --experiment {experiment}: needs --variants (values of {exp.variant_field})")
+    experiment = exp.name
     states, source = initial_states(load_manifest(manifest_path), task, exp.init_states, n_states)
-    loaded = load_policy(policy_dir, settings.backbone())
+    backbone_cfg = settings.backbone()
+    loaded = load_policy(policy_dir, backbone_cfg)
     needs_vision = INPUTS[loaded.spec.inputs].needs_vision
     # State-only policies render nothing: no cameras, no GL context.
     sim_cfg = settings.sim() if needs_vision else settings.sim(cameras=[])
@@ -236,7 +251,8 @@ def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, task: int,
         loaded.backbone.visual.to(device)
         encoder = VisionEncoder(loaded.backbone, device=device)
     runner = PolicyRunner(loaded, encoder)
-    provenance = {"condition": loaded.spec.name, "task": int(task), "checkpoint_sha256": checkpoint_sha256(Path(policy_dir))}
+    provenance = {"condition": loaded.spec.name, "task": int(task), "checkpoint_sha256": checkpoint_sha256(Path(policy_dir)),
+                  "eval_settings": {"backbone": as_json(dataclasses.asdict(backbone_cfg))}}
     if source is not None:
         provenance["init_states_from"] = source
     values = [exp.parse_variant(v) for v in variants] or [None]
@@ -245,4 +261,4 @@ def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, task: int,
           + (f" ({source})" if source else "") + (f", {exp.variant_field} {values}" if exp.variant_field else ""),
           file=sys.stderr, flush=True)
     with LiberoTaskEnv(int(task), sim_cfg) as env:
-        return evaluate_cell(env, runner, specs, provenance, Path(out))
+        return evaluate_cell(env, runner, specs, provenance, Path(out), log=log, output=output)

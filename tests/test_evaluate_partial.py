@@ -1,0 +1,162 @@
+"""A cell's ``.partial`` records and the ``geocond evaluate`` command's input checks, without the
+simulator: partial files are written by hand (the rollouts themselves are in test_evaluate.py)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from geocond.cli import main as cli_main
+from geocond.errors import GeocondError, InputError
+from geocond.evaluate.partial import CellOutput
+from geocond.evaluate.rollout import sim_settings
+from geocond.records import EpisodeRecord, identity_key
+from geocond.sim.env import SimConfig
+
+
+def provenance(max_steps=10, sha="abc"):
+    return {"condition": "c0", "task": 0, "checkpoint_sha256": sha,
+            "eval_settings": {"backbone": {"source": "tiny"}, "sim": sim_settings(SimConfig(max_steps=max_steps))}}
+
+
+def record(episode, prov, **over) -> EpisodeRecord:
+    extra = {k: v for k, v in prov.items() if k not in ("condition", "task")}
+    fields = dict(experiment="main", condition=prov["condition"], seed=0, task=prov["task"], episode=episode,
+                  success=False, reach=True, grasp=False, transport=False, place=False, min_ee_obj_dist=0.04,
+                  steps=5, wall_s=1.5, extra=extra)
+    fields.update(over)
+    return EpisodeRecord(**fields)
+
+
+def identities(episodes):
+    return [identity_key({"experiment": "main", "seed": 0, "episode": e}) for e in episodes]
+
+
+def test_partial_records_made_with_another_horizon_are_not_reused(tmp_path):
+    out = tmp_path / "cell.jsonl"
+    old = provenance(max_steps=30)
+    out.with_name("cell.jsonl.partial").write_text(record(3, old).to_line() + record(7, old).to_line())
+    logs = []
+    with CellOutput(out, logs.append) as cell:
+        assert cell.reusable(provenance(max_steps=10), identities([3, 7])) == {}
+    assert "reused 0 of 2 records" in logs[0]
+    assert ("discarded 2 records made with other settings: eval_settings.sim.max_steps: 30 in the partial "
+            "record, 10 now") in logs[1]
+    with CellOutput(out, logs.append) as cell:
+        reused = cell.reusable(old, identities([3, 7]))
+    assert sorted(r.episode for r in reused.values()) == [3, 7] and logs[-1].endswith("reused 2 of 2 records "
+                                                                                       f"from {cell.partial}")
+
+
+def test_partial_records_of_another_task_checkpoint_or_without_settings_are_not_reused(tmp_path):
+    out = tmp_path / "cell.jsonl"
+    now = provenance()
+    other_task = record(1, {**now, "task": 4})
+    other_sha = record(2, provenance(sha="def"))
+    no_settings = record(3, {k: v for k, v in now.items() if k != "eval_settings"})  # an older geocond's
+    same = record(4, now)
+    out.with_name("cell.jsonl.partial").write_text(
+        "".join(r.to_line() for r in (other_task, other_sha, no_settings, same)))
+    logs = []
+    with CellOutput(out, logs.append) as cell:
+        reused = cell.reusable(now, identities([1, 2, 3, 4]))
+    assert list(reused.values()) == [same]
+    assert "reused 1 of 4" in logs[0] and "discarded 3 records" in logs[1]
+    assert "task: 4 in the partial record, 0 now" in logs[1]
+    assert 'checkpoint_sha256: "def" in the partial record, "abc" now' in logs[1]
+    assert "eval_settings: absent in the partial record" in logs[1]
+
+
+def test_a_partial_file_cut_off_in_its_last_line_drops_that_line_with_a_warning(tmp_path):
+    out = tmp_path / "cell.jsonl"
+    partial = out.with_name("cell.jsonl.partial")
+    prov = provenance()
+    first, cut = record(3, prov).to_line(), record(7, prov).to_line()
+    partial.write_text(first + cut[: len(cut) // 2])
+    logs = []
+    with CellOutput(out, logs.append) as cell:
+        assert [r.episode for r in cell.partial_records] == [3]
+        cell.append(record(7, prov))  # the rerun episode starts a line of its own
+    assert f"warning: {partial}:2: dropped an incomplete last line" in logs[0]
+    assert partial.read_text() == first + cut
+    with CellOutput(out, logs.append) as cell:
+        assert [r.episode for r in cell.partial_records] == [3, 7]
+
+
+def test_a_complete_last_record_without_its_newline_is_kept(tmp_path):
+    out = tmp_path / "cell.jsonl"
+    partial = out.with_name("cell.jsonl.partial")
+    prov = provenance()
+    partial.write_text(record(3, prov).to_line().rstrip("\n"))
+    with CellOutput(out, print) as cell:
+        assert [r.episode for r in cell.partial_records] == [3]
+        cell.append(record(7, prov))
+    assert [json.loads(line)["episode"] for line in partial.read_text().splitlines()] == [3, 7]
+
+
+def test_a_corrupt_line_before_the_last_one_is_an_error_naming_file_and_line(tmp_path):
+    out = tmp_path / "cell.jsonl"
+    partial = out.with_name("cell.jsonl.partial")
+    prov = provenance()
+    text = record(1, prov).to_line() + record(2, prov).to_line()[:40] + "\n" + record(3, prov).to_line()
+    partial.write_text(text)
+    with pytest.raises(InputError, match="malformed JSON") as info:
+        with CellOutput(out, print):
+            pass
+    assert f"{partial}:2" in str(info.value)
+    assert partial.read_text() == text  # nothing deleted
+    partial.write_text(record(1, prov).to_line() + json.dumps({**record(2, prov).to_json(), "seed": "0"}) + "\n")
+    with pytest.raises(InputError, match=f"{partial}:2: field 'seed'"):
+        with CellOutput(out, print):
+            pass
+
+
+def test_a_run_that_stops_before_its_first_record_leaves_no_partial_file(tmp_path):
+    out = tmp_path / "sub" / "cell.jsonl"
+    with CellOutput(out, print):
+        assert out.with_name("cell.jsonl.partial").exists()
+    assert list(out.parent.iterdir()) == []
+
+
+EVALUATE = ["evaluate", "--experiment", "main", "--policy", "no-such-policy", "--task", "0", "--seed", "0",
+            "--manifest", "no-such-manifest.json"]
+
+
+def test_a_second_evaluate_on_the_same_out_fails_at_once_naming_the_locked_file(tmp_path, capsys):
+    out = tmp_path / "cell.jsonl"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from geocond.evaluate.partial import CellOutput\n"
+         "with CellOutput(sys.argv[1], print):\n    print('locked', flush=True); time.sleep(120)", str(out)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert cli_main(EVALUATE + ["--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"{out}.partial: locked by another geocond evaluate" in err
+        with pytest.raises(GeocondError, match="locked"):
+            with CellOutput(out, print):
+                pass
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_evaluate_into_an_unwritable_folder_is_a_clear_error(tmp_path, capsys):
+    blocker = tmp_path / "results"
+    blocker.write_text("a file where the output folder should be")
+    out = blocker / "eval" / "cell.jsonl"
+    assert cli_main(EVALUATE + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}: cannot create the folder {out.parent}" in err
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "two"])
+def test_evaluate_rejects_episodes_that_are_not_a_positive_number(tmp_path, capsys, value):
+    with pytest.raises(SystemExit) as info:
+        cli_main(EVALUATE + ["--episodes", value, "--out", str(tmp_path / "cell.jsonl")])
+    assert info.value.code == 2
+    assert "argument --episodes: expected a positive whole number" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
