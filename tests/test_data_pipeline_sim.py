@@ -26,8 +26,12 @@ def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
                  "--seed", "0", "--out", "manifest.json"]) == 0
     assert main(["manifest", "verify", "manifest.json"]) == 0
     assert main(["cache", "--demos", "demos/task0.hdf5", "--manifest", "manifest.json", "--task", "0",
-                 "--out", "cache/task0.h5", "--camera-size", "16"]) == 0
+                 "--out", "cache/task0.h5", "--settings", '{"sim": {"camera_size": 16}}']) == 0
     assert "demo_0 (1/1)" in capsys.readouterr().err
+    from geocond.data.cache import cache_rendering
+    from geocond.sim.env import SimConfig
+
+    assert cache_rendering("cache/task0.h5") == SimConfig(camera_size=16).rendering()
     (ep,) = load_cache("cache/task0.h5")
     T = len(demo.actions)
     assert len(ep) == T and ep.instruction == demo.instruction and ep.init_state_id == 0

@@ -172,3 +172,27 @@ def test_a_blocked_displacement_is_a_failure_with_its_reason_and_a_distance(tmp_
     assert rec["success"] is False and "invalid" in rec["error"]
     assert rec["displacement"]["valid"] is False and rec["shift_cm"] == 10.0
     assert np.isfinite(rec["min_ee_obj_dist"])
+
+
+def test_a_policy_is_not_evaluated_on_images_rendered_otherwise_than_its_training_images(tmp_path):
+    from geocond.errors import InputError
+    from geocond.policies import save_policy
+    from geocond.settings import RunSettings
+
+    backbone = load_backbone(BackboneConfig(source="tiny"))
+    trained = LoadedPolicy(get_policy("c0"), GeocondPolicy(PolicyConfig(condition="c0"), backbone),
+                           load_tokenizer(backbone), backbone,
+                           rendering=SimConfig(camera_size=32).rendering())
+    save_policy(trained, tmp_path / "policy")
+    (tmp_path / "manifest.json").write_text(json.dumps(
+        {"version": 1, "files": [], "tasks": {"0": {"heldout_init_states": [3], "train_init_states": [0]}}}))
+    from geocond.evaluate.rollout import evaluate_saved_policy
+
+    settings = RunSettings({"backbone": {"source": "tiny"}, "sim": {"camera_size": 32, "multisample": True}})
+    with pytest.raises(InputError, match=r"sim.multisample: False in training vs True here"):
+        evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", 0, 0, [], None,
+                              settings, torch.device("cpu"), tmp_path / "cell.jsonl")
+    (tmp_path / "policy" / "rendering.json").unlink()
+    with pytest.raises(InputError, match="rendering.json: missing"):
+        evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", 0, 0, [], None,
+                              settings, torch.device("cpu"), tmp_path / "cell.jsonl")

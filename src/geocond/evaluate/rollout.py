@@ -254,6 +254,14 @@ def _evaluate_locked(exp, policy_dir, manifest_path, task, seed, variants, n_sta
     needs_vision = INPUTS[loaded.spec.inputs].needs_vision
     # State-only policies render nothing: no cameras, no GL context.
     sim_cfg = settings.sim() if needs_vision else settings.sim(cameras=[])
+    if loaded.rendering is not None:
+        from geocond.sim.env import rendering_differences
+
+        differences = rendering_differences(loaded.rendering, sim_cfg.rendering())
+        if differences:
+            raise InputError(f"{policy_dir}: the policy was trained on images rendered otherwise than this "
+                             f"evaluation renders them ({'; '.join(differences)}); rebuild the cache and retrain "
+                             "with these settings, or evaluate with the training's")
     loaded.model.to(device)
     encoder = None
     if needs_vision:
