@@ -78,3 +78,15 @@ def get_condition(name: str) -> Condition:
     except KeyError:
         raise KeyError(f"unknown condition {name!r}; known: {', '.join(CONDITIONS)}") from None
 
+
+
+# The paired contrasts Sec. 3 reports beyond "every condition vs the baseline", as (a, b) with
+# "wins" where a succeeded and b failed: matched input (c1 - f0), pathway A vs B (c2 - f0),
+# training alignment (f0 - f0-shuffled) and gate content (f0 - b1). `geocond analyze` runs them by
+# default, and config/config.yaml's analysis.contrasts mirrors this list (a test checks it).
+STUDY_CONTRASTS: tuple[tuple[str, str], ...] = (
+    ("c1", "f0"),
+    ("c2", "f0"),
+    ("f0", "f0-shuffled"),
+    ("f0", "b1"),
+)

@@ -1,4 +1,5 @@
-"""``geocond analyze PATH... --out DIR [--baseline c0] [--contrast A B]...`` (:mod:`geocond.analysis.run`)."""
+"""``geocond analyze PATH... --out DIR [--baseline c0] [--contrast A B]... | --no-contrasts
+[--training SUMMARY.json...] [--failed-run COND:SEED]...`` (:mod:`geocond.analysis.run`)."""
 
 from __future__ import annotations
 
@@ -7,24 +8,47 @@ import argparse
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from geocond.analysis.run import format_report, run_analysis
+    from geocond.analysis.training import parse_failed_run
 
-    result = run_analysis(args.paths, args.out, baseline=args.baseline,
-                          contrasts=[tuple(c) for c in (args.contrast or [])])
+    if args.no_contrasts:
+        contrasts = []
+    elif args.contrast:
+        contrasts = [tuple(c) for c in args.contrast]
+    else:
+        contrasts = None  # the study's
+    result = run_analysis(args.paths, args.out, baseline=args.baseline, contrasts=contrasts,
+                          training=args.training or (),
+                          failed_runs=[parse_failed_run(f) for f in args.failed_run or ()])
     print(format_report(result))
     return 0
 
 
 def register(subparsers) -> None:
+    from geocond.conditions import STUDY_CONTRASTS
+
     p = subparsers.add_parser(
         "analyze",
         help="statistics, LaTeX tables and figures from episode records",
         description="Analyse episode records (.jsonl files or folders of them): Wilson intervals, "
                     "exact paired McNemar tests, seed/task sensitivity, stage rates, frame/layout/"
-                    "knockout summaries. Writes DIR/summary.json, DIR/tables/, DIR/figures/.",
+                    "knockout summaries, and the training fit of the runs' training summaries. "
+                    "Writes DIR/summary.json, DIR/tables/, DIR/figures/.",
     )
     p.add_argument("paths", nargs="+", metavar="PATH", help=".jsonl record file or folder (searched recursively)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--baseline", default="c0", help="condition every other condition is compared with (default c0)")
-    p.add_argument("--contrast", nargs=2, action="append", metavar=("A", "B"),
-                   help="extra paired contrast A vs B (repeatable)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--contrast", nargs=2, action="append", metavar=("A", "B"),
+                       help="paired contrast A vs B beyond 'vs baseline' (repeatable); replaces the "
+                            "study's contrasts, which run by default where both conditions have records: "
+                            + ", ".join(f"{a} {b}" for a, b in STUDY_CONTRASTS))
+    which.add_argument("--no-contrasts", action="store_true",
+                       help="no contrasts beyond 'every condition vs the baseline'")
+    p.add_argument("--training", nargs="+", metavar="SUMMARY", default=[],
+                   help="training summary.json files (or folders of them) of the analysed runs: the "
+                        "training-fit table, and runs with converged: false count as failed runs")
+    p.add_argument("--failed-run", action="append", metavar="COND:SEED", default=[],
+                   help="a run that failed to converge, for records without training summaries "
+                        "(repeatable, e.g. b1:0): every contrast with COND is also reported with "
+                        "SEED excluded from both conditions")
     p.set_defaults(func=_cmd_analyze)

@@ -21,6 +21,7 @@ SKIP_REASONS = {
     "layout": "no layout records",
     "frame": "no frame records",
     "knockout": "no knockout records",
+    "training": "no training summaries (--training)",
 }
 
 
@@ -34,17 +35,26 @@ class AnalysisResult:
 
 
 def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "c0",
-                 contrasts: Sequence[tuple[str, str]] = ()) -> AnalysisResult:
-    """Load, validate and summarise records, then write summary, tables and figures under ``out``.
+                 contrasts: Sequence[tuple[str, str]] | None = None,
+                 training: Sequence[str | Path] = (),
+                 failed_runs: Sequence[tuple[str, int]] = ()) -> AnalysisResult:
+    """Load, validate and summarise records (and training summaries), then write summary, tables
+    and figures under ``out``. ``contrasts`` None: the study's (geocond.conditions.STUDY_CONTRASTS)
+    among the conditions present; ``failed_runs``: (condition, seed) runs declared failed, beside
+    those whose training summary says ``converged: false``.
 
     Raises geocond.errors.InputError (writing nothing) for any rejected input.
     """
     from geocond.analysis import figures, tables
+    from geocond.analysis.training import load_training_summaries
     from geocond.records import load_records
     from geocond.analysis.summary import summarize
 
     records = load_records(paths)
-    summary = summarize(records, baseline=baseline, contrasts=[tuple(c) for c in contrasts])
+    runs = load_training_summaries(training)
+    summary = summarize(records, baseline=baseline,
+                        contrasts=None if contrasts is None else [tuple(c) for c in contrasts],
+                        training=runs, declared_failed=[(c, int(s)) for c, s in failed_runs])
     summary_text = json.dumps(summary, indent=2, allow_nan=False) + "\n"
     built = tables.build_tables(summary)
     rendered = {n: (t.to_latex(), t.to_html()) for n, t in built.items() if t is not None}
@@ -76,16 +86,28 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
 
 def format_report(result: AnalysisResult) -> str:
     """The short human summary printed to stdout."""
-    from geocond.analysis.tables import fnum, fp, fwl
+    from geocond.analysis.tables import fexcluded, fl1, fmean_sd, fnum, fp, fwl
 
     s = result.summary
     lines = []
+    if s["training"]:
+        lines.append("training fit (final L1, mean \u00b1 sd over seeds):")
+        for name, t in s["training"].items():
+            seeds = ", ".join(f"{seed}: {fl1(g['final_l1'])}{'' if g['converged'] else ' (not converged)'}"
+                              for seed, g in t["seeds"].items())
+            lines.append(f"  {name:<14} {fmean_sd(t['mean_l1'], t['sd_l1']):<15} seeds {seeds}")
+    if s["failed_runs"]:
+        lines.append("failed runs (contrasts also reported with their seed excluded): " + ", ".join(
+            f"{f['condition']} seed {f['seed']} ({' and '.join(f['sources'])})" for f in s["failed_runs"]))
     main = s["main"]
     if main:
         lines.append(f"main experiment (baseline {main['baseline']}):")
+        baseline_contrasts = {c["a"]: c for c in main["contrasts"][:len(main["conditions"]) - 1]}
         for name, c in sorted(main["conditions"].items(), key=lambda kv: -kv[1]["rate_pct"]):
             vs = c["vs_baseline"]
             vs_txt = "baseline" if vs is None else f"vs {main['baseline']} {fwl(vs['wins'], vs['losses'])}, p={fp(vs['p'])}"
+            if vs is not None and baseline_contrasts[name]["excluding_failed"]:
+                vs_txt += f" ({fexcluded(baseline_contrasts[name]['excluding_failed'])})"
             err = f", {c['errors']} errored" if c["errors"] else ""
             lines.append(f"  {name:<14} {c['successes']:>4}/{c['n']:<4} {fnum(c['rate_pct']):>5}% "
                          f"[{fnum(c['wilson_pct'][0])}, {fnum(c['wilson_pct'][1])}]  {vs_txt}{err}")
@@ -93,8 +115,11 @@ def format_report(result: AnalysisResult) -> str:
         if extra:
             lines.append("contrasts:")
             for c in extra:
+                excl = f" ({fexcluded(c['excluding_failed'])})" if c["excluding_failed"] else ""
                 lines.append(f"  {c['a']} - {c['b']}: {fnum(c['diff_pp'])} pp, "
-                             f"{fwl(c['wins'], c['losses'])}, p={fp(c['p'])}")
+                             f"{fwl(c['wins'], c['losses'])}, p={fp(c['p'])}{excl}")
+        for c in main["skipped_contrasts"]:
+            lines.append(f"skipped contrast {c['a']} - {c['b']}: {c['reason']}")
     else:
         lines.append("main experiment: no records (contrasts not computed)")
     for exp, label in (("frame", "angle"), ("layout", "shift")):

@@ -70,6 +70,14 @@ def _leave_one_out(keys, position: int, fn) -> dict:
     return out
 
 
+def paired_test_without_seeds(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool], keys, seeds) -> dict:
+    """``paired_test`` over the keys whose seed is not in ``seeds`` (a failed run's seed left out
+    of both conditions, Sec. 3.2), with ``paired_n``; the test fields are None when no key is left."""
+    rest = [k for k in keys if k[0] not in set(seeds)]
+    test = paired_test(a, b, rest) if rest else dict.fromkeys(("wins", "losses", "p", "diff_pp"))
+    return {"seeds": sorted(seeds), "paired_n": len(rest), **test}
+
+
 def contrast_stats(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool]) -> dict:
     """Everything Table 2 and Sec. 3 report for one contrast, over the (identical) key set.
 

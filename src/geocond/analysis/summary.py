@@ -6,6 +6,8 @@ from collections import defaultdict
 from typing import Iterable, Sequence
 
 from geocond.analysis import stats
+from geocond.analysis.training import (FROM_DECLARED, FailedRun, TrainingRun, failed_runs,
+                                       summarize_failed, summarize_training)
 from geocond.records import STAGES, EpisodeRecord, key_str
 from geocond.errors import InputError
 
@@ -66,7 +68,34 @@ def check_pairing(a: str, b: str, by_cond: dict[str, dict[tuple, EpisodeRecord]]
     assert ka.keys() == kb.keys()
 
 
-def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence[tuple[str, str]]) -> dict:
+def _check_declared_failed(failed: Sequence[FailedRun], by_cond: dict[str, dict[tuple, EpisodeRecord]],
+                           conditions: list[str]) -> None:
+    """A declared failed run must name a condition and seed of the main records (a typo would
+    otherwise exclude nothing, silently)."""
+    for f in failed:
+        if FROM_DECLARED not in f.sources:
+            continue
+        if f.condition not in by_cond:
+            raise InputError(
+                f"--failed-run {f.condition}:{f.seed}: condition '{f.condition}' has no main-experiment "
+                f"records (conditions present: {', '.join(conditions)})"
+            )
+        seeds = sorted({k[0] for k in by_cond[f.condition]})
+        if f.seed not in seeds:
+            raise InputError(
+                f"--failed-run {f.condition}:{f.seed}: condition '{f.condition}' has no main-experiment "
+                f"records of seed {f.seed} (seeds present: {', '.join(map(str, seeds))})"
+            )
+
+
+def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence[tuple[str, str]] | None,
+                   failed: Sequence[FailedRun] = ()) -> dict:
+    """``extra`` None: the study's contrasts (geocond.conditions.STUDY_CONTRASTS) whose two
+    conditions have records, the others listed under ``skipped_contrasts``; a given list must be
+    complete. Each contrast involving a failed run's condition also gets ``excluding_failed``:
+    the test with the failed seeds left out of both conditions (None when none applies)."""
+    from geocond.conditions import STUDY_CONTRASTS
+
     by_cond: dict[str, dict[tuple, EpisodeRecord]] = {}
     for r in recs:
         by_cond.setdefault(r.condition, {})[r.pair_key] = r
@@ -76,6 +105,16 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
             f"--baseline {baseline}: condition '{baseline}' has no main-experiment records "
             f"(conditions present: {', '.join(conditions)})"
         )
+    _check_declared_failed(failed, by_cond, conditions)
+    skipped = []
+    if extra is None:
+        extra = []
+        for a, b in STUDY_CONTRASTS:
+            missing = [c for c in (a, b) if c not in by_cond]
+            if missing:
+                skipped.append({"a": a, "b": b, "reason": f"no main-experiment records of {', '.join(missing)}"})
+            else:
+                extra.append((a, b))
     for a, b in extra:
         for c in (a, b):
             if c not in by_cond:
@@ -109,9 +148,14 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
             "cells": {f"{key_str(s)}/{key_str(t)}": v for (s, t), v in cells.items()},
             "errors": g["errors"],
         }
+    failed_seeds: dict[str, set[int]] = defaultdict(set)
+    for f in failed:
+        failed_seeds[f.condition].add(f.seed)
     contrasts = []
     for a, b, _label in pairs:
         cs = stats.contrast_stats(success[a], success[b])
+        keys = sorted(success[a])
+        excluded = (failed_seeds[a] | failed_seeds[b]) & {k[0] for k in keys}
         contrasts.append({
             "a": a,
             "b": b,
@@ -124,8 +168,11 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
             "loso_range_pp": cs["loso_range_pp"],
             "without_task_pp": {key_str(t): v for t, v in cs["without_task_pp"].items()},
             "cell_signs": cs["cell_signs"],
+            "excluding_failed": (stats.paired_test_without_seeds(success[a], success[b], keys, excluded)
+                                 if excluded else None),
         })
-    return {"baseline": baseline, "conditions": out_conditions, "contrasts": contrasts}
+    return {"baseline": baseline, "conditions": out_conditions, "contrasts": contrasts,
+            "skipped_contrasts": skipped}
 
 
 def summarize_levels(recs: Sequence[EpisodeRecord]) -> dict:
@@ -181,16 +228,25 @@ def summarize_knockout(recs: Sequence[EpisodeRecord], main: Sequence[EpisodeReco
 
 
 def summarize(records: Sequence[EpisodeRecord], baseline: str = "c0",
-              contrasts: Sequence[tuple[str, str]] = ()) -> dict:
-    """The summary.json structure. Raises InputError for a missing baseline/contrast condition or
-    incomplete pairing. ``main`` is None when there are no main records (contrasts then unused)."""
+              contrasts: Sequence[tuple[str, str]] | None = None,
+              training: Sequence[TrainingRun] = (), declared_failed: Sequence[tuple[str, int]] = ()) -> dict:
+    """The summary.json structure. ``contrasts`` None runs the study's (see ``summarize_main``).
+    Raises InputError for a missing baseline/contrast condition, incomplete pairing or a declared
+    failed run the main records lack. ``main`` is None when there are no main records (contrasts
+    then unused); ``training`` ({} without summaries) is App. B's fit table; ``failed_runs``
+    lists the runs whose seed the contrasts also report excluded."""
     by_exp: dict[str, list[EpisodeRecord]] = defaultdict(list)
     for r in records:
         by_exp[r.experiment].append(r)
     main = by_exp.get("main", [])
+    failed = failed_runs(training, declared_failed)
+    train_order = condition_order(r.condition for r in training)
     return {
-        "main": summarize_main(main, baseline, list(contrasts)) if main else None,
+        "main": summarize_main(main, baseline, None if contrasts is None else list(contrasts), failed)
+        if main else None,
         "frame": summarize_levels(by_exp.get("frame", [])),
         "layout": summarize_levels(by_exp.get("layout", [])),
         "knockout": summarize_knockout(by_exp.get("knockout", []), main),
+        "training": summarize_training(training, train_order),
+        "failed_runs": summarize_failed(failed, condition_order([*train_order, *(f.condition for f in failed)])),
     }
