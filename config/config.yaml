@@ -85,9 +85,15 @@ analysis:
   # nothing else. null: analyse the records this workflow produces.
   records_dir: null
   baseline: c0
-  # Paired contrasts beyond "every condition vs the baseline"; each is [a, b].
+  # Paired contrasts beyond "every condition vs the baseline"; each is [a, b]. The study's
+  # (geocond.conditions.STUDY_CONTRASTS, which `geocond analyze` runs by default); [] for none.
   contrasts:
     - [c1, f0]
     - [c2, f0]
     - [f0, f0-shuffled]
     - [f0, b1]
+  # Runs that failed to converge, CONDITION:SEED, for supplied records without training summaries
+  # (the paper's supplement: ["b1:0"], Sec. 3.2). Every contrast with such a condition is
+  # also reported with that seed excluded from both conditions. The workflow's own runs need no
+  # entry: their training summaries say whether they converged.
+  failed_runs: []

@@ -151,3 +151,59 @@ def test_missing_path_and_empty_input(tmp_path):
     with pytest.raises(InputError, match="no episode records"):
         run_analysis([tmp_path / "empty"], tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------- training summaries, failed runs
+def training_summary(path, **fields):
+    obj = {"policy": "f0", "condition": "f0", "seed": 0, "final_l1": 0.3, "converged": True,
+           "converged_max_l1": 0.5, **fields}
+    obj = {k: v for k, v in obj.items() if v is not Ellipsis}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj))
+    return path
+
+
+@pytest.mark.parametrize("fields, expected", [
+    ({"final_l1": ...}, "lacks field 'final_l1'"),
+    ({"converged": "yes"}, "field 'converged' must be a boolean"),
+    ({"seed": -1}, "field 'seed' must be an integer >= 0"),
+    ({"policy": ..., "condition": ...}, "lacks field 'condition'"),
+    ({"converged_max_l1": "0.5"}, "'converged_max_l1' must be a finite number"),
+])
+def test_bad_training_summary_names_the_file_and_field(tmp_path, fields, expected):
+    f = write(tmp_path / "r.jsonl", grid())
+    summary = training_summary(tmp_path / "train" / "summary.json", **fields)
+    msg = reject([f], tmp_path / "out", expected, training=[summary])
+    assert str(summary) in msg
+
+
+def test_training_summary_without_policy_is_named_by_its_condition(tmp_path):
+    f = write(tmp_path / "r.jsonl", grid())
+    summary = training_summary(tmp_path / "train" / "summary.json", policy=..., converged=False)
+    result = run_analysis([f], tmp_path / "out", training=[summary])
+    assert list(result.summary["training"]) == ["f0"]
+    assert result.summary["failed_runs"] == [{"condition": "f0", "seed": 0, "sources": ["training summary"]}]
+
+
+def test_duplicate_malformed_or_missing_training_summary(tmp_path):
+    f = write(tmp_path / "r.jsonl", grid())
+    a = training_summary(tmp_path / "a" / "summary.json")
+    b = training_summary(tmp_path / "b" / "summary.json")
+    msg = reject([f], tmp_path / "out", "second training summary of f0 seed 0", training=[a, b])
+    assert str(a) in msg and str(b) in msg
+    b.write_text("{not json")
+    assert str(b) in reject([f], tmp_path / "out", "malformed JSON", training=[b])
+    reject([f], tmp_path / "out", "no such training summary", training=[tmp_path / "nope.json"])
+    (tmp_path / "empty").mkdir()
+    reject([f], tmp_path / "out", "no summary.json", training=[tmp_path / "empty"])
+
+
+def test_declared_failed_run_must_name_a_condition_and_seed_of_the_records(tmp_path, capsys):
+    f = write(tmp_path / "r.jsonl", grid())
+    msg = reject([f], tmp_path / "out", "--failed-run f0:5", failed_runs=[("f0", 5)])
+    assert "seed 5" in msg and "seeds present: 0, 1" in msg
+    assert "'b1'" in reject([f], tmp_path / "out", "--failed-run b1:0", failed_runs=[("b1", 0)])
+    out = tmp_path / "out"
+    assert cli_main(["analyze", str(f), "--out", str(out), "--failed-run", "f0"]) == 2
+    assert "expected CONDITION:SEED, e.g. b1:0" in capsys.readouterr().err
+    assert not out.exists()

@@ -11,30 +11,58 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fixtures.paper_records import CELLS, TASKS, paper_records, write_jsonl  # noqa: E402
+from fixtures.paper_records import (CELLS, TASKS, TRAINING_L1, paper_records,  # noqa: E402
+                                    write_jsonl, write_training_summaries)
 
 from geocond.cli import main as cli_main  # noqa: E402
 
+# Sec. 3's contrasts beyond "vs c0", as the paper lists them.
 WORKFLOW_CONTRASTS = [("c1", "f0"), ("c2", "f0"), ("f0", "f0-shuffled"), ("f0", "b1")]
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("paper")
+def records(tmp_path_factory):
+    root = tmp_path_factory.mktemp("paper_records")
     write_jsonl(root / "records" / "main.jsonl", [r for r in paper_records() if r["experiment"] == "main"])
     write_jsonl(root / "records" / "diag" / "frame_layout.jsonl",
                 [r for r in paper_records() if r["experiment"] != "main"])
-    out = root / "out"
-    argv = ["analyze", str(root / "records"), "--out", str(out), "--baseline", "c0"]
-    for a, b in WORKFLOW_CONTRASTS:
-        argv += ["--contrast", a, b]
-    assert cli_main(argv) == 0
+    return root / "records"
+
+
+def analyze(records, out, *options):
+    assert cli_main(["analyze", str(records), "--out", str(out), *options]) == 0
     return out
+
+
+@pytest.fixture(scope="module")
+def run(records, tmp_path_factory):
+    options = ["--baseline", "c0"]
+    for a, b in WORKFLOW_CONTRASTS:
+        options += ["--contrast", a, b]
+    return analyze(records, tmp_path_factory.mktemp("paper") / "out", *options)
 
 
 @pytest.fixture(scope="module")
 def summary(run):
     return json.loads((run / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def declared_run(records, tmp_path_factory):
+    """The supplement's way: records without training summaries, b1 seed 0 declared failed."""
+    return analyze(records, tmp_path_factory.mktemp("declared") / "out", "--failed-run", "b1:0")
+
+
+@pytest.fixture(scope="module")
+def trained_run(records, tmp_path_factory):
+    """The workflow's way: the runs' training summaries say which run failed; study contrasts by default."""
+    root = tmp_path_factory.mktemp("trained")
+    summaries = write_training_summaries(root / "train")
+    return analyze(records, root / "out", "--training", *map(str, summaries))
+
+
+def load_summary(out):
+    return json.loads((out / "summary.json").read_text())
 
 
 def contrast(summary, a, b):
@@ -132,6 +160,91 @@ def test_sec3_seed0_excluded_equals_loso_seed0(summary):
     for cond, k in (("b1", 10), ("c0", 15)):
         assert sum(v for key, v in cells[cond]["cells"].items() if not key.startswith("0/")) == k
     assert r1(b1_c0["diff_pp"]) == r1((10 - 15) / 60 * 100)
+
+
+# ------------------------------------------------------------------------- Sec. 3.2 failed seed
+def test_sec32_declared_failed_run_reports_b1_vs_c0_pooled_and_without_seed0(declared_run):
+    s = load_summary(declared_run)
+    assert s["failed_runs"] == [{"condition": "b1", "seed": 0, "sources": ["declared"]}]
+    b1_c0 = contrast(s, "b1", "c0")
+    assert (b1_c0["wins"], b1_c0["losses"]) == (3, 15) and printed(b1_c0["p"], "0.0075")  # pooled
+    ex = b1_c0["excluding_failed"]
+    assert ex["seeds"] == [0] and ex["paired_n"] == 60
+    assert (ex["wins"], ex["losses"]) == (3, 8)
+    assert printed(ex["p"], "0.23") and printed(ex["p"], "0.227")  # Table 1 footnote, Sec. 3.2
+    assert r1(ex["diff_pp"]) == r1((10 - 15) / 60 * 100)  # 10/60 vs 15/60
+    f0_b1 = contrast(s, "f0", "b1")["excluding_failed"]
+    assert (f0_b1["wins"], f0_b1["losses"]) == (9, 4) and printed(f0_b1["p"], "0.267")
+    for a, b in (("c1", "c0"), ("f0-shuffled", "c0"), ("c1", "f0"), ("f0", "f0-shuffled")):
+        assert contrast(s, a, b)["excluding_failed"] is None  # b1 not involved
+
+
+def test_sec32_table1_footnote_marks_b1_and_gives_the_excluded_contrast(declared_run):
+    tex = (declared_run / "tables" / "main.tex").read_text()
+    assert "b1 & 10/90 & 11.1 [6.1, 19.3] & 3--15, 0.0075$^\\dagger$ \\\\" in tex
+    assert tex.count("$^\\dagger$") == 2  # the b1 row and its footnote
+    note = tex[tex.index(r"\end{tabular}"):]
+    assert "b1 seed 0" in note and "b1 vs. c0 is 3--8, p = 0.227" in note
+    page = (declared_run / "tables" / "main.html").read_text()
+    assert "3\u201315, 0.0075\u2020" in page and "b1 vs. c0 is 3\u20138, p = 0.227" in page
+
+
+def test_sec32_failed_seed_is_found_in_the_training_summaries(trained_run, declared_run):
+    trained, declared = load_summary(trained_run), load_summary(declared_run)
+    assert trained["failed_runs"] == [{"condition": "b1", "seed": 0, "sources": ["training summary"]}]
+    assert trained["main"]["contrasts"] == declared["main"]["contrasts"]
+    assert (trained_run / "tables" / "main.tex").read_text() == (declared_run / "tables" / "main.tex").read_text()
+
+
+def test_analyze_without_contrast_runs_the_study_contrasts(trained_run):
+    from geocond.conditions import STUDY_CONTRASTS
+
+    main = load_summary(trained_run)["main"]
+    pairs = [(c["a"], c["b"]) for c in main["contrasts"]]
+    assert pairs[len(main["conditions"]) - 1:] == WORKFLOW_CONTRASTS == list(STUDY_CONTRASTS)
+    assert main["skipped_contrasts"] == []
+
+
+# ------------------------------------------------------------------------- Appendix B
+APPENDIX_B = {  # condition: mean +- sd as printed (b1: its seeds)
+    "f0-shuffled": "0.214 \u00b1 0.019",
+    "f0": "0.217 \u00b1 0.001",
+    "c1": "0.256 \u00b1 0.010",
+    "c0": "0.282 \u00b1 0.087",
+    "c2": "0.295 \u00b1 0.065",
+}
+
+
+def test_appendix_b_training_fit_per_condition_and_seed(trained_run):
+    from geocond.analysis.tables import fmean_sd
+
+    training = load_summary(trained_run)["training"]
+    assert list(training) == ["c0", "c1", "c2", "f0", "f0-shuffled", "b1"]  # registry order
+    for cond, printed_mean_sd in APPENDIX_B.items():
+        t = training[cond]
+        assert fmean_sd(t["mean_l1"], t["sd_l1"]) == printed_mean_sd
+        assert (t["n"], t["n_converged"]) == (3, 3)
+    b1 = training["b1"]
+    assert [b1["seeds"][s]["final_l1"] for s in ("0", "1", "2")] == list(TRAINING_L1["b1"])
+    assert [b1["seeds"][s]["converged"] for s in ("0", "1", "2")] == [False, True, True]
+    assert b1["seeds"]["0"]["converged_max_l1"] == 0.5 and b1["n_converged"] == 2
+
+
+def test_appendix_b_training_tex_and_html(trained_run):
+    tex = (trained_run / "tables" / "training.tex").read_text()
+    check_booktabs(tex)
+    assert "condition & seed 0 & seed 1 & seed 2 & mean $\\pm$ sd & converged" in tex
+    assert "f0 & 0.216 & 0.217 & 0.218 & 0.217 $\\pm$ 0.001 & 3/3 \\\\" in tex
+    assert "b1 & 0.882$^\\dagger$ & 0.262 & 0.258 & 0.467 $\\pm$ 0.359 & 2/3 \\\\" in tex
+    assert "Did not converge (final L1 above 0.5)" in tex
+    page = (trained_run / "tables" / "training.html").read_text()
+    assert "<table" in page and "0.882\u2020" in page and "0.214 \u00b1 0.019" in page
+
+
+def test_summary_without_training_summaries_has_no_fit_table(run, summary):
+    assert summary["training"] == {} and summary["failed_runs"] == []
+    assert all(c["excluding_failed"] is None for c in summary["main"]["contrasts"])
+    assert not (run / "tables" / "training.tex").exists()
 
 
 # ------------------------------------------------------------------------- Table 2
@@ -273,5 +386,5 @@ def test_summary_json_is_strict_json(run):
     text = (run / "summary.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
     data = json.loads(text)
-    assert set(data) == {"main", "frame", "layout", "knockout"}
+    assert set(data) == {"main", "frame", "layout", "knockout", "training", "failed_runs"}
     assert data["knockout"] == {}

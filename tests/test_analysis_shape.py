@@ -10,7 +10,7 @@ import random
 import pytest
 from scipy.stats import binomtest, norm
 
-from geocond.analysis.run import run_analysis
+from geocond.analysis.run import format_report, run_analysis
 
 SEEDS = (7, 3)  # deliberately not in order: keys must come out sorted numerically
 TASKS = (5, 1)
@@ -193,7 +193,101 @@ def test_knockout_table_written(data, tmp_path):
     res = run_analysis([p], tmp_path / "out", baseline="base")
     tex = (tmp_path / "out" / "tables" / "knockout.tex").read_text()
     assert "zero" in tex and "shuffle" in tex and r"\bottomrule" in tex
-    assert res.skipped_tables == []
+    assert res.skipped_tables == ["training"]  # no training summaries given
+
+
+def write_training(folder, runs):
+    """runs: (policy, seed, final_l1, converged) -> folder/<policy>/seed<S>/summary.json files."""
+    paths = []
+    for name, seed, l1, converged in runs:
+        path = folder / name / f"seed{seed}" / "summary.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # json.dumps writes NaN as the trainer's json.dumps does for a diverged run
+        path.write_text(json.dumps({"condition": name, "policy": name, "seed": seed, "final_l1": l1,
+                                    "converged": converged, "converged_max_l1": 0.4}))
+        paths.append(path)
+    return paths
+
+
+def test_failed_seeds_are_left_out_of_both_conditions_of_each_affected_contrast(data, tmp_path):
+    recs, _ = data
+    p = tmp_path / "r.jsonl"
+    p.write_text("\n".join(json.dumps(r) for r in recs))
+    train = write_training(tmp_path / "train", [("x", 7, 0.9, False), ("x", 3, 0.2, True),
+                                                 ("base", 7, 0.3, True), ("base", 3, 0.35, True)])
+    res = run_analysis([p], tmp_path / "out", baseline="base", contrasts=[("x", "y"), ("y", "base")],
+                       training=train, failed_runs=[("y", 3)])
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s == json.loads(json.dumps(res.summary))
+    assert s["failed_runs"] == [{"condition": "x", "seed": 7, "sources": ["training summary"]},
+                                {"condition": "y", "seed": 3, "sources": ["declared"]}]
+    by_pair = {(c["a"], c["b"]): c for c in s["main"]["contrasts"]}
+    expected_excluded = {("x", "base"): [7], ("y", "base"): [3], ("x", "y"): [3, 7]}
+    for pair, seeds in expected_excluded.items():
+        ex = by_pair[pair]["excluding_failed"]
+        assert ex["seeds"] == seeds
+        a, b = outcomes(recs, "main", pair[0]), outcomes(recs, "main", pair[1])
+        rest = sorted(k for k in a if k[0] not in seeds)
+        assert ex["paired_n"] == len(rest)
+        if rest:
+            w, l, pv = mcnemar(a, b, rest)
+            assert (ex["wins"], ex["losses"]) == (w, l) and ex["p"] == pytest.approx(pv, rel=1e-9)
+            assert ex["diff_pp"] == pytest.approx(100 * (sum(a[k] for k in rest) - sum(b[k] for k in rest)) / len(rest))
+        else:  # both seeds excluded: nothing left to test
+            assert (ex["wins"], ex["losses"], ex["p"], ex["diff_pp"]) == (None, None, None, None)
+    assert by_pair[("x", "base")]["excluding_failed"]["wins"] == by_pair[("x", "base")]["loso"]["7"]["wins"]
+    note = (tmp_path / "out" / "tables" / "main.tex").read_text().split(r"\end{tabular}")[1].lower()
+    assert "x seed 7, y seed 3" in note
+    assert "excluding seed 7 from both conditions, x vs. base is" in note
+    assert "excluding seed 3 from both conditions, y vs. base is" in note
+    assert "x - y: " in format_report(res) and "(excluding seeds 3, 7: no keys left)" in format_report(res)
+
+
+def test_training_fit_mean_sd_and_a_diverged_run(data, tmp_path):
+    import statistics
+
+    recs, _ = data
+    p = tmp_path / "r.jsonl"
+    p.write_text("\n".join(json.dumps(r) for r in recs if r["experiment"] != "main"))
+    l1 = {"x": (0.31, 0.12, 0.205), "y": (float("nan"), 0.2)}
+    train = write_training(tmp_path / "train", [("x", s, v, v <= 0.4) for s, v in zip((10, 2, 1), l1["x"])]
+                           + [("y", s, v, False) for s, v in zip((0, 1), l1["y"])])
+    res = run_analysis([p], tmp_path / "out", training=[tmp_path / "train"])  # a folder of summaries
+    text = (tmp_path / "out" / "summary.json").read_text()
+    assert "NaN" not in text
+    t = json.loads(text)["training"]
+    assert list(t["x"]["seeds"]) == ["1", "2", "10"]  # numerically
+    assert t["x"]["mean_l1"] == pytest.approx(statistics.fmean(l1["x"]))
+    assert t["x"]["sd_l1"] == pytest.approx(statistics.stdev(l1["x"]))
+    assert (t["x"]["n"], t["x"]["n_converged"]) == (3, 3)
+    assert t["y"]["seeds"]["0"] == {"final_l1": None, "converged": False, "converged_max_l1": 0.4}
+    assert t["y"]["mean_l1"] is None and t["y"]["sd_l1"] is None
+    assert res.summary["main"] is None and "training" in res.tables
+    tex = (tmp_path / "out" / "tables" / "training.tex").read_text()
+    assert "y & n/a$^\\dagger$ & 0.200$^\\dagger$ & --- & --- & n/a & 0/2 \\\\" in tex
+
+
+def test_study_contrasts_by_default_where_their_conditions_have_records(tmp_path, capsys):
+    from geocond.cli import main as cli_main
+
+    rng = random.Random(5)
+    recs = [_rec("main", c, 0, 0, e, rng) for c in ("c0", "c1", "f0", "b1") for e in range(6)]
+    p = tmp_path / "r.jsonl"
+    p.write_text("\n".join(json.dumps(r) for r in recs))
+
+    def pairs(*options):
+        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+        assert cli_main(["analyze", str(p), "--out", str(out), *options]) == 0
+        main = json.loads((out / "summary.json").read_text())["main"]
+        return [(c["a"], c["b"]) for c in main["contrasts"][3:]], main["skipped_contrasts"]
+
+    extra, skipped = pairs()
+    assert extra == [("c1", "f0"), ("f0", "b1")]
+    assert skipped == [{"a": "c2", "b": "f0", "reason": "no main-experiment records of c2"},
+                       {"a": "f0", "b": "f0-shuffled", "reason": "no main-experiment records of f0-shuffled"}]
+    assert "skipped contrast c2 - f0: no main-experiment records of c2" in capsys.readouterr().out
+    assert pairs("--no-contrasts") == ([], [])
+    assert pairs("--contrast", "b1", "c1") == ([("b1", "c1")], [])
 
 
 def test_frame_layout_only_records_without_main(tmp_path, capsys):

@@ -1,9 +1,11 @@
-# Every record -> summary.json, LaTeX tables and figures (Sec. 2 "Protocol", Sec. 3, App. C).
+# Every record and training summary -> summary.json, LaTeX tables and figures (Sec. 2 "Protocol",
+# Sec. 3, App. B, App. C).
 
 
 rule analyze:
     input:
         records=analysis_record_files(),
+        training=training_summaries(),
     output:
         summary=report(
             f"{RESULTS}/analysis/summary.json",
@@ -25,6 +27,8 @@ rule analyze:
     params:
         baseline=config["analysis"]["baseline"],
         contrasts=contrast_args(),
+        failed_runs=failed_run_args(),
+        training=lambda wildcards, input: f"--training {' '.join(input.training)}" if input.training else "",
         out=lambda wildcards, output: Path(output.summary).parent,
     log:
         f"{RESULTS}/logs/analysis/analyze.log",
@@ -33,5 +37,5 @@ rule analyze:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond analyze {input.records} --out {params.out} "
-        "--baseline {params.baseline} {params.contrasts} > {log} 2>&1"
+        "geocond analyze {input.records} --out {params.out} --baseline {params.baseline} "
+        "{params.contrasts} {params.failed_runs} {params.training} > {log} 2>&1"

@@ -150,8 +150,25 @@ def analysis_record_files():
     return [f for experiment in EXPERIMENTS for f in eval_records(experiment)]
 
 
+def training_summaries():
+    """The training summaries of the study's runs (the fit table, and which runs failed); none
+    when the analysis reads supplied records."""
+    if analysis_only():
+        return []
+    s = config["study"]
+    return expand(f"{RESULTS}/train/{{condition}}/seed{{seed}}/summary.json", condition=s["conditions"], seed=s["seeds"])
+
+
 def contrast_args():
-    return " ".join(f"--contrast {a} {b}" for a, b in config["analysis"]["contrasts"])
+    """The configured contrasts; an empty list is --no-contrasts (the command's default is the study's)."""
+    contrasts = config["analysis"]["contrasts"]
+    if not contrasts:
+        return "--no-contrasts"
+    return " ".join(f"--contrast {a} {b}" for a, b in contrasts)
+
+
+def failed_run_args():
+    return " ".join(f"--failed-run {run}" for run in config["analysis"]["failed_runs"])
 
 
 def all_targets():

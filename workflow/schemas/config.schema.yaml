@@ -166,5 +166,11 @@ properties:
           items: {type: string}
           minItems: 2
           maxItems: 2
+      failed_runs:
+        description: runs that failed to converge, CONDITION:SEED (b1:0), declared for supplied records without training summaries; every contrast with the condition is also reported with the seed excluded from both conditions
+        type: array
+        default: []
+        items: {type: string, pattern: "^[^:]+:[0-9]+$"}
+        uniqueItems: true
     required: [records_dir, baseline, contrasts]
 required: [study, data, sim, backbone, policy, train, condition_overrides, evaluate, frame, layout, knockout, device, resources, analysis]

@@ -95,7 +95,8 @@ def format_report(result: AnalysisResult) -> str:
         for name, t in s["training"].items():
             seeds = ", ".join(f"{seed}: {fl1(g['final_l1'])}{'' if g['converged'] else ' (not converged)'}"
                               for seed, g in t["seeds"].items())
-            lines.append(f"  {name:<14} {fmean_sd(t['mean_l1'], t['sd_l1']):<15} seeds {seeds}")
+            label = "seed" if len(t["seeds"]) == 1 else "seeds"
+            lines.append(f"  {name:<14} {fmean_sd(t['mean_l1'], t['sd_l1']):<15} {label} {seeds}")
     if s["failed_runs"]:
         lines.append("failed runs (contrasts also reported with their seed excluded): " + ", ".join(
             f"{f['condition']} seed {f['seed']} ({' and '.join(f['sources'])})" for f in s["failed_runs"]))

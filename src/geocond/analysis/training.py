@@ -1,7 +1,8 @@
 """The training-fit diagnostic (App. B) and the failed runs it identifies (Sec. 3.2).
 
 A training summary is the ``summary.json`` that ``geocond train`` writes beside each policy; the
-analysis reads its ``condition``, ``seed``, ``final_l1`` (plain L1 of the last logging interval),
+analysis reads its ``policy`` (the name its records carry as ``condition``; a summary without it
+is named by its ``condition``), ``seed``, ``final_l1`` (plain L1 of the last logging interval),
 ``converged`` and, when present, ``converged_max_l1``. A run with ``converged: false`` is a
 *failed run*. Records supplied without training summaries (a study's supplement) declare their
 failed runs instead (``--failed-run b1:0``, config ``analysis.failed_runs``). Every contrast
@@ -79,7 +80,10 @@ def parse_training_summary(obj: object, where: str) -> TrainingRun:
                              f"got {json.dumps(obj[name])}")
         return obj[name]
 
-    condition = need("condition", lambda v: isinstance(v, str) and v != "", "a non-empty string")
+    # The run's name as its records have it: "policy" (the registry name, a condition or a state
+    # policy); a state policy's "condition" is the model's (c0). Summaries without it: "condition".
+    name_field = "policy" if "policy" in obj else "condition"
+    condition = need(name_field, lambda v: isinstance(v, str) and v != "", "a non-empty string")
     seed = need("seed", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
                 "an integer >= 0")
     final_l1 = need("final_l1", _is_number, "a number")
