@@ -4,8 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Headless MuJoCo rendering through Mesa's EGL (llvmpipe on CPU machines).
-APT_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libglib2.0-0)
+# Headless MuJoCo rendering through Mesa's EGL (llvmpipe on CPU machines); Graphviz's dot draws
+# `snakemake --dag`.
+APT_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libglib2.0-0 graphviz)
 missing=()
 for pkg in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")

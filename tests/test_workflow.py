@@ -136,9 +136,59 @@ def test_supplied_records_run_only_the_analysis(tmp_path, workdir):
     assert counts == {"all": 1, "analyze": 1}
 
 
+def analyze_command(output: str) -> str:
+    """The shell command of the analyze job in a ``-n -p`` dry-run."""
+    lines = [line for line in output.splitlines() if "geocond analyze " in line]
+    assert len(lines) == 1, output
+    return lines[0]
+
+
+def test_analyze_reads_the_training_summaries_of_the_study_runs(workdir):
+    cmd = analyze_command(snakemake("-n", "-p", "results/analysis/summary.json", cwd=workdir).stdout)
+    training = cmd.split("--training ")[1].split(" >")[0].split()
+    config = yaml.safe_load((workdir / "config/config.yaml").read_text())
+    assert training == [f"results/train/{c}/seed{s}/summary.json"
+                        for c in config["study"]["conditions"] for s in config["study"]["seeds"]]
+    assert "--contrast c1 f0 --contrast c2 f0 --contrast f0 f0-shuffled --contrast f0 b1" in cmd
+    assert "--failed-run" not in cmd
+
+
+def test_supplied_records_take_declared_failed_runs_and_no_contrasts(tmp_path, workdir):
+    (tmp_path / "recs").mkdir()
+    (tmp_path / "recs" / "main.jsonl").write_text("{}\n")
+    override = write_config(tmp_path, analysis={"records_dir": str(tmp_path / "recs"), "baseline": "c0",
+                                                "contrasts": [], "failed_runs": ["b1:0", "c2:1"]})
+    cmd = analyze_command(snakemake("-n", "-p", "all", "--configfile", override, cwd=workdir).stdout)
+    assert "--no-contrasts --failed-run b1:0 --failed-run c2:1" in cmd
+    assert "--training" not in cmd  # supplied records come without training summaries
+
+
+def test_config_default_contrasts_are_the_study_contrasts():
+    from geocond.conditions import CONDITIONS, STUDY_CONTRASTS
+
+    config = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+    assert [tuple(c) for c in config["analysis"]["contrasts"]] == list(STUDY_CONTRASTS)
+    assert all(c in CONDITIONS for pair in STUDY_CONTRASTS for c in pair)
+
+
+def test_smoke_dag_renders_with_graphviz(tmp_path, workdir):
+    """README: `snakemake --dag | dot -Tpdf > dag.pdf`; scripts/install.sh provides dot."""
+    dag = snakemake("all", "--dag", "--configfile", "config/smoke.yaml", cwd=workdir).stdout
+    svg = tmp_path / "dag.svg"
+    with svg.open("w") as fh:
+        proc = subprocess.run(["dot", "-Tsvg"], input=dag, stdout=fh, stderr=subprocess.PIPE, text=True)
+    assert proc.returncode == 0, proc.stderr
+    text = svg.read_text()
+    assert text.lstrip().startswith("<?xml") and "<svg" in text and text.rstrip().endswith("</svg>")
+    for rule in ("demos", "train", "train_state_policy", "evaluate", "analyze", "all"):
+        assert f">{rule}<" in text, rule
+
+
 @pytest.mark.parametrize(
     "section, expected",
     [
+        ({"analysis": {"records_dir": None, "baseline": "c0", "contrasts": [], "failed_runs": ["b1"]}},
+         "failed_runs"),  # not CONDITION:SEED
         ({"train": {"step": 5}}, "step"),  # misspelt key
         ({"sim": {"max_steps": "many"}}, "max_steps"),  # wrong type
         ({"study": {"conditions": ["c9"], "seeds": [0], "tasks": [0]}}, "c9"),  # unknown condition

@@ -51,11 +51,15 @@ def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
         assert stats["n"] == len(mine) and stats["successes"] == sum(r["success"] for r in mine)
     assert set(summary["frame"]) == {"state-abs", "state-rel", "state-abs-mlp"}
     assert set(summary["layout"]) == {"c0", "f0"} and set(summary["knockout"]) == {"f0"}
-    # The same numbers from the records alone, without the workflow.
+    # The same numbers from the records and training summaries alone, without the workflow.
     contrasts = [tuple(c) for c in yaml.safe_load((smoke_run / "config/config.yaml").read_text())["analysis"]["contrasts"]]
-    again = run_analysis([smoke_run / "results/eval"], tmp_path / "again", baseline="c0", contrasts=contrasts)
+    training = [smoke_run / f"results/train/{c}/seed{s}/summary.json"
+                for c in smoke["study"]["conditions"] for s in smoke["study"]["seeds"]]
+    again = run_analysis([smoke_run / "results/eval"], tmp_path / "again", baseline="c0", contrasts=contrasts,
+                         training=training)
     assert json.loads((tmp_path / "again/summary.json").read_text()) == summary
-    for table in ("main", "cells", "sensitivity", "layout", "frame", "knockout"):
+    assert list(summary["training"]) == smoke["study"]["conditions"]
+    for table in ("main", "cells", "sensitivity", "layout", "frame", "knockout", "training"):
         assert (smoke_run / f"results/analysis/tables/{table}.tex").is_file()
     train = json.loads((smoke_run / "results/train/f0/seed0/summary.json").read_text())
     assert train["steps"] == smoke["train"]["steps"] and "converged" in train
@@ -84,5 +88,5 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
 def test_report_holds_tables_figures_and_training_curves(smoke_run):
     snakemake(smoke_run, "--report", "report.html")
     html = (smoke_run / "report.html").read_text(errors="replace")
-    for name in ("stages.png", "frame.png", "main.html", "curve.tsv"):
+    for name in ("stages.png", "frame.png", "main.html", "training.html", "curve.tsv"):
         assert name in html, name
