@@ -250,8 +250,8 @@ def test_training_fit_mean_sd_and_a_diverged_run(data, tmp_path):
     p = tmp_path / "r.jsonl"
     p.write_text("\n".join(json.dumps(r) for r in recs if r["experiment"] != "main"))
     l1 = {"x": (0.31, 0.12, 0.205), "y": (float("nan"), 0.2)}
-    train = write_training(tmp_path / "train", [("x", s, v, v <= 0.4) for s, v in zip((10, 2, 1), l1["x"])]
-                           + [("y", s, v, False) for s, v in zip((0, 1), l1["y"])])
+    write_training(tmp_path / "train", [("x", s, v, v <= 0.4) for s, v in zip((10, 2, 1), l1["x"])]
+                   + [("y", s, v, False) for s, v in zip((0, 1), l1["y"])])
     res = run_analysis([p], tmp_path / "out", training=[tmp_path / "train"])  # a folder of summaries
     text = (tmp_path / "out" / "summary.json").read_text()
     assert "NaN" not in text
