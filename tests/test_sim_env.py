@@ -140,6 +140,25 @@ def test_displacement(env0, d_cm):
         assert env0.t == 0 and abs(obs.obj_pos[2] - start[2]) < 0.01
 
 
+def test_every_shift_including_the_0cm_control_gets_the_same_settling(env0):
+    from geocond.sim.displace import displace_object
+
+    steps = []
+    original = env0._ctl.step
+    env0._ctl.step = lambda action: steps.append(1) or original(action)
+    try:
+        counts = {}
+        for d_cm in (0.0, 5.0):
+            env0.reset(2, 0)
+            steps.clear()
+            disp = displace_object(env0, d_cm, 2, settle_steps=5)
+            assert disp.valid
+            counts[d_cm] = len(steps)
+    finally:
+        env0._ctl.step = original
+    assert counts[0.0] == counts[5.0] == 5 and env0.t == 0
+
+
 def test_displacement_all_directions_blocked(env0):
     from geocond.sim.displace import displace_object
 

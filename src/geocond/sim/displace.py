@@ -14,6 +14,9 @@ state is restored) and the next diagonal is tried. A clean placement is then set
 measured; if it deviates from the request by more than ``tolerance_m`` (the object slid or
 was ejected) the attempt is also undone and the next diagonal tried. If all four fail, the
 scene is left undisplaced and the episode is recorded ``valid=False`` (callers skip or report it).
+
+The 0 cm control gets the same ``settle_steps`` no-op steps as a displaced placement, so every
+shift of the layout diagnostic starts its rollout after the same settling.
 """
 
 from __future__ import annotations
@@ -65,6 +68,11 @@ def _penetrations(sim, root: int) -> set[tuple[int, int]]:
     return out
 
 
+def _settle(env, steps: int) -> None:
+    for _ in range(steps):
+        env._ctl.step(NOOP_ACTION)
+
+
 def displace_object(
     env,
     d_cm: float,
@@ -82,11 +90,15 @@ def displace_object(
     root = int(sim.model.body_rootid[body])
     qadr = sim.model.get_joint_qpos_addr(joint)[0]
     vadr = sim.model.get_joint_qvel_addr(joint)[0]
-    if d_cm == 0:
-        return Displacement(0.0, (0.0, 0.0), 0.0, True, 0)
-    saved = env.get_state()
     t_saved = env.t
     start_xy = np.array(sim.data.body_xpos[body][:2])
+    if d_cm == 0:  # the control: no move, the same settling as a displaced placement
+        _settle(env, settle_steps)
+        env.t = t_saved
+        drift = np.array(sim.data.body_xpos[body][:2]) - start_xy
+        return Displacement(0.0, (0.0, 0.0), float(np.linalg.norm(drift)), True, 0,
+                            achieved_xy_m=(float(drift[0]), float(drift[1])))
+    saved = env.get_state()
     before = _penetrations(sim, root)
     reasons: list[str] = []
     d_m = float(d_cm) / 100.0
@@ -102,8 +114,7 @@ def displace_object(
             env.set_state(saved, render=False)
             env.refresh()
             continue
-        for _ in range(settle_steps):
-            env._ctl.step(NOOP_ACTION)
+        _settle(env, settle_steps)
         achieved = np.array(sim.data.body_xpos[body][:2]) - start_xy
         if np.linalg.norm(achieved - d_m * direction) > tolerance_m:
             reasons.append(
