@@ -1,6 +1,6 @@
 # geocond: "Geometry Conditioning in an Embodied SLM", end to end.
 # config -> rules (workflow/rules/*.smk) -> one geocond command each -> library (src/geocond).
-from snakemake.utils import min_version, validate
+from snakemake.utils import min_version, update_config, validate
 
 min_version("9.0")
 
@@ -8,13 +8,15 @@ min_version("9.0")
 configfile: "config/config.yaml"
 
 
-validate(config, "workflow/schemas/config.schema.yaml")
-
-
 include: "workflow/rules/common.smk"
 
 
-check_vocabulary()
+# Snakemake hands nested --config values over as strings ("5", "null"): read them as YAML, as a
+# config file is read, so `--config train='{steps: 5}'` sets an integer.
+update_config(config, command_line_config(workflow.config_settings.config_args or []))
+validate(config, "workflow/schemas/config.schema.yaml")
+# What the schema cannot say (geocond.workflow_config): stops here, before any job is planned.
+stop_on_config_problems()
 
 
 include: "workflow/rules/data.smk"
@@ -27,3 +29,8 @@ rule all:
     input:
         all_targets(),
     default_target: True
+
+
+# Before the first job of a real run (not a dry-run): a CUDA device must exist where jobs run here.
+onstart:
+    stop_on_missing_device()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -105,6 +106,8 @@ def test_a_new_condition_is_one_registry_entry(tmp_path):
     conditions.write_text(text.replace(closing, entry + closing, 1))
     workdir = copy_workflow(tmp_path)
     override = write_config(tmp_path, study={"conditions": ["c0", "c3"], "seeds": [0], "tasks": [0]},
+                            layout={"conditions": ["c0", "c3"], "seed": 0, "tasks": [0], "shifts_cm": [0, 5]},
+                            knockout={"conditions": [], "seeds": [0], "modes": ["zero"]},
                             analysis={"records_dir": None, "baseline": "c0", "contrasts": [["c3", "c0"]]})
     env = {**os.environ, "PYTHONPATH": str(src)}
     proc = subprocess.run([*SNAKEMAKE, "-n", "all", "--configfile", override], cwd=workdir, capture_output=True,
@@ -133,7 +136,7 @@ def test_supplied_records_run_only_the_analysis(tmp_path, workdir):
     (tmp_path / "recs" / "main.jsonl").write_text("{}\n")
     override = write_config(tmp_path, analysis={"records_dir": str(tmp_path / "recs"), "baseline": "c0", "contrasts": []})
     counts = job_counts(snakemake("-n", "all", "--configfile", override, cwd=workdir).stdout)
-    assert counts == {"all": 1, "analyze": 1}
+    assert counts == {"all": 1, "analyze": 1, "keep_last_good_analysis": 1}
 
 
 @pytest.mark.parametrize(
@@ -142,15 +145,136 @@ def test_supplied_records_run_only_the_analysis(tmp_path, workdir):
         ({"train": {"step": 5}}, "step"),  # misspelt key
         ({"sim": {"max_steps": "many"}}, "max_steps"),  # wrong type
         ({"study": {"conditions": ["c9"], "seeds": [0], "tasks": [0]}}, "c9"),  # unknown condition
+        # what the schema cannot say (geocond.workflow_config)
+        ({"frame": {"task": 5}}, "config frame.task: 5 is not in study.tasks"),
+        ({"layout": {"tasks": [0, 9]}}, "config layout.tasks: [9] is not in study.tasks"),
+        ({"analysis": {"baseline": "state-abs"}}, "config analysis.baseline: 'state-abs' is not in study.conditions"),
+        ({"analysis": {"contrasts": [["f0", "c9"]]}}, "config analysis.contrasts[0]: ['c9']"),
+        ({"data": {"n_train": 5}}, "config data.n_train: 5 training demos per task"),
+        ({"data": {"demos_per_task": 45, "n_train": 45, "n_heldout": 10}}, "config data.n_train + data.n_heldout"),
+        ({"frame": {"n_states": 4}}, "config frame.n_states: 4 initial states per cell"),
+        ({"train": {"log_every": 20}}, "config train.checkpoint_every: 50 is not a multiple of train.log_every"),
+        ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
+         "config condition_overrides.f0.train.checkpoint_every: 15"),
     ],
 )
 def test_invalid_config_stops_the_run_naming_the_key(tmp_path, workdir, section, expected):
     proc = snakemake("-n", "all", "--configfile", write_config(tmp_path, **section), cwd=workdir, check=False)
     assert proc.returncode != 0
     assert expected in proc.stdout + proc.stderr
+    assert "Job stats" not in proc.stdout + proc.stderr  # stopped before any job was planned
 
 
 def test_workflow_is_lint_clean():
     proc = snakemake("--lint", check=False)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "Congratulations, your workflow is in a good condition" in proc.stdout + proc.stderr
+
+
+# ---- --config on the command line -------------------------------------------------------------
+def test_nested_command_line_values_are_typed(workdir):
+    """`--config train='{steps: 5}'` sets an integer (Snakemake alone passes the string '5')."""
+    proc = snakemake("-n", "-p", "results/train/f0/seed0/summary.json", "--config", "train={steps: 5, lr: 0.002}",
+                     cwd=workdir)
+    assert '"steps":5' in proc.stdout and '"lr":0.002' in proc.stdout
+    assert '"log_every":10' in proc.stdout  # a nested override changes only the keys it names
+
+
+def test_command_line_null_is_null_not_the_string(tmp_path, workdir):
+    (tmp_path / "recs").mkdir()
+    (tmp_path / "recs" / "main.jsonl").write_text("{}\n")
+    supplied = write_config(tmp_path, analysis={"records_dir": str(tmp_path / "recs"), "baseline": "c0", "contrasts": []})
+    proc = snakemake("-n", "all", "--configfile", supplied, "--config", "analysis={records_dir: null}", cwd=workdir)
+    assert job_counts(proc.stdout)["train"] == 18  # the workflow's own records again
+
+
+# ---- paths with spaces --------------------------------------------------------------------------
+def test_every_rule_quotes_its_files_in_the_shell():
+    """Each {input}, {output} and {log} in a shell command is formatted with :q (shell-quoted)."""
+    import re
+
+    for path in sorted((ROOT / "workflow/rules").glob("*.smk")):
+        for field in re.findall(r"\{(?:input|output|log|params\.out)[^{}]*\}", path.read_text()):
+            assert field.endswith(":q}"), (path.name, field)
+
+
+def test_dry_run_prints_quoted_paths_with_spaces(tmp_path, workdir):
+    records = tmp_path / "my records"
+    records.mkdir()
+    (records / "main.jsonl").write_text("{}\n")
+    demos = tmp_path / "libero spatial"
+    demos.mkdir()
+    (demos / "a_demo.hdf5").write_bytes(b"placeholder: a dry-run only checks that inputs exist")
+    supplied = write_config(tmp_path, analysis={"records_dir": str(records), "baseline": "c0", "contrasts": []})
+    proc = snakemake("-n", "-p", "all", "--configfile", supplied, cwd=workdir)
+    assert f"geocond analyze '{records}/main.jsonl' --out results/analysis" in proc.stdout
+    official = write_config(tmp_path, data={"official_dir": str(demos)})
+    proc = snakemake("-n", "-p", "all", "--configfile", "config/paper.yaml", official, cwd=workdir)
+    assert f"--demos '{demos}/a_demo.hdf5' --n-train" in proc.stdout
+
+
+def run_snakemake(workdir, *args):
+    """A real (not dry) run; rules call the `geocond` console script of the interpreter running the tests."""
+    import os
+
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    return subprocess.run([*SNAKEMAKE, "-c1", *args], cwd=workdir, capture_output=True, text=True, env=env)
+
+
+def test_manifest_is_made_and_verified_in_folders_with_spaces(tmp_path):
+    import numpy as np
+    from test_data_manifest import write_fake
+
+    workdir = copy_workflow(tmp_path / "work dir")
+    demos = tmp_path / "official demos"
+    demos.mkdir()
+    rng = np.random.default_rng(0)
+    for task in (0, 4):
+        write_fake(demos / f"task {task}_demo.hdf5", task, 3, rng)
+    official = write_config(tmp_path, data={"source": "official", "official_dir": str(demos)})
+    proc = run_snakemake(workdir, "results/data/manifest.verified", "--configfile", official)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    manifest = json.loads((workdir / "results/data/manifest.json").read_text())
+    assert sorted(f["path"] for f in manifest["files"]) == [str(demos / "task 0_demo.hdf5"), str(demos / "task 4_demo.hdf5")]
+    assert (workdir / "results/data/manifest.verified").is_file()
+
+
+# ---- the last good analysis ---------------------------------------------------------------------
+def test_rejected_analysis_keeps_the_last_good_one(tmp_path):
+    """Snakemake deletes results/analysis/summary.json before a rerun; a rejected rerun leaves the
+    previous accepted analysis in results/analysis-last-good/."""
+    from test_analysis_errors import good, grid, write
+
+    workdir = copy_workflow(tmp_path / "work dir")
+    records = tmp_path / "my records"
+    records.mkdir()
+    write(records / "main.jsonl", grid())
+    supplied = write_config(tmp_path, analysis={"records_dir": str(records), "baseline": "c0", "contrasts": []})
+    first = run_snakemake(workdir, "all", "--configfile", supplied)
+    assert first.returncode == 0, first.stdout + first.stderr
+    summary = (workdir / "results/analysis/summary.json").read_text()
+    kept = workdir / "results/analysis-last-good"
+    assert (kept / "summary.json").read_text() == summary
+    assert sorted(p.name for p in (kept / "tables").iterdir()) == sorted(
+        p.name for p in (workdir / "results/analysis/tables").iterdir())
+
+    rejected = good("f0", 1, 0, 5)
+    rejected["task"] = "0"  # a string: the analysis rejects the record
+    write(records / "more.jsonl", [rejected])
+    second = run_snakemake(workdir, "all", "--configfile", supplied)
+    assert second.returncode != 0
+    assert not (workdir / "results/analysis/summary.json").exists()
+    assert (kept / "summary.json").read_text() == summary
+
+
+# ---- the device -------------------------------------------------------------------------------
+def test_a_cuda_device_missing_here_stops_the_run_before_any_job(tmp_path):
+    workdir = copy_workflow(tmp_path)
+    (tmp_path / "recs").mkdir()
+    (tmp_path / "recs" / "main.jsonl").write_text("{}\n")
+    supplied = write_config(tmp_path, analysis={"records_dir": str(tmp_path / "recs"), "baseline": "c0", "contrasts": []},
+                            device="cuda:99")
+    proc = run_snakemake(workdir, "all", "--configfile", supplied)
+    assert proc.returncode != 0
+    assert "config device: 'cuda:99' requested but" in proc.stdout + proc.stderr
+    assert not (workdir / "results/analysis").exists() and not (workdir / "results/logs").exists()

@@ -64,7 +64,7 @@ def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
 def test_targeted_rerun_recomputes_only_that_cell_and_its_consumers(smoke_run):
     cell = "results/eval/main/f0/seed0/task0.jsonl"
     counts = job_counts(snakemake(smoke_run, "-n", "all", "--forcerun", cell).stdout)
-    assert counts == {"evaluate": 1, "analyze": 1, "all": 1}
+    assert counts == {"evaluate": 1, "analyze": 1, "keep_last_good_analysis": 1, "all": 1}
     before = (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns
     snakemake(smoke_run, "-j2", cell, "--forcerun", cell)
     assert (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns == before
@@ -76,7 +76,7 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
     counts = job_counts(proc.stdout)
     tasks = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]["tasks"]
-    assert counts == {"train": 1, "evaluate": len(tasks), "analyze": 1, "all": 1}
+    assert counts == {"train": 1, "evaluate": len(tasks), "analyze": 1, "keep_last_good_analysis": 1, "all": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]
     assert wildcards and all("condition=c1," in w or "name=c1," in w for w in wildcards), wildcards
 

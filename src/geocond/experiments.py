@@ -8,7 +8,8 @@ task's initial states, once per *variant*. An entry says
 * what varies per episode (``variant_field``, the record field, and :class:`EpisodeVariant`, how a
   value changes the rollout): nothing (main), the world frame the policy reads (frame), the
   object's position (layout, Sec. 3.4) or the gate's input (knockout, beyond the paper);
-* which cells and variants a workflow config asks for (``cells``, ``variants``, ``n_states``).
+* which cells and variants a workflow config asks for (``cells``, ``variants``), and the config key
+  that limits the initial states per cell (``n_states_key``; None: all the source has).
 
 The evaluation command, the rules and the analysis all read this registry; adding an experiment
 is one entry here (and its mechanism in :func:`geocond.evaluate.rollout.run_episode`).
@@ -52,7 +53,16 @@ class Experiment:
     episode_variant: Callable[[Any], EpisodeVariant]
     cells: Callable[[dict], list[Cell]]
     variants: Callable[[dict], list]
-    n_states: Callable[[dict], int | None]
+    n_states_key: str | None  # dotted workflow config key, e.g. "frame.n_states"
+
+    def n_states(self, config: dict) -> int | None:
+        """Initial states per cell that ``config`` asks for (None: all of the source's)."""
+        if self.n_states_key is None:
+            return None
+        value = config
+        for part in self.n_states_key.split("."):
+            value = value[part]
+        return int(value)
 
     def parse_variant(self, text: str):
         """A command-line variant value as the record stores it."""
@@ -72,25 +82,25 @@ EXPERIMENTS: dict[str, Experiment] = {
             "main", "every condition x seed x task on the held-out initial states (Sec. 2, Protocol)",
             "heldout", None, None, lambda v: EpisodeVariant(),
             cells=lambda c: _grid(c["study"]["conditions"], c["study"]["seeds"], c["study"]["tasks"]),
-            variants=lambda c: [], n_states=lambda c: None,
+            variants=lambda c: [], n_states_key=None,
         ),
         Experiment(
             "frame", "state-only policies on their training states, world frame rotated (Sec. 3.3)",
             "train", "angle_deg", "number", lambda v: EpisodeVariant(relabel_deg=v),
             cells=lambda c: _grid(c["frame"]["policies"], [c["frame"]["seed"]], [c["frame"]["task"]]),
-            variants=lambda c: list(c["frame"]["angles"]), n_states=lambda c: c["frame"]["n_states"],
+            variants=lambda c: list(c["frame"]["angles"]), n_states_key="frame.n_states",
         ),
         Experiment(
             "layout", "the manipulated object displaced after settling (Sec. 3.4)",
             "heldout", "shift_cm", "number", lambda v: EpisodeVariant(shift_cm=v),
             cells=lambda c: _grid(c["layout"]["conditions"], [c["layout"]["seed"]], c["layout"]["tasks"]),
-            variants=lambda c: list(c["layout"]["shifts_cm"]), n_states=lambda c: None,
+            variants=lambda c: list(c["layout"]["shifts_cm"]), n_states_key=None,
         ),
         Experiment(
             "knockout", "gate conditions with the gate's input knocked out at test time (beyond the paper)",
             "heldout", "knockout", "string", lambda v: EpisodeVariant(knockout=v),
             cells=lambda c: _grid(c["knockout"]["conditions"], c["knockout"]["seeds"], c["study"]["tasks"]),
-            variants=lambda c: list(c["knockout"]["modes"]), n_states=lambda c: None,
+            variants=lambda c: list(c["knockout"]["modes"]), n_states_key=None,
         ),
     )
 }

@@ -33,5 +33,23 @@ rule analyze:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond analyze {input.records} --out {params.out} "
-        "--baseline {params.baseline} {params.contrasts} > {log} 2>&1"
+        "geocond analyze {input.records:q} --out {params.out:q} "
+        "--baseline {params.baseline:q} {params.contrasts} > {log:q} 2>&1"
+
+
+# Snakemake deletes a job's outputs before it runs, so a rejected analysis would leave no summary.
+# After every accepted one, `all` copies it here, outside any rule's outputs until that copy runs.
+rule keep_last_good_analysis:
+    input:
+        summary=rules.analyze.output.summary,
+        tables=rules.analyze.output.tables,
+        figures=rules.analyze.output.figures,
+    output:
+        directory(LAST_GOOD_ANALYSIS),
+    log:
+        f"{RESULTS}/logs/analysis/keep_last_good.log",
+    localrule: True
+    conda:
+        "../envs/geocond.yaml"
+    shell:
+        "(mkdir -p {output:q} && cp -R {input.summary:q} {input.tables:q} {input.figures:q} {output:q}/) > {log:q} 2>&1"

@@ -2,12 +2,17 @@
 # every rule calls one geocond command, and the study's vocabulary (conditions, state policies,
 # experiments, knockout modes) comes from the library's registries.
 import json
+import shlex
 from pathlib import Path
+
+from snakemake.exceptions import WorkflowError
 
 try:
     from geocond.conditions import CONDITIONS
-    from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES
+    from geocond.errors import InputError
+    from geocond.experiments import EXPERIMENTS
     from geocond.policies import POLICIES, STATE_POLICIES
+    from geocond.workflow_config import check_config, check_device, command_line_config
 except ImportError as err:
     raise ImportError(
         f"the workflow reads its conditions, policies and experiments from the geocond library ({err}); "
@@ -30,21 +35,23 @@ wildcard_constraints:
     task=r"\d+",
 
 
-def check_vocabulary():
-    """Names the schema leaves open (it does not list the registries) must be registry entries."""
-    checks = [
-        ("study.conditions", config["study"]["conditions"], CONDITIONS),
-        ("layout.conditions", config["layout"]["conditions"], CONDITIONS),
-        ("knockout.conditions", config["knockout"]["conditions"], CONDITIONS),
-        ("condition_overrides", list(config["condition_overrides"]), CONDITIONS),
-        ("analysis.baseline", [config["analysis"]["baseline"]], POLICIES),
-        ("frame.policies", config["frame"]["policies"], STATE_POLICIES),
-        ("knockout.modes", config["knockout"]["modes"], KNOCKOUT_MODES),
-    ]
-    for key, values, known in checks:
-        unknown = [v for v in values if v not in known]
-        if unknown:
-            raise ValueError(f"config {key}: unknown {unknown}; expected names from {', '.join(known)}")
+def stop_on_config_problems():
+    """geocond.workflow_config's checks of the validated config, as one message naming each key."""
+    try:
+        check_config(config)
+    except InputError as err:
+        raise WorkflowError(str(err)) from None
+
+
+def stop_on_missing_device():
+    """A CUDA device must exist on this machine when the jobs run here; on a cluster the jobs'
+    machines decide (the login node may have no GPU)."""
+    if not workflow.local_exec:
+        return
+    try:
+        check_device(config["device"])
+    except InputError as err:
+        raise WorkflowError(str(err)) from None
 
 
 def analysis_only():
@@ -154,8 +161,11 @@ def contrast_args():
     return " ".join(f"--contrast {a} {b}" for a, b in config["analysis"]["contrasts"])
 
 
+LAST_GOOD_ANALYSIS = f"{RESULTS}/analysis-last-good"
+
+
 def all_targets():
-    targets = [f"{RESULTS}/analysis/summary.json"]
+    targets = [LAST_GOOD_ANALYSIS]
     if not analysis_only():
         targets += training_curves()
     return targets

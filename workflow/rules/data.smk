@@ -16,7 +16,7 @@ rule demos:
         "../envs/geocond.yaml"
     shell:
         "geocond demos --task {wildcards.task} --n {params.n} --camera-size {params.camera_size} "
-        "--out {output} > {log} 2>&1"
+        "--out {output:q} > {log:q} 2>&1"
 
 
 rule manifest:
@@ -33,8 +33,8 @@ rule manifest:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond manifest make --demos {input} --n-train {params.n_train} --n-heldout {params.n_heldout} "
-        "--seed {params.seed} --out {output} > {log} 2>&1"
+        "geocond manifest make --demos {input:q} --n-train {params.n_train} --n-heldout {params.n_heldout} "
+        "--seed {params.seed} --out {output:q} > {log:q} 2>&1"
 
 
 # Runs before anything is trained: a changed, missing or extra demo file stops the workflow here.
@@ -49,7 +49,7 @@ rule verify_manifest:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond manifest verify {input.manifest} > {log} 2>&1"
+        "geocond manifest verify {input.manifest:q} > {log:q} 2>&1"
 
 
 rule cache:
@@ -69,8 +69,8 @@ rule cache:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond cache --manifest {input.manifest} --task {wildcards.task} "
-        "--camera-size {params.camera_size} --out {output} > {log} 2>&1"
+        "geocond cache --manifest {input.manifest:q} --task {wildcards.task} "
+        "--camera-size {params.camera_size} --out {output:q} > {log:q} 2>&1"
 
 
 # Frozen vision-tower features, once per cached frame, shared by every condition and seed.
@@ -92,5 +92,5 @@ rule vision_features:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond vision-features --cache {input} --settings {params.settings} "
-        "--device {params.device} --threads {threads} --out {output} > {log} 2>&1"
+        "geocond vision-features --cache {input:q} --settings {params.settings} "
+        "--device {params.device:q} --threads {threads} --out {output:q} > {log:q} 2>&1"

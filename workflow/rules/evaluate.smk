@@ -24,6 +24,6 @@ rule evaluate:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond evaluate --experiment {wildcards.experiment} --policy {input.policy} --manifest {input.manifest} "
+        "geocond evaluate --experiment {wildcards.experiment} --policy {input.policy:q} --manifest {input.manifest:q} "
         "--task {wildcards.task} --seed {wildcards.seed} {params.experiment} --settings {params.settings} "
-        "--device {params.device} --threads {threads} --out {output} > {log} 2>&1"
+        "--device {params.device:q} --threads {threads} --out {output:q} > {log:q} 2>&1"

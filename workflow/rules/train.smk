@@ -21,7 +21,7 @@ rule train:
     params:
         name=lambda wildcards: wildcards.condition,
         settings=lambda wildcards: as_json(train_settings(wildcards.condition)),
-        vision=lambda wildcards, input: "--vision " + " ".join(input.visions),
+        vision=lambda wildcards, input: "--vision " + " ".join(shlex.quote(f) for f in input.visions),
         device=config["device"],
         out=lambda wildcards, output: Path(output.summary).parent,
     log:
@@ -35,9 +35,9 @@ rule train:
     conda:
         "../envs/geocond.yaml"
     shell:
-        "geocond train --policy {params.name} --seed {wildcards.seed} --manifest {input.manifest} "
-        "--cache {input.caches} {params.vision} --settings {params.settings} --device {params.device} "
-        "--threads {threads} --out {params.out} > {log} 2>&1"
+        "geocond train --policy {params.name} --seed {wildcards.seed} --manifest {input.manifest:q} "
+        "--cache {input.caches:q} {params.vision} --settings {params.settings} --device {params.device:q} "
+        "--threads {threads} --out {params.out:q} > {log:q} 2>&1"
 
 
 use rule train as train_state_policy with:

@@ -60,8 +60,8 @@ properties:
       source: {type: string, enum: [scripted, official], description: scripted expert demos or the official LIBERO-Spatial HDF5 files}
       official_dir: {type: ["string", "null"], description: folder of the official libero_spatial *_demo.hdf5 files (source official)}
       demos_per_task: {type: integer, minimum: 1, description: scripted demonstrations per task}
-      n_train: {type: integer, minimum: 1, description: training demonstrations per task}
-      n_heldout: {type: integer, minimum: 1, description: held-out initial states per task}
+      n_train: {type: integer, minimum: 1, description: training demonstrations per task (scripted at most demos_per_task)}
+      n_heldout: {type: integer, minimum: 1, description: held-out initial states per task (scripted n_train + n_heldout <= 50)}
       split_seed: {type: integer}
     required: [source, official_dir, demos_per_task, n_train, n_heldout, split_seed]
   sim:
@@ -88,7 +88,9 @@ properties:
       attn_implementation: {type: string, enum: [sdpa, eager]}
     required: [source]
   policy: {$ref: "#/definitions/policy"}
-  train: {$ref: "#/definitions/train"}
+  train:
+    description: the train section every condition shares (condition_overrides may change it per condition)
+    allOf: [{$ref: "#/definitions/train"}, {required: [log_every, checkpoint_every]}]
   condition_overrides:
     description: per-condition overrides of the policy and train sections
     type: object
@@ -110,12 +112,12 @@ properties:
     type: object
     additionalProperties: false
     properties:
-      task: {type: integer, minimum: 0}
+      task: {type: integer, minimum: 0, description: a task of study.tasks}
       policies: {type: array, items: {type: string}, uniqueItems: true, description: state policies of geocond.policies.STATE_POLICIES}
       angles: {type: array, items: {type: number}, minItems: 1}
-      n_states: {type: integer, minimum: 1, description: training initial states evaluated per angle}
+      n_states: {type: integer, minimum: 1, description: training initial states evaluated per angle (at most data.n_train)}
       seed: {type: integer, minimum: 0}
-      train: {$ref: "#/definitions/train"}
+      train: {allOf: [{$ref: "#/definitions/train"}, {required: [log_every, checkpoint_every]}]}
     required: [task, policies, angles, n_states, seed, train]
   layout:
     description: layout-shift diagnostic (Sec. 3.4)
@@ -124,7 +126,7 @@ properties:
     properties:
       conditions: {type: array, items: {$ref: "#/definitions/condition"}, uniqueItems: true}
       seed: {type: integer, minimum: 0}
-      tasks: {type: array, items: {type: integer, minimum: 0}}
+      tasks: {type: array, items: {type: integer, minimum: 0}, description: tasks of study.tasks}
       shifts_cm: {type: array, items: {type: number, minimum: 0}, minItems: 1}
     required: [conditions, seed, tasks, shifts_cm]
   knockout:
@@ -156,10 +158,10 @@ properties:
         description: folder of supplied .jsonl episode records to analyse instead of the workflow's own; null uses the workflow's
         type: ["string", "null"]
       baseline:
-        description: condition every other condition is compared with
+        description: condition every other condition is compared with (one of study.conditions)
         type: string
       contrasts:
-        description: extra paired contrasts [a, b]; "wins" are keys where a succeeded and b failed
+        description: extra paired contrasts [a, b] of study.conditions; "wins" are keys where a succeeded and b failed
         type: array
         items:
           type: array

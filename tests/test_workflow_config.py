@@ -1,0 +1,115 @@
+"""The workflow's own config checks (geocond.workflow_config), without Snakemake."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+import yaml
+from snakemake.utils import update_config
+
+from geocond.errors import InputError
+from geocond.workflow_config import check_config, check_device, command_line_config, config_problems
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+
+
+def merged(*overrides: dict) -> dict:
+    config = copy.deepcopy(DEFAULT)
+    for override in overrides:
+        update_config(config, override)
+    return config
+
+
+@pytest.mark.parametrize("profile", ["config/smoke.yaml", "config/paper.yaml"])
+def test_shipped_configs_have_no_problems(profile):
+    assert config_problems(DEFAULT) == []
+    assert config_problems(merged(yaml.safe_load((ROOT / profile).read_text()))) == []
+
+
+@pytest.mark.parametrize(
+    "override, key, expected",
+    [
+        # tasks outside the study: the manifest has no split for them
+        ({"frame": {"task": 5}}, "config frame.task: 5", "study.tasks"),
+        ({"layout": {"tasks": [0, 9]}}, "config layout.tasks: [9]", "study.tasks"),
+        # diagnostics evaluate the study's own policies
+        ({"layout": {"conditions": ["c0", "c1"]}, "study": {"conditions": ["c0", "f0"]},
+          "knockout": {"conditions": ["f0"]}, "analysis": {"contrasts": []}}, "config layout.conditions: ['c1']",
+         "study.conditions"),
+        ({"layout": {"seed": 3}}, "config layout.seed: 3", "study.seeds"),
+        ({"knockout": {"seeds": [0, 7]}}, "config knockout.seeds: [7]", "study.seeds"),
+        ({"knockout": {"conditions": ["c2", "f0"]}}, "config knockout.conditions: ['c2']", "gate"),
+        # the analysis compares conditions the records have
+        ({"analysis": {"baseline": "state-abs"}}, "config analysis.baseline: 'state-abs'", "study.conditions"),
+        ({"study": {"conditions": ["c0", "f0"]}, "layout": {"conditions": ["c0"]}, "knockout": {"conditions": ["f0"]},
+          "analysis": {"contrasts": [["c0", "f0"], ["f0", "b1"]]}}, "config analysis.contrasts[1]: ['b1']",
+         "study.conditions"),
+        ({"analysis": {"contrasts": [["f0", "f0"]]}}, "config analysis.contrasts[0]", "two different conditions"),
+        # what the data can give
+        ({"data": {"demos_per_task": 4, "n_train": 5}}, "config data.n_train: 5", "n_train <= demos_per_task"),
+        ({"data": {"demos_per_task": 45, "n_train": 45, "n_heldout": 10}}, "config data.n_train + data.n_heldout",
+         "n_train + n_heldout <= 50"),
+        ({"data": {"demos_per_task": 51}}, "config data.demos_per_task: 51", "<= 50"),
+        ({"data": {"source": "official", "official_dir": "x", "n_heldout": 60}}, "config data.n_heldout: 60", "<= 50"),
+        ({"frame": {"n_states": 4}}, "config frame.n_states: 4", "data.n_train = 3"),
+        ({"data": {"source": "official", "official_dir": "x", "n_heldout": 45}, "frame": {"n_states": 6}},
+         "config frame.n_states: 6", "<= 5"),
+        # checkpoints on log steps, in every train section
+        ({"train": {"log_every": 20, "checkpoint_every": 50}}, "config train.checkpoint_every: 50", "train.log_every (20)"),
+        ({"frame": {"train": {"log_every": 3}}}, "config frame.train.checkpoint_every: 50", "frame.train.log_every (3)"),
+        ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
+         "config condition_overrides.f0.train.checkpoint_every: 15", "multiple"),
+        # names that must be registry entries
+        ({"condition_overrides": {"c7": {"train": {"lr": 0.1}}}}, "config condition_overrides: ['c7']", "geocond.conditions"),
+        ({"frame": {"policies": ["state-abs", "state-polar"]}}, "config frame.policies: ['state-polar']", "state policies"),
+        ({"knockout": {"modes": ["zero", "noise"]}}, "config knockout.modes: ['noise']", "knockout modes"),
+    ],
+)
+def test_each_problem_names_its_key_and_what_was_expected(override, key, expected):
+    problems = config_problems(merged(override))
+    assert len(problems) == 1, problems
+    assert problems[0].startswith(key) and expected in problems[0], problems[0]
+
+
+def test_supplied_records_may_name_any_registry_condition():
+    recs = {"analysis": {"records_dir": "elsewhere", "baseline": "b1", "contrasts": [["c2", "c1"]]},
+            "study": {"conditions": ["c0", "f0"]}, "layout": {"conditions": ["c0"]}, "knockout": {"conditions": ["f0"]}}
+    assert config_problems(merged(recs)) == []
+    recs["analysis"]["baseline"] = "c9"
+    assert config_problems(merged(recs)) == ["config analysis.baseline: 'c9' is not conditions of geocond.conditions "
+                                             "(c0, c1, c2, f0, f0-shuffled, b1)"]
+
+
+def test_every_problem_is_reported_at_once():
+    config = merged({"frame": {"task": 5, "n_states": 9}, "train": {"log_every": 7}})
+    with pytest.raises(InputError) as info:
+        check_config(config)
+    message = str(info.value)
+    assert "3 problem(s)" in message
+    for key in ("frame.task", "frame.n_states", "train.checkpoint_every"):
+        assert f"config {key}:" in message
+
+
+def test_command_line_values_are_read_as_yaml():
+    entries = ["train={steps: 5, lr: 0.002}", "analysis={records_dir: null}", "device=cuda:0",
+               "backbone={source: '123'}", "study={tasks: [0, 4]}", "sim="]
+    assert command_line_config(entries) == {
+        "train": {"steps": 5, "lr": 0.002}, "analysis": {"records_dir": None}, "device": "cuda:0",
+        "backbone": {"source": "123"}, "study": {"tasks": [0, 4]}, "sim": None}
+
+
+def test_command_line_value_that_is_not_yaml_is_left_to_snakemake():
+    assert command_line_config(["train={steps: [5"]) == {}
+
+
+def test_cpu_and_auto_need_no_cuda():
+    check_device("cpu")
+    check_device("auto")
+
+
+def test_a_cuda_device_this_machine_lacks_names_the_key():
+    with pytest.raises(InputError, match=r"config device: 'cuda:99' requested but"):
+        check_device("cuda:99")
