@@ -174,8 +174,8 @@ def test_workflow_is_lint_clean():
 # ---- --config on the command line -------------------------------------------------------------
 def test_nested_command_line_values_are_typed(workdir):
     """`--config train='{steps: 5}'` sets an integer (Snakemake alone passes the string '5')."""
-    proc = snakemake("-n", "-p", "results/train/f0/seed0/summary.json", "--config", "train={steps: 5, lr: 0.002}",
-                     cwd=workdir)
+    target = "results/train/f0/seed0/summary.json"
+    proc = snakemake("-n", "-p", target, "--config", "train={steps: 5, lr: 0.002}", cwd=workdir)
     assert '"steps":5' in proc.stdout and '"lr":0.002' in proc.stdout
     assert '"log_every":10' in proc.stdout  # a nested override changes only the keys it names
 
@@ -183,7 +183,8 @@ def test_nested_command_line_values_are_typed(workdir):
 def test_command_line_null_is_null_not_the_string(tmp_path, workdir):
     (tmp_path / "recs").mkdir()
     (tmp_path / "recs" / "main.jsonl").write_text("{}\n")
-    supplied = write_config(tmp_path, analysis={"records_dir": str(tmp_path / "recs"), "baseline": "c0", "contrasts": []})
+    supplied = write_config(tmp_path, analysis={"records_dir": str(tmp_path / "recs"), "baseline": "c0",
+                                                "contrasts": []})
     proc = snakemake("-n", "all", "--configfile", supplied, "--config", "analysis={records_dir: null}", cwd=workdir)
     assert job_counts(proc.stdout)["train"] == 18  # the workflow's own records again
 
@@ -235,7 +236,8 @@ def test_manifest_is_made_and_verified_in_folders_with_spaces(tmp_path):
     proc = run_snakemake(workdir, "results/data/manifest.verified", "--configfile", official)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     manifest = json.loads((workdir / "results/data/manifest.json").read_text())
-    assert sorted(f["path"] for f in manifest["files"]) == [str(demos / "task 0_demo.hdf5"), str(demos / "task 4_demo.hdf5")]
+    listed = sorted(f["path"] for f in manifest["files"])
+    assert listed == [str(demos / "task 0_demo.hdf5"), str(demos / "task 4_demo.hdf5")]
     assert (workdir / "results/data/manifest.verified").is_file()
 
 
@@ -272,8 +274,8 @@ def test_a_cuda_device_missing_here_stops_the_run_before_any_job(tmp_path):
     workdir = copy_workflow(tmp_path)
     (tmp_path / "recs").mkdir()
     (tmp_path / "recs" / "main.jsonl").write_text("{}\n")
-    supplied = write_config(tmp_path, analysis={"records_dir": str(tmp_path / "recs"), "baseline": "c0", "contrasts": []},
-                            device="cuda:99")
+    supplied = write_config(tmp_path, device="cuda:99",
+                            analysis={"records_dir": str(tmp_path / "recs"), "baseline": "c0", "contrasts": []})
     proc = run_snakemake(workdir, "all", "--configfile", supplied)
     assert proc.returncode != 0
     assert "config device: 'cuda:99' requested but" in proc.stdout + proc.stderr

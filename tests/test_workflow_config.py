@@ -58,14 +58,18 @@ def test_shipped_configs_have_no_problems(profile):
         ({"data": {"source": "official", "official_dir": "x", "n_heldout": 45}, "frame": {"n_states": 6}},
          "config frame.n_states: 6", "<= 5"),
         # checkpoints on log steps, in every train section
-        ({"train": {"log_every": 20, "checkpoint_every": 50}}, "config train.checkpoint_every: 50", "train.log_every (20)"),
-        ({"frame": {"train": {"log_every": 3}}}, "config frame.train.checkpoint_every: 50", "frame.train.log_every (3)"),
+        ({"train": {"log_every": 20, "checkpoint_every": 50}}, "config train.checkpoint_every: 50",
+         "train.log_every (20)"),
+        ({"frame": {"train": {"log_every": 3}}}, "config frame.train.checkpoint_every: 50",
+         "frame.train.log_every (3)"),
         ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
          "config condition_overrides.f0.train.checkpoint_every: 15", "multiple"),
         # names that must be registry entries
-        ({"condition_overrides": {"c7": {"train": {"lr": 0.1}}}}, "config condition_overrides: ['c7']", "geocond.conditions"),
-        ({"frame": {"policies": ["state-abs", "state-polar"]}}, "config frame.policies: ['state-polar']", "state policies"),
-        ({"knockout": {"modes": ["zero", "noise"]}}, "config knockout.modes: ['noise']", "knockout modes"),
+        ({"condition_overrides": {"c7": {"train": {"lr": 0.1}}}}, "config condition_overrides: ['c7']",
+         "in geocond.conditions.CONDITIONS"),
+        ({"frame": {"policies": ["state-abs", "state-polar"]}}, "config frame.policies: ['state-polar']",
+         "STATE_POLICIES"),
+        ({"knockout": {"modes": ["zero", "noise"]}}, "config knockout.modes: ['noise']", "KNOCKOUT_MODES"),
     ],
 )
 def test_each_problem_names_its_key_and_what_was_expected(override, key, expected):
@@ -79,7 +83,7 @@ def test_supplied_records_may_name_any_registry_condition():
             "study": {"conditions": ["c0", "f0"]}, "layout": {"conditions": ["c0"]}, "knockout": {"conditions": ["f0"]}}
     assert config_problems(merged(recs)) == []
     recs["analysis"]["baseline"] = "c9"
-    assert config_problems(merged(recs)) == ["config analysis.baseline: 'c9' is not conditions of geocond.conditions "
+    assert config_problems(merged(recs)) == ["config analysis.baseline: 'c9' is not in geocond.conditions.CONDITIONS "
                                              "(c0, c1, c2, f0, f0-shuffled, b1)"]
 
 
@@ -111,5 +115,11 @@ def test_cpu_and_auto_need_no_cuda():
 
 
 def test_a_cuda_device_this_machine_lacks_names_the_key():
-    with pytest.raises(InputError, match=r"config device: 'cuda:99' requested but"):
+    import torch
+
+    expected = "CUDA device" if torch.cuda.is_available() else "CUDA is not available"
+    with pytest.raises(InputError, match=rf"config device: 'cuda:99' requested but .*{expected}"):
         check_device("cuda:99")
+    if torch.cuda.is_available():
+        check_device("cuda")
+        check_device(f"cuda:{torch.cuda.device_count() - 1}")

@@ -61,14 +61,15 @@ def _one_not_in(key: str, value, allowed: Sequence, expected: str, why: str = ""
 
 def _vocabulary(config: dict) -> list[str]:
     """Names the schema leaves open (it does not list the registries) must be registry entries."""
-    known = list(CONDITIONS)
+    known, conditions = list(CONDITIONS), "in geocond.conditions.CONDITIONS"
     return [
-        *_not_in("study.conditions", config["study"]["conditions"], known, "conditions of geocond.conditions"),
-        *_not_in("layout.conditions", config["layout"]["conditions"], known, "conditions of geocond.conditions"),
-        *_not_in("knockout.conditions", config["knockout"]["conditions"], known, "conditions of geocond.conditions"),
-        *_not_in("condition_overrides", list(config["condition_overrides"]), known, "conditions of geocond.conditions"),
-        *_not_in("frame.policies", config["frame"]["policies"], STATE_POLICIES, "state policies of geocond.policies"),
-        *_not_in("knockout.modes", config["knockout"]["modes"], KNOCKOUT_MODES, "knockout modes of geocond.experiments"),
+        *_not_in("study.conditions", config["study"]["conditions"], known, conditions),
+        *_not_in("layout.conditions", config["layout"]["conditions"], known, conditions),
+        *_not_in("knockout.conditions", config["knockout"]["conditions"], known, conditions),
+        *_not_in("condition_overrides", list(config["condition_overrides"]), known, conditions),
+        *_not_in("frame.policies", config["frame"]["policies"], STATE_POLICIES, "in geocond.policies.STATE_POLICIES"),
+        *_not_in("knockout.modes", config["knockout"]["modes"], KNOCKOUT_MODES,
+                 "in geocond.experiments.KNOCKOUT_MODES"),
     ]
 
 
@@ -103,7 +104,7 @@ def _analysis(config: dict) -> list[str]:
     if analysis["records_dir"] is None:
         allowed, expected = config["study"]["conditions"], "in study.conditions"
     else:
-        allowed, expected = list(CONDITIONS), "conditions of geocond.conditions"
+        allowed, expected = list(CONDITIONS), "in geocond.conditions.CONDITIONS"
     problems = _one_not_in("analysis.baseline", analysis["baseline"], allowed, expected)
     for i, (a, b) in enumerate(analysis["contrasts"]):
         problems += _not_in(f"analysis.contrasts[{i}]", [a, b], allowed, expected)
