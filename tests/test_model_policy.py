@@ -244,3 +244,23 @@ def test_padded_batch_gradients_are_finite():
     policy(inp).abs().mean().backward()
     grads = [p.grad for p in policy.parameters() if p.requires_grad and p.grad is not None]
     assert grads and all(torch.isfinite(g).all() for g in grads)
+
+
+def test_same_seed_conditions_start_from_the_same_shared_weights():
+    def weights(condition, seed=3):
+        policy = build_policy(PolicyConfig(condition=condition, seed=seed), TINY)
+        return {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
+
+    c0, f0, c1, c2 = weights("c0"), weights("f0"), weights("c1"), weights("c2")
+    shared = [n for n in c0 if n in f0]
+    assert any("lora_A" in n for n in shared) and "head.fc1.weight" in shared and "input_proj.weight" in shared
+    for name in shared:
+        assert torch.equal(c0[name], f0[name]), name  # f0 adds only the gate
+    width = c0["input_proj.weight"].shape[1]
+    for other in (c1, c2):  # c1 / c2 add token-feature columns (and c1 its embedding)
+        assert torch.equal(other["input_proj.weight"][:, :width], c0["input_proj.weight"])
+        assert other["input_proj.weight"].shape[1] > width
+        for name in c0:
+            if name != "input_proj.weight":
+                assert torch.equal(other[name], c0[name]), name
+    assert not torch.equal(weights("c0", seed=4)["head.fc1.weight"], c0["head.fc1.weight"])

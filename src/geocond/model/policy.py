@@ -16,7 +16,10 @@ The policy implements :class:`geocond.model.interface.PreTrainedPolicy`.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -194,6 +197,41 @@ class ActionHead(nn.Module):
         return out.view(*h.shape[:-1], self.chunk, self.action_dim)
 
 
+def module_seed(seed: int, module: str) -> int:
+    """A seed for one module's initial weights, derived from the run's seed and the module's name."""
+    digest = hashlib.sha256(f"{int(seed)}/{module}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & ((1 << 63) - 1)
+
+
+@contextlib.contextmanager
+def seeded(seed: int, module: str):
+    """Torch's global generator seeded for ``module`` inside, restored after (modules and peft
+    initialise from the global generator)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(module_seed(seed, module))
+        yield
+
+
+@torch.no_grad()
+def init_input_projection(linear: nn.Linear, shared_dim: int, seed: int) -> None:
+    """torch's Linear initialisation for the columns every condition has (the first ``shared_dim``:
+    vision, proprio, previous actions), from the ``input_proj`` seed, and the same distribution for a
+    condition's extra token-feature columns from a seed of their own. The bound is the shared width's,
+    so with one seed c0, c1 and c2 start with the same shared columns (and bias)."""
+    if linear.weight.is_meta:  # parameter accounting: no values to draw
+        return
+    bound = 1.0 / math.sqrt(shared_dim) if shared_dim > 0 else 0.0
+    with seeded(seed, "input_proj"):
+        shared = nn.Linear(shared_dim, linear.out_features, bias=linear.bias is not None)  # torch's own init
+    linear.weight[:, :shared_dim] = shared.weight.to(linear.weight.dtype)
+    if linear.bias is not None:
+        linear.bias.copy_(shared.bias)
+    extra = linear.in_features - shared_dim
+    if extra:
+        g = torch.Generator().manual_seed(module_seed(seed, "input_proj.token_features"))
+        linear.weight[:, shared_dim:] = (torch.rand(linear.out_features, extra, generator=g) * 2 - 1) * bound
+
+
 class GeocondPolicy(PreTrainedPolicy):
     """See the module docstring. Build with ``build_policy``; reload with ``from_pretrained``."""
 
@@ -215,8 +253,9 @@ class GeocondPolicy(PreTrainedPolicy):
         self.backbone_dtype = next(text.parameters()).dtype
         cond = self.condition_spec
 
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(config.seed)
+        # Each module draws its initial weights from its own seed, derived from (seed, module): with
+        # one seed, conditions start from the same shared weights and differ only in what they add.
+        with seeded(config.seed, "lora"):
             lora = LoraConfig(
                 r=config.lora_rank,
                 lora_alpha=config.lora_alpha,
@@ -226,24 +265,29 @@ class GeocondPolicy(PreTrainedPolicy):
             )
             self.text = get_peft_model(text, lora)
 
-            token_dim = 0
-            self.token_embed: nn.Module | None = None
-            if cond.token_features is not None:
-                raw = FEATURE_DIMS[cond.token_features]
-                if cond.token_embed_dim is not None:
+        token_dim = 0
+        self.token_embed: nn.Module | None = None
+        if cond.token_features is not None:
+            raw = FEATURE_DIMS[cond.token_features]
+            if cond.token_embed_dim is not None:
+                with seeded(config.seed, "token_embed"):
                     self.token_embed = TokenFeatureEmbed(raw, cond.token_embed_dim)
-                    token_dim = cond.token_embed_dim
-                else:
-                    token_dim = raw
-            self.input_dim = config.num_cameras * config.vision_dim + config.proprio_dim + config.prev_action_dim + token_dim
-            self.input_proj = nn.Linear(self.input_dim, self.hidden_size, bias=config.input_proj_bias)
+                token_dim = cond.token_embed_dim
+            else:
+                token_dim = raw
+        shared_dim = config.num_cameras * config.vision_dim + config.proprio_dim + config.prev_action_dim
+        self.input_dim = shared_dim + token_dim
+        self.input_proj = nn.Linear(self.input_dim, self.hidden_size, bias=config.input_proj_bias)
+        init_input_projection(self.input_proj, shared_dim, config.seed)
 
-            self.gate: DecayGateAdapter | None = None
-            if cond.gate_features is not None:
-                layers = gdn_layers(self.base_text)
-                heads = layers[0][1].in_proj_a.out_features
+        self.gate: DecayGateAdapter | None = None
+        if cond.gate_features is not None:
+            layers = gdn_layers(self.base_text)
+            heads = layers[0][1].in_proj_a.out_features
+            with seeded(config.seed, "gate"):
                 self.gate = DecayGateAdapter(len(layers), heads, FEATURE_DIMS[cond.gate_features], config.gate_init_std)
 
+        with seeded(config.seed, "head"):
             self.head = ActionHead(self.hidden_size, config.head_hidden, config.chunk, config.action_dim)
 
         if self.gate is not None:
