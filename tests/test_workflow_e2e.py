@@ -14,7 +14,7 @@ import yaml
 from conftest import copy_workflow
 from test_workflow import job_counts
 
-pytestmark = [pytest.mark.sim, pytest.mark.slow]
+pytestmark = [pytest.mark.sim, pytest.mark.e2e]
 SMOKE = "config/smoke.yaml"
 
 
