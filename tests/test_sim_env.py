@@ -184,3 +184,50 @@ def test_open_other_tasks(task):
             assert r.success
     finally:
         env.close()
+
+
+def test_decimated_rendering_changes_images_a_little_and_physics_not_at_all(env0):
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    full = LiberoTaskEnv(0, SimConfig(camera_size=32, render_max_faces=None))
+    try:
+        actions = np.random.default_rng(0).uniform(-0.5, 0.5, (6, 7))
+        a, b = env0.reset(1, 0), full.reset(1, 0)
+        for act in actions:
+            a, b = env0.step(act), full.step(act)
+            np.testing.assert_array_equal(a.poses(), b.poses())  # the physics model is untouched
+        for cam in ("agentview", "wrist"):
+            diff = np.abs(a.images[cam].astype(int) - b.images[cam].astype(int))
+            assert 0 < diff.mean() < 8, (cam, diff.mean())  # the same scene, a little coarser
+    finally:
+        full.close()
+
+
+def test_render_model_draws_large_visual_meshes_with_about_max_faces(env0):
+    import mujoco
+
+    from geocond.sim.render_meshes import render_model
+
+    env0.reset(0, 0)
+    model = env0.sim.model._model
+    drawn = render_model(model, 5000)
+    visual = [g for g in range(model.ngeom)
+              if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and not model.geom_contype[g]
+              and not model.geom_conaffinity[g]]
+    largest = max(visual, key=lambda g: model.mesh_facenum[model.geom_dataid[g]])
+    assert model.mesh_facenum[model.geom_dataid[largest]] > 40000  # a black bowl
+    # texture seams are kept, so a mesh may stay a little above the target
+    assert max(drawn.mesh_facenum[drawn.geom_dataid[g]] for g in visual) <= 1.2 * 5000
+    assert drawn.mesh_facenum.sum() < 0.5 * model.mesh_facenum.sum()
+    assert render_model(model, None) is model
+
+
+def test_collision_geoms_are_not_drawn_as_robosuite_cameras_do_not(env0):
+    import mujoco
+
+    obs = env0.reset(0, 0)
+    r = env0._get_renderer()
+    option = mujoco.MjvOption()  # MuJoCo's defaults draw group 0 (collision geoms) too
+    r.update_scene(env0.sim.data._data, camera="agentview", scene_option=option)
+    with_collision = np.ascontiguousarray(r.render()[:, ::-1])
+    assert np.abs(with_collision.astype(int) - obs.images["agentview"].astype(int)).mean() > 2

@@ -16,7 +16,10 @@ Choices (documented, tested):
   machine kind with rendering) and gives the same determinism guarantee.
 * **Rendering** is done by geocond with ``mujoco.Renderer`` for exactly the cameras listed
   in ``SimConfig.cameras`` (empty: nothing is rendered and no GL context is created);
-  robosuite's own camera observables are disabled. ``multisample`` (MSAA, the MuJoCo
+  robosuite's own camera observables are disabled. Like robosuite's cameras it draws the visual
+  geoms only (not the collision geoms), and it draws them from a render-only copy of the model
+  whose large visual meshes are decimated to ``render_max_faces`` faces
+  (:mod:`geocond.sim.render_meshes`; physics never sees the copy). ``multisample`` (MSAA, the MuJoCo
   default of 4 samples) and ``reflections`` are off by default: on 2 CPU cores (llvmpipe)
   at 128x128 with two cameras an ``env.step`` costs ~200 ms with both on, ~63 ms with both
   off and ~13-16 ms physics only (docs/benchmarks.md). With geocond's renderer at 32x32 (task 0, machine
@@ -57,6 +60,7 @@ class SimConfig:
     multisample: bool = False
     reflections: bool = False
     shadows: bool = True
+    render_max_faces: int | None = 5000  # visual meshes drawn with at most this many faces; None: full meshes
     settle_steps: int = 10
     max_steps: int = 220
     hard_reset: bool = False
@@ -70,6 +74,8 @@ class SimConfig:
                 )
         if self.camera_size <= 0:
             raise InputError(f"SimConfig.camera_size: expected a positive int, got {self.camera_size}")
+        if self.render_max_faces is not None and int(self.render_max_faces) < 100:
+            raise InputError(f"SimConfig.render_max_faces: expected null or >= 100, got {self.render_max_faces}")
 
     def rendering(self) -> dict:
         """The settings that shape the images (:data:`RENDER_FIELDS`), as JSON values."""
@@ -77,7 +83,7 @@ class SimConfig:
 
 
 # What a policy's images depend on: its training frames (the cache) and its rollouts must agree.
-RENDER_FIELDS = ("camera_size", "cameras", "multisample", "reflections", "shadows")
+RENDER_FIELDS = ("camera_size", "cameras", "multisample", "reflections", "shadows", "render_max_faces")
 
 
 def rendering_differences(trained: dict, evaluated: dict) -> list[str]:
@@ -218,19 +224,26 @@ class LiberoTaskEnv:
     def _get_renderer(self):
         import mujoco
 
+        from geocond.sim.render_meshes import render_model
+
         model = self.sim.model._model
         if self._renderer is not None and self._renderer_model is model:
             return self._renderer
         if self._renderer is not None:
             self._renderer.close()
         size = self.cfg.camera_size
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, size)
+        drawn = render_model(model, self.cfg.render_max_faces)
+        drawn.vis.global_.offwidth = max(drawn.vis.global_.offwidth, size)
+        drawn.vis.global_.offheight = max(drawn.vis.global_.offheight, size)
         if not self.cfg.multisample:
-            model.vis.quality.offsamples = 0
-        r = mujoco.Renderer(model, height=size, width=size, max_geom=2000)
+            drawn.vis.quality.offsamples = 0
+        r = mujoco.Renderer(drawn, height=size, width=size, max_geom=2000)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.cfg.reflections)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.cfg.shadows)
+        # robosuite's cameras show the visual geoms only (group 1); its collision geoms (group 0)
+        # are drawn in colour by MuJoCo's default options, on top of the visual meshes.
+        self._scene_option = mujoco.MjvOption()
+        self._scene_option.geomgroup[0] = 0
         self._renderer, self._renderer_model = r, model
         return r
 
@@ -242,7 +255,7 @@ class LiberoTaskEnv:
         data = self.sim.data._data
         out = {}
         for cam in self.cfg.cameras:
-            r.update_scene(data, camera=cam)
+            r.update_scene(data, camera=cam, scene_option=self._scene_option)
             # mujoco.Renderer flips rows already; LIBERO's cameras also need a left-right flip
             # (robosuite's raw frames are rotated 180 degrees).
             out[CAMERA_KEYS[cam]] = np.ascontiguousarray(r.render()[:, ::-1])
