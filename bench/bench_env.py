@@ -1,5 +1,7 @@
 """Environment steps per second: physics only vs rendering (MuJoCo defaults: MSAA + reflections)
-vs rendering without MSAA/reflections, per camera size. All numbers come from one run.
+vs rendering without MSAA/reflections, with full and with decimated visual meshes
+(``render_max_faces``), per camera size. All numbers come from one run; the last column is the
+rendered step over the physics-only step.
 
     python bench/bench_env.py --task 0 --steps 50 --sizes 64 128
 
@@ -61,9 +63,11 @@ def main(argv=None) -> int:
     rows.append({"setting": "physics only", "size": 0, **phys})
     for size in args.sizes:
         for name, kw in (
-            ("render default (MSAA+reflections)", dict(multisample=True, reflections=True)),
-            ("render no MSAA/reflections", dict(multisample=False, reflections=False)),
-            ("render no MSAA/reflections/shadows", dict(multisample=False, reflections=False, shadows=False)),
+            ("render default (MSAA+reflections)", dict(multisample=True, reflections=True, render_max_faces=None)),
+            ("render no MSAA/reflections", dict(multisample=False, reflections=False, render_max_faces=None)),
+            ("render no MSAA/reflections/shadows", dict(multisample=False, reflections=False, shadows=False,
+                                                        render_max_faces=None)),
+            ("render decimated (geocond default)", dict(multisample=False, reflections=False)),
         ):
             r = bench_setting(args.task, args.steps, args.warmup, camera_size=size, **kw)
             rows.append({"setting": name, "size": size, **r})
@@ -75,7 +79,10 @@ def main(argv=None) -> int:
     for size in args.sizes:
         d = next(r for r in rows if r["size"] == size and "default" in r["setting"])
         n = next(r for r in rows if r["size"] == size and r["setting"] == "render no MSAA/reflections")
-        print(f"size {size}: default / no-MSAA-reflections = {d['median_ms'] / n['median_ms']:.2f}x")
+        g = next(r for r in rows if r["size"] == size and r["setting"].startswith("render decimated"))
+        print(f"size {size}: default / no-MSAA-reflections = {d['median_ms'] / n['median_ms']:.2f}x; "
+              f"full meshes / decimated = {n['median_ms'] / g['median_ms']:.2f}x; "
+              f"decimated rendered step / physics-only step = {g['median_ms'] / phys['median_ms']:.2f}x")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"task": args.task, "steps": args.steps, "rows": rows}, f, indent=2)
