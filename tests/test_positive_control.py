@@ -1,10 +1,11 @@
-"""Positive control: a policy trained to convergence on one demonstration reproduces it closed loop
-from the demonstration's own initial state. It fails whenever training and rollouts disagree on
-actions (frames, the executed action fed back), features, images or timing.
+"""Training and rollouts see the same inputs: along a real demonstration replayed in the simulator
+(its own actions executed step by step), every input the rollout runner builds for the policy
+equals, bit for bit, the input the trainer builds for that step from the frame cache, and the
+streamed action chunk equals the full-sequence forward. Any disagreement on actions (frames, the
+executed action fed back, the previous-action history), features, images or timing fails it.
 
-The demonstration, cache, vision features and training go through the same commands the workflow
-runs (``geocond demos``, ``manifest make``, ``cache``, ``vision-features``, ``train``); the rollout
-is the evaluator's own episode loop."""
+The demonstration, cache and vision features go through the commands the workflow runs
+(``geocond demos``, ``manifest make``, ``cache``, ``vision-features``)."""
 
 from __future__ import annotations
 
@@ -18,12 +19,10 @@ pytestmark = pytest.mark.sim
 torch.set_num_threads(1)
 
 SIM = {"camera_size": 32, "max_steps": 200}
-TRAIN = {"steps": 2000, "batch_size": 1, "lr": 0.001, "warmup_steps": 10, "log_every": 50,
-         "checkpoint_every": 2000, "prev_action_noise_std": 0.0}
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def demonstration(tmp_path_factory):
     from geocond.cli import main
 
     work = tmp_path_factory.mktemp("control")
@@ -36,31 +35,69 @@ def trained(tmp_path_factory):
                  "--settings", json.dumps({"sim": SIM})]) == 0
     assert main(["vision-features", "--cache", str(cache), "--settings", '{"backbone": {"source": "tiny"}}',
                  "--out", str(vision)]) == 0
-    settings = json.dumps({"backbone": {"source": "tiny"}, "train": TRAIN})
-    assert main(["train", "--policy", "c2", "--seed", "0", "--manifest", str(manifest), "--cache", str(cache),
-                 "--vision", str(vision), "--settings", settings, "--device", "cpu", "--out", str(work / "run")]) == 0
-    return work, demos
+    return demos, cache, vision
 
 
-def test_a_policy_fit_to_one_demonstration_reproduces_it_closed_loop(trained):
+def _perturbed(loaded, seed=0):
+    """Trained-looking weights (every trainable tensor moved off its initial value)."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in loaded.model.parameters():
+            if p.requires_grad:
+                p.add_(torch.randn(p.shape, generator=g) * 0.05)
+    loaded.model.eval()
+    return loaded
+
+
+@pytest.mark.parametrize("name, prev_steps", [("c2", 1), ("f0", 7), ("state-rel", 3)])
+def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstration, name, prev_steps):
+    from geocond.data.cache import load_cache
     from geocond.data.hdf5 import read_demos
-    from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, run_episode
+    from geocond.evaluate.rollout import PolicyRunner
+    from geocond.inputs import INPUTS, training_episodes
     from geocond.model.backbone import BackboneConfig
-    from geocond.model.vision import VisionEncoder
-    from geocond.policies import load_policy
+    from geocond.model.vision import VisionEncoder, load_vision_features
+    from geocond.policies import build_policy, get_policy
     from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.train.trainer import EpisodeBatcher, TrainConfig
 
-    work, demos = trained
-    summary = json.loads((work / "run" / "summary.json").read_text())
-    assert summary["final_l1"] < 0.015, summary["final_l1"]  # converged on its one demonstration
+    demos, cache, vision = demonstration
+    spec = get_policy(name)
+    needs_vision = INPUTS[spec.inputs].needs_vision
+    cached = load_cache(cache, images=False)
+    episodes = training_episodes(spec, cached, load_vision_features(vision) if needs_vision else None)
+    widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
+              "vision_dim": int(episodes[0].vision.shape[1]) // 2}
+    loaded = _perturbed(build_policy(spec, BackboneConfig("tiny"), 0, {"prev_action_steps": prev_steps}, widths))
+    batcher = EpisodeBatcher(episodes, spec.condition, loaded.model.config.chunk, loaded.tokenizer,
+                             TrainConfig(batch_size=1, prev_action_noise_std=0.0), torch.Generator().manual_seed(0),
+                             prev_action_steps=prev_steps)
+    trained_on = batcher.sample().inputs
+    with torch.no_grad():
+        full = loaded.model(trained_on)[0]
+
+    seen = []
+    step = loaded.model.step
+    loaded.model.step = lambda state, inputs: seen.append(inputs) or step(state, inputs)
+    runner = PolicyRunner(loaded, VisionEncoder(loaded.backbone) if needs_vision else None)
     (demo,) = read_demos(demos, images=False)
-    loaded = load_policy(work / "run" / "policy", BackboneConfig("tiny"))
-    runner = PolicyRunner(loaded, VisionEncoder(loaded.backbone))
-    with LiberoTaskEnv(0, SimConfig(**SIM)) as env:
-        outcome = run_episode(env, runner, EpisodeSpec("main", episode=demo.init_state_id, seed=demo.seed))
-    assert outcome["error"] is None
-    assert outcome["success"], f"failed its own demonstration ({outcome['steps']} steps, stages {outcome})"
-    assert outcome["steps"] <= len(demo.actions) + 20
-    # the first steps, before any drift: the executed actions are the demonstration's
-    first = min(20, len(demo.actions))
-    np.testing.assert_allclose(runner.history.executed[:first], demo.actions[:first], atol=0.15)
+    sim = SimConfig(**SIM) if needs_vision else SimConfig(**SIM, cameras=())
+    with LiberoTaskEnv(0, sim) as env:
+        obs = env.reset(demo.init_state_id, demo.seed)
+        runner.start(env.instruction)
+        ids, _ = loaded.tokenizer.encode([env.instruction])
+        assert torch.equal(ids, trained_on.instruction_ids)
+        for t, action in enumerate(demo.actions):
+            runner.act(obs)
+            online = seen[-1]
+            for field in ("vision", "proprio", "prev_action"):
+                assert torch.equal(getattr(online, field)[0, 0], getattr(trained_on, field)[0, t]), (field, t)
+            for family, values in trained_on.features.items():
+                assert torch.equal(online.features[family][0, 0], values[0, t]), (family, t)
+            obs = env.step(action)
+            runner.executed(action)
+    assert len(seen) == len(demo.actions) > 80
+    with torch.no_grad():  # the same inputs streamed one step at a time give the full forward's chunks
+        state = loaded.model.start_episode(trained_on.instruction_ids, trained_on.instruction_mask)
+        streamed = torch.stack([step(state, s)[None] for s in seen])[:, 0]
+    assert (streamed - full).abs().max() <= 1e-4

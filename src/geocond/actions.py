@@ -99,9 +99,12 @@ def rotate_action(actions, rotation) -> np.ndarray:
     """Actions (..., 7) with translation and rotation vector mapped by ``rotation`` (..., 3, 3)
     or one (3, 3): ``R v``; the gripper entry unchanged."""
     a = np.array(actions, dtype=np.float64, copy=True)
-    r_t = np.swapaxes(np.asarray(rotation, dtype=np.float64), -1, -2)
+    r = np.asarray(rotation, dtype=np.float64)
     for part in (TRANSLATION, ROTATION):
-        a[..., part] = (a[..., None, part] @ r_t)[..., 0, :]
+        v = a[..., part]
+        # elementwise sums in a fixed order, not matmul: one row rotated alone (a rollout step) and
+        # inside a batch (a training episode) round identically
+        a[..., part] = r[..., :, 0] * v[..., None, 0] + r[..., :, 1] * v[..., None, 1] + r[..., :, 2] * v[..., None, 2]
     return a
 
 

@@ -17,7 +17,8 @@ Cache layout (HDF5)::
                                   demos_file, demos_sha256, max_steps (the clock's H)
     /demo_<N>/             attrs: demo_id, init_state_id (-1 if unknown), task_id, instruction,
                                   num_samples
-      actions   (T, 7)  float32      stored demo actions (world frame)
+      actions   (T, 7)  float64      stored demo actions (world frame), as executed: an EE-frame
+                                     policy's previous actions rotate them exactly as its rollouts do
       proprio   (T, 8)  float32      EE pos, EE axis-angle, gripper qpos
       poses     (T, 21) float64      geocond.geometry.POSE (ee, obj, goal; pos + quat xyzw)
       <family>  (T, d)  float32      one dataset per geocond.features.FEATURE_FAMILIES entry
@@ -70,7 +71,7 @@ class EpisodeFeatures:
         feats = compute_features(poses, prev_gripper_commands(actions), valid)
         images = {k: np.stack([o.images[k] for o in observations]) for k in observations[0].images}
         return cls(task_id=int(task_id), demo_id=int(demo_id), instruction=instruction,
-                   actions=actions.astype(np.float32), proprio=np.stack([o.proprio for o in observations]),
+                   actions=actions, proprio=np.stack([o.proprio for o in observations]),
                    poses=poses, features={k: v.astype(np.float32) for k, v in feats.items()}, valid=valid,
                    images=images)
 
