@@ -108,6 +108,20 @@ def partial_record(env, **over) -> dict:
     return {**rec, **over}
 
 
+def write_partial(out, records: list[dict]) -> None:
+    """Partial records as a killed evaluation leaves them, each with its trajectory chunk."""
+    from geocond.evaluate.partial import CellOutput
+    from geocond.evaluate.trajectory import Trajectory
+    from geocond.records import parse_record
+
+    with CellOutput(out, lambda s: None) as partial:
+        for rec in records:
+            steps = rec["steps"]
+            partial.append(parse_record(rec, "test"), Trajectory(np.zeros((steps, 7), np.float32),
+                                                                 np.zeros((steps + 1, 21), np.float32),
+                                                                 np.zeros((steps + 1, 2), np.float32)))
+
+
 def test_a_killed_cell_continues_from_the_partial_records_made_with_the_same_settings(env, tmp_path):
     out = tmp_path / "cell.jsonl"
     key = {"condition": "c0", "task": 0, "checkpoint_sha256": "abc"}
@@ -115,7 +129,7 @@ def test_a_killed_cell_continues_from_the_partial_records_made_with_the_same_set
     stale = partial_record(env, episode=7, checkpoint_sha256="another checkpoint")
     longer = partial_record(env, episode=5, steps=30,
                             eval_settings={"sim": stored_sim_settings(dataclasses.replace(env.cfg, max_steps=30))})
-    out.with_name("cell.jsonl.partial").write_text("".join(json.dumps(r) + "\n" for r in (done, stale, longer)))
+    write_partial(out, [done, stale, longer])
     specs = [EpisodeSpec("main", episode=e, seed=0) for e in (3, 7, 5)]
     logs = []
     records = cell(env, runner("c0"), specs, key, out, log=logs.append)
@@ -127,13 +141,16 @@ def test_a_killed_cell_continues_from_the_partial_records_made_with_the_same_set
     assert any("discarded 2 records made with other settings" in line and "eval_settings.sim.max_steps: 30" in line
                for line in logs)
     assert not out.with_name("cell.jsonl.partial").exists()
+    assert not out.with_name("cell.jsonl.partial.traj").exists() and out.with_name("cell.traj.npz").is_file()
 
 
 def test_a_cell_resumes_past_a_last_partial_line_cut_off_by_a_kill(env, tmp_path):
     out = tmp_path / "cell.jsonl"
     done = partial_record(env)
     cut = json.dumps(partial_record(env, episode=7))[:60]
-    out.with_name("cell.jsonl.partial").write_text(json.dumps(done) + "\n" + cut)
+    write_partial(out, [done])
+    with open(out.with_name("cell.jsonl.partial"), "a") as fh:
+        fh.write(cut)
     logs = []
     records = cell(env, runner("c0"), [EpisodeSpec("main", episode=3, seed=0)],
                    {"condition": "c0", "task": 0, "checkpoint_sha256": "abc"}, out, log=logs.append)

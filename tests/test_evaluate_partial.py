@@ -7,12 +7,14 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from geocond.cli import main as cli_main
 from geocond.errors import GeocondError, InputError
 from geocond.evaluate.partial import CellOutput
 from geocond.evaluate.rollout import sim_settings
+from geocond.evaluate.trajectory import Trajectory, read_trajectories, trajectory_path, write_chunk
 from geocond.records import EpisodeRecord, identity_key
 from geocond.sim.env import SimConfig
 
@@ -35,10 +37,23 @@ def identities(episodes):
     return [identity_key({"experiment": "main", "seed": 0, "episode": e}) for e in episodes]
 
 
+def trajectory(steps=2, fill=0.0) -> Trajectory:
+    """A stored trajectory of ``steps`` actions (values are irrelevant to the partial file's logic)."""
+    return Trajectory(np.full((steps, 7), fill, np.float32), np.full((steps + 1, 21), fill, np.float32),
+                      np.full((steps + 1, 2), fill, np.float32))
+
+
+def write_partial(out, records) -> None:
+    """Partial records as a killed evaluation leaves them: each with its trajectory chunk."""
+    with CellOutput(out, lambda s: None) as cell:
+        for rec in records:
+            cell.append(rec, trajectory(fill=rec.episode))
+
+
 def test_partial_records_made_with_another_horizon_are_not_reused(tmp_path):
     out = tmp_path / "cell.jsonl"
     old = provenance(max_steps=30)
-    out.with_name("cell.jsonl.partial").write_text(record(3, old).to_line() + record(7, old).to_line())
+    write_partial(out, [record(3, old), record(7, old)])
     logs = []
     with CellOutput(out, logs.append) as cell:
         assert cell.reusable(provenance(max_steps=10), identities([3, 7])) == {}
@@ -58,8 +73,7 @@ def test_partial_records_of_another_task_checkpoint_or_without_settings_are_not_
     other_sha = record(2, provenance(sha="def"))
     no_settings = record(3, {k: v for k, v in now.items() if k != "eval_settings"})  # an older geocond's
     same = record(4, now)
-    out.with_name("cell.jsonl.partial").write_text(
-        "".join(r.to_line() for r in (other_task, other_sha, no_settings, same)))
+    write_partial(out, [other_task, other_sha, no_settings, same])
     logs = []
     with CellOutput(out, logs.append) as cell:
         reused = cell.reusable(now, identities([1, 2, 3, 4]))
@@ -79,7 +93,7 @@ def test_a_partial_file_cut_off_in_its_last_line_drops_that_line_with_a_warning(
     logs = []
     with CellOutput(out, logs.append) as cell:
         assert [r.episode for r in cell.partial_records] == [3]
-        cell.append(record(7, prov))  # the rerun episode starts a line of its own
+        cell.append(record(7, prov), trajectory())  # the rerun episode starts a line of its own
     assert f"warning: {partial}:2: dropped an incomplete last line" in logs[0]
     assert partial.read_text() == first + cut
     with CellOutput(out, logs.append) as cell:
@@ -93,7 +107,7 @@ def test_a_complete_last_record_without_its_newline_is_kept(tmp_path):
     partial.write_text(record(3, prov).to_line().rstrip("\n"))
     with CellOutput(out, print) as cell:
         assert [r.episode for r in cell.partial_records] == [3]
-        cell.append(record(7, prov))
+        cell.append(record(7, prov), trajectory())
     assert [json.loads(line)["episode"] for line in partial.read_text().splitlines()] == [3, 7]
 
 
@@ -112,6 +126,59 @@ def test_a_corrupt_line_before_the_last_one_is_an_error_naming_file_and_line(tmp
     with pytest.raises(InputError, match=f"{partial}:2: field 'seed'"):
         with CellOutput(out, print):
             pass
+
+
+def test_a_resumed_cell_completes_with_the_trajectories_stored_with_its_reused_records(tmp_path):
+    out = tmp_path / "cell.jsonl"
+    prov = provenance()
+    write_partial(out, [record(3, prov), record(7, prov)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.jsonl.partial", "cell.jsonl.partial.traj"]
+    with CellOutput(out, print) as cell:
+        reused = cell.reusable(prov, identities([7, 3, 5]))
+        assert sorted(r.episode for r in reused.values()) == [3, 7]
+        fresh = record(5, prov, steps=4)
+        cell.append(fresh, trajectory(4, fill=5))
+        order = [reused[identities([7])[0]], fresh, reused[identities([3])[0]]]
+        cell.complete(order, [cell.reused_trajectories[identities([7])[0]], trajectory(4, fill=5),
+                              cell.reused_trajectories[identities([3])[0]]])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.jsonl", "cell.traj.npz"]
+    stored = read_trajectories(trajectory_path(out))
+    assert list(stored) == identities([7, 5, 3])  # the records' order
+    for episode, steps in ((7, 2), (5, 4), (3, 2)):
+        traj = stored[identities([episode])[0]]
+        assert traj.steps == steps and traj.actions.dtype == np.float32
+        assert np.all(traj.poses == episode)  # each episode's own trajectory, not another's
+
+
+def test_a_partial_record_without_the_trajectory_made_with_it_is_rerun(tmp_path):
+    """A kill between chunk and record, or a later run of the same episode with other settings,
+    leaves a record whose chunk is missing or holds another record: that episode reruns."""
+    out = tmp_path / "cell.jsonl"
+    prov = provenance()
+    write_partial(out, [record(3, prov), record(7, prov)])
+    with CellOutput(out, print) as cell:
+        cell.chunk_path(identities([3])[0]).unlink()  # a chunk lost
+        # episode 7 rerun with other settings, killed after its chunk and before its record
+        write_chunk(cell.chunk_path(identities([7])[0]), record(7, provenance(max_steps=30)).to_json(), trajectory())
+    logs = []
+    with CellOutput(out, logs.append) as cell:
+        assert cell.reusable(prov, identities([3, 7])) == {}
+    assert "reused 0 of 2 records" in logs[0]
+    assert any("discarded 2 records without their trajectory" in line for line in logs), logs
+
+
+def test_a_cell_without_readable_trajectories_is_a_clear_error(tmp_path):
+    bad = tmp_path / "cell.traj.npz"
+    bad.write_bytes(b"not a zip file")
+    with pytest.raises(InputError, match=f"{bad}: not a readable trajectories file"):
+        read_trajectories(bad)
+    with pytest.raises(InputError, match="no such trajectories file"):
+        read_trajectories(tmp_path / "missing.traj.npz")
+    np.savez_compressed(bad, format=np.array("geocond-trajectories/1"), keys=np.array(['["main", 0, 3, null, null, null]']),
+                        actions_0=np.zeros((2, 7), np.float32), poses_0=np.zeros((2, 21), np.float32),
+                        gripper_0=np.zeros((2, 2), np.float32))
+    with pytest.raises(InputError, match="2 actions with 2 poses"):
+        read_trajectories(bad)
 
 
 def test_a_run_that_stops_before_its_first_record_leaves_no_partial_file(tmp_path):

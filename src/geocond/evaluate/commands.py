@@ -1,4 +1,6 @@
-"""``geocond evaluate``: one cell of any experiment (main, frame, layout, knockout)."""
+"""``geocond evaluate``: one cell of any experiment (main, frame, layout, knockout);
+``geocond replay``: one recorded episode re-simulated into a video; ``geocond videos``: the
+workflow's selection of videos of some cells (:mod:`geocond.evaluate.videos`)."""
 
 from __future__ import annotations
 
@@ -28,6 +30,62 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=positive_int, default=None, help="only the first N initial states (required by frame)")
     add_run_options(p, ("backbone", "sim"), "episode records (.jsonl)", manifest="split manifest (initial states)")
     p.set_defaults(func=run)
+
+    from geocond.evaluate.videos import DEFAULT_SIZE
+
+    r = subparsers.add_parser(
+        "replay", help="re-simulate one recorded episode from its stored actions into a video",
+        description="Re-simulates one episode of RECORDS (a cell's .jsonl, or a folder of them) from the "
+                    "actions stored beside it (<cell>.traj.npz) and renders it: both cameras side by side, "
+                    "with the step, the stage reached so far and the gripper command on every frame. "
+                    "Checks that the replay reproduces the record's success, stages and poses; exits with "
+                    "status 1 when it does not (the video is written either way).")
+    r.add_argument("records", metavar="RECORDS", help="a cell's .jsonl file, or a folder of them")
+    which = r.add_mutually_exclusive_group(required=True)
+    which.add_argument("--episode", metavar="KEY",
+                       help="FIELD=VALUE[,FIELD=VALUE...] over experiment, condition, seed, task, episode and "
+                            "the variant (angle_deg, shift_cm, knockout), e.g. episode=3,angle_deg=90; "
+                            "a bare number N is episode=N")
+    which.add_argument("--list", action="store_true", help="print the key of every episode and stop")
+    r.add_argument("--out", metavar="FILE.mp4", help="the video to write (required with --episode)")
+    r.add_argument("--size", type=positive_int, default=DEFAULT_SIZE, help=f"pixels per camera (default {DEFAULT_SIZE})")
+    r.add_argument("--frame-every", type=positive_int, default=1,
+                   help="render one frame every N control steps (the video plays in real time at 20/N fps)")
+    r.set_defaults(func=run_replay)
+
+    v = subparsers.add_parser(
+        "videos", help="videos of the first episode of every variant of some cells (the workflow's selection)")
+    v.add_argument("cells", nargs="+", metavar="CELL", help="cells' .jsonl files (trajectories beside them)")
+    v.add_argument("--out", required=True, metavar="DIR", help="folder for <policy>/seed<S>/task<T>/<variant>/"
+                                                              "episode<N>-<outcome>.mp4 and .html pages")
+    v.add_argument("--size", type=positive_int, default=DEFAULT_SIZE, help=f"pixels per camera (default {DEFAULT_SIZE})")
+    v.add_argument("--frame-every", type=positive_int, default=1, help="one frame every N control steps")
+    v.set_defaults(func=run_videos)
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from geocond.errors import InputError
+    from geocond.evaluate.replay import episode_key, load_episode
+    from geocond.evaluate.videos import render_video
+    from geocond.records import load_records
+
+    if args.list:
+        for rec in load_records([args.records]):
+            print(f"{episode_key(rec)}\t{'success' if rec.success else 'failure'}\t{rec.steps} steps")
+        return 0
+    if not args.out:
+        raise InputError("replay --episode: --out FILE.mp4 is required")
+    rec, traj = load_episode(args.records, args.episode)
+    found = render_video(rec, traj, args.out, args.size, args.frame_every)
+    return 1 if found["check"] else 0
+
+
+def run_videos(args: argparse.Namespace) -> int:
+    from geocond.evaluate.videos import cell_videos
+
+    pages = cell_videos(args.cells, args.out, args.size, args.frame_every)
+    print(f"[videos] {len(pages)} videos in {args.out}")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:

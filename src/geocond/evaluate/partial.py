@@ -10,18 +10,27 @@ the initial states' source and the sim and backbone settings) for an episode of 
 
 A last line cut off while being written (a kill, a full disk) is dropped with a warning; any other
 unreadable line stops the evaluation naming the file and line (nothing is deleted).
+
+Each episode's trajectory (:mod:`geocond.evaluate.trajectory`) goes to a chunk of its own in
+``OUT.partial.traj/`` before its record is appended; the chunk holds a copy of the record. A
+partial record is reused only with a chunk holding that very record (a kill between the two
+writes, or a later run of the same episode with other settings, leaves none), so the completed
+cell's ``.traj.npz`` has every episode's trajectory from the run that made its record.
 """
 
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
+import shutil
 from collections import Counter
 from pathlib import Path
 from typing import Callable
 
 from geocond.errors import GeocondError, InputError
+from geocond.evaluate.trajectory import Trajectory, read_chunk, trajectory_path, write_chunk, write_trajectories
 from geocond.records import PROVENANCE_FIELDS, EpisodeRecord, identity_key, parse_line
 
 
@@ -68,15 +77,19 @@ def provenance_mismatch(rec: EpisodeRecord, provenance: dict) -> str | None:
 
 class CellOutput:
     """``with CellOutput(out) as cell:`` locks ``out + '.partial'`` (creating ``out``'s folder),
-    reads its records into ``cell.partial_records``; ``cell.append(rec)`` adds one,
-    ``cell.complete(records)`` writes ``out`` and removes the partial file. Unwritable places and
-    a lock held by another process raise :class:`geocond.errors.GeocondError` naming the path."""
+    reads its records into ``cell.partial_records``; ``cell.append(rec, trajectory)`` adds one,
+    ``cell.complete(records, trajectories)`` writes ``out`` and its ``.traj.npz`` and removes the
+    partial files. Unwritable places and a lock held by another process raise
+    :class:`geocond.errors.GeocondError` naming the path."""
 
     def __init__(self, out_path, log: Callable[[str], None]):
         self.out = Path(out_path)
         self.partial = self.out.with_name(self.out.name + ".partial")
+        self.chunks = self.out.with_name(self.out.name + ".partial.traj")
+        self.trajectories_out = trajectory_path(self.out)
         self.log = log
         self.partial_records: list[EpisodeRecord] = []
+        self.reused_trajectories: dict[tuple, Trajectory] = {}
         self._fh = None
 
     def __enter__(self) -> CellOutput:
@@ -158,35 +171,70 @@ class CellOutput:
         wanted = set(identities)
         reused: dict[tuple, EpisodeRecord] = {}
         other_settings: Counter[str] = Counter()
-        not_asked = 0
+        not_asked = without_trajectory = 0
         for rec in self.partial_records:
             mismatch = provenance_mismatch(rec, provenance)
+            key = identity_key(rec.to_json())
             if mismatch is not None:
                 other_settings[mismatch] += 1
-            elif identity_key(rec.to_json()) in wanted:
-                reused[identity_key(rec.to_json())] = rec
-            else:
+            elif key not in wanted:
                 not_asked += 1
+            elif (traj := self._chunk_of(rec)) is None:
+                without_trajectory += 1
+            else:
+                reused[key] = rec
+                self.reused_trajectories[key] = traj
         if self.partial_records:
             self.log(f"[evaluate] reused {len(reused)} of {len(wanted)} records from {self.partial}")
         if other_settings:
             why = "; ".join(f"{k} ({n})" if len(other_settings) > 1 else k for k, n in other_settings.items())
             self.log(f"[evaluate] discarded {sum(other_settings.values())} records made with other "
                      f"settings: {why}")
+        if without_trajectory:
+            self.log(f"[evaluate] discarded {without_trajectory} records without their trajectory in "
+                     f"{self.chunks} (rerun so that every episode is replayable)")
         if not_asked:
             self.log(f"[evaluate] ignored {not_asked} partial records of episodes this run does not ask for")
         return reused
 
-    def append(self, rec: EpisodeRecord) -> None:
+    def chunk_path(self, key: tuple) -> Path:
+        """Where the trajectory chunk of the episode with identity ``key`` goes."""
+        return self.chunks / (hashlib.sha256(json.dumps(list(key)).encode()).hexdigest()[:20] + ".npz")
+
+    def _chunk_of(self, rec: EpisodeRecord) -> Trajectory | None:
+        """The trajectory stored with this very record, or None (no chunk, or one of another run)."""
+        path = self.chunk_path(identity_key(rec.to_json()))
+        if not path.is_file():
+            return None
+        try:
+            stored, traj = read_chunk(path)
+        except InputError as err:
+            self.log(f"[evaluate] warning: {err}; that episode is rerun")
+            return None
+        return traj if stored == rec.to_json() else None
+
+    def append(self, rec: EpisodeRecord, trajectory: Trajectory) -> None:
+        """The trajectory's chunk first, then the record: a record in the partial file always has one."""
+        try:
+            self.chunks.mkdir(exist_ok=True)
+            write_chunk(self.chunk_path(identity_key(rec.to_json())), rec.to_json(), trajectory)
+        except OSError as err:
+            raise InputError(f"--out {self.out}: cannot write the trajectory chunks in {self.chunks}: "
+                             f"{err.strerror or err}") from None
         self._fh.write(rec.to_line().encode())
         self._fh.flush()
 
-    def complete(self, records: list[EpisodeRecord]) -> None:
-        """Write every record to ``out`` at once and remove the partial file."""
+    def complete(self, records: list[EpisodeRecord], trajectories: list[Trajectory]) -> None:
+        """Write the trajectories, then every record to ``out`` at once, and remove the partial files."""
+        if len(trajectories) != len(records):
+            raise ValueError(f"{len(records)} records but {len(trajectories)} trajectories")
+        write_trajectories(self.trajectories_out,
+                           [(identity_key(r.to_json()), t) for r, t in zip(records, trajectories)])
         tmp = self.out.with_name(self.out.name + ".tmp")
         tmp.write_text("".join(r.to_line() for r in records))
         os.replace(tmp, self.out)
         self.partial.unlink()
+        shutil.rmtree(self.chunks, ignore_errors=True)
 
     def _release(self) -> None:
         if self._fh is None:
@@ -196,6 +244,7 @@ class CellOutput:
             mine = os.fstat(self._fh.fileno())
             if mine.st_size == 0 and os.stat(self.partial).st_ino == mine.st_ino:
                 self.partial.unlink()
+                shutil.rmtree(self.chunks, ignore_errors=True)  # chunks whose records were never written
         except FileNotFoundError:
             pass
         finally:

@@ -31,7 +31,7 @@ from geocond.actions import ACTION_FRAMES, ActionHistory, executed_action
 from geocond.errors import InputError
 from geocond.evaluate.partial import CellOutput, as_json
 from geocond.experiments import get_experiment
-from geocond.records import STAGES, EpisodeRecord, identity_key
+from geocond.records import EpisodeRecord, identity_key
 
 
 def checkpoint_sha256(policy_dir: Path) -> str:
@@ -117,33 +117,37 @@ class EpisodeSpec:
 
 
 def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
-    """One rollout; returns the outcome fields of its episode record (never raises for the episode)."""
-    from geocond.sim.displace import displace_object
+    """One rollout; returns the outcome fields of its episode record, its ``details`` and its
+    ``trajectory`` (:class:`geocond.evaluate.trajectory.Trajectory`); never raises for the episode."""
+    from geocond.evaluate.episode import displacement_failure, episode_outcome, start_scene
+    from geocond.evaluate.trajectory import TrajectoryRecorder, stored_action
     from geocond.sim.frame import FrameRelabel
     from geocond.sim.stages import StageTracker
 
     started = time.perf_counter()
     variant = get_experiment(spec.experiment).episode_variant(spec.variant)
     tracker = StageTracker(env.cfg.stages)
+    recorder = TrajectoryRecorder()
     relabel = FrameRelabel(variant.relabel_deg) if variant.relabel_deg else None
     out: dict = {"steps": 0, "error": None, "details": {}}
     try:
-        obs = env.reset(spec.episode, seed=spec.seed)
-        if variant.shift_cm is not None:
-            disp = displace_object(env, variant.shift_cm, spec.episode)
+        obs, disp = start_scene(env, spec.episode, spec.seed, variant)
+        if disp is not None:
             out["details"]["displacement"] = disp.to_dict()
-            obs = env.observe()
         tracker.update(obs)
-        if variant.shift_cm is not None and not disp.valid:
-            # No clean placement on any diagonal (displace.py): a failure, with the reason.
-            raise RuntimeError(f"displacement of {float(variant.shift_cm)} cm invalid: {'; '.join(disp.reasons)}")
+        recorder.observed(obs)
+        if (why := displacement_failure(variant, disp)) is not None:
+            raise RuntimeError(why)
         rng = np.random.default_rng([spec.seed, spec.episode])
         runner.start(env.instruction, knockout=variant.knockout, rng=rng)
         for _ in range(env.cfg.max_steps):
             seen = relabel.observation(obs) if relabel else obs
             action = runner.act(seen)
-            executed = executed_action(relabel.action_to_world(action) if relabel else action)
+            # Executed as the float32 values the trajectory stores, so a replay executes the same.
+            executed = stored_action(executed_action(relabel.action_to_world(action) if relabel else action))
             obs = env.step(executed)
+            recorder.executed(executed)
+            recorder.observed(obs)
             runner.executed(relabel.action_to_policy(executed) if relabel else executed)
             tracker.update(obs)
             out["steps"] += 1
@@ -157,12 +161,8 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
                 tracker.update(env.observe(render=False))
             except Exception:
                 pass
-    stages = tracker.result()
-    success = bool(stages[STAGES[-1]]) and out["error"] is None  # the last stage is the task's success
-    out.update(success=success, **{s: bool(stages[s]) for s in STAGES})
-    out[STAGES[-1]] = success
-    dist = stages["min_ee_obj_dist"]
-    out.update(min_ee_obj_dist=float(dist) if np.isfinite(dist) else None, wall_s=time.perf_counter() - started)
+    out.update(episode_outcome(tracker, out["error"]), wall_s=time.perf_counter() - started,
+               trajectory=recorder.result())
     return out
 
 
@@ -186,34 +186,36 @@ def evaluate_cell(
     and, where known, ``init_states_from`` and ``eval_settings`` (``backbone``: the host's
     settings); ``eval_settings.sim`` is always ``env``'s config. Records go to
     ``out_path + '.partial'`` as they are made, so a killed cell restarted with the same
-    provenance continues where it stopped (:mod:`geocond.evaluate.partial`); the output appears
-    only when the cell is complete. ``output``: the cell's :class:`CellOutput`, already entered
+    provenance continues where it stopped (:mod:`geocond.evaluate.partial`); the output and its
+    trajectories (``.traj.npz`` beside it, :mod:`geocond.evaluate.trajectory`) appear only when
+    the cell is complete. ``output``: the cell's :class:`CellOutput`, already entered
     (the caller took the lock before loading the policy); by default it is opened here.
     """
     provenance = {**provenance, "eval_settings": {**provenance.get("eval_settings", {}), "sim": sim_settings(env.cfg)}}
     with contextlib.nullcontext(output) if output is not None else CellOutput(out_path, log) as cell:
         done = cell.reusable(provenance, [identity_key(s.identity) for s in specs])
         extra = {k: v for k, v in provenance.items() if k not in ("condition", "task")}
-        records, errors = [], 0
+        records, trajectories, errors = [], [], 0
         for i, spec in enumerate(specs, 1):
             rec_key = identity_key(spec.identity)
             if rec_key in done:
-                rec = done[rec_key]
+                rec, traj = done[rec_key], cell.reused_trajectories[rec_key]
             else:
                 outcome = run_episode(env, runner, spec)
-                details = outcome.pop("details")
+                details, traj = outcome.pop("details"), outcome.pop("trajectory")
                 rec = EpisodeRecord(experiment=spec.experiment, condition=provenance["condition"], seed=spec.seed,
                                     task=int(provenance["task"]), episode=spec.episode, level=spec.variant,
                                     extra={**extra, **details}, **outcome)
-                cell.append(rec)
+                cell.append(rec, traj)
             records.append(rec)
+            trajectories.append(traj)
             errors += rec.errored
             log(
                 f"[evaluate] {rec.condition} seed {spec.seed} task {rec.task} episode {spec.episode} "
                 f"({i}/{len(specs)}): {'success' if rec.success else 'failure'} in {rec.steps} steps, "
                 f"{rec.wall_s:.1f} s" + (f", error: {rec.error}" if rec.error else "")
             )
-        cell.complete(records)
+        cell.complete(records, trajectories)
     no_obs = sum(r.min_ee_obj_dist is None for r in records)
     log(f"[evaluate] done: {sum(r.success for r in records)}/{len(records)} successes, {errors} episode errors"
         + (f" ({no_obs} before the first observation)" if no_obs else ""))

@@ -296,13 +296,15 @@ class LiberoTaskEnv:
         self.init_state_id, self.seed = int(init_state_id), int(seed)
         return self.observe()
 
-    def step(self, action: np.ndarray) -> Observation:
+    def step(self, action: np.ndarray, render: bool = True) -> Observation:
+        """Execute one action; ``render=False`` skips the cameras of this observation (a replay's
+        video renders every n-th step; rendering does not touch the physics)."""
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (7,) or not np.all(np.isfinite(a)):
             raise GeocondError(f"action: expected 7 finite values, got shape {a.shape}")
         self._ctl.step(np.clip(a, -1.0, 1.0))
         self.t += 1
-        return self.observe()
+        return self.observe(render=render)
 
     @property
     def done(self) -> bool:

@@ -1,0 +1,239 @@
+"""Replaying a recorded episode: its stored actions re-simulated from its recorded start.
+
+A record names the task, the initial-state id, the seed, the variant and the sim settings
+(``eval_settings.sim``); its trajectory (:mod:`geocond.evaluate.trajectory`) holds the executed
+actions. :func:`replay_episode` resets a :class:`geocond.sim.env.LiberoTaskEnv` built with those
+settings, starts the scene exactly as the rollout did (:func:`geocond.evaluate.episode.start_scene`:
+reset, settling and the layout diagnostic's displacement, :mod:`geocond.evaluate.episode`), executes the stored actions one by one
+and tracks the stages again, optionally handing every n-th rendered observation to a callback (the
+videos, :mod:`geocond.evaluate.videos`). No policy runs: the frame diagnostic's actions are stored in
+the world frame, a knockout only changed what the policy read.
+
+Only the cameras and their size differ from the evaluation's settings: rendering reads the
+simulator's state and never changes it. The simulator is deterministic given the task, the
+initial state, the seed and the actions on one MuJoCo build, so on the machine that evaluated an
+episode its replay reproduces the stored poses bit for bit (the test measures a deviation of 0);
+:func:`replay_differences` allows :data:`POSITION_TOLERANCE_M` on every stored position and
+:data:`DISTANCE_TOLERANCE_M` on the minimum EE-object distance, margins for another CPU's rounding
+of the same build. Success and the stages must be equal.
+
+Episode keys (``--episode``): ``FIELD=VALUE`` pairs joined by commas over the record's key fields
+(experiment, condition, seed, task, episode and the variant field), e.g. ``episode=3`` in one cell's
+file or ``condition=f0,task=4,episode=12`` in a folder; a bare number is ``episode=N``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from geocond.errors import InputError
+from geocond.evaluate.trajectory import Trajectory, TrajectoryRecorder, read_trajectories, trajectory_path
+from geocond.experiments import EXPERIMENTS, get_experiment, normalize_number
+from geocond.geometry import POSE
+from geocond.records import STAGES, EpisodeRecord, identity_key, key_str, load_records
+
+POSITION_TOLERANCE_M = 1e-5
+DISTANCE_TOLERANCE_M = 1e-5
+REPLAY_CAMERAS = ("agentview", "robot0_eye_in_hand")
+KEY_FIELDS = ("experiment", "condition", "seed", "task", "episode") + tuple(
+    e.variant_field for e in EXPERIMENTS.values() if e.variant_field is not None
+)
+
+
+# ---- episode keys -------------------------------------------------------------------------------
+def episode_key(rec: EpisodeRecord) -> str:
+    """The record's full key as ``--episode`` takes it (``experiment=main,condition=c0,...``)."""
+    fields = {"experiment": rec.experiment, "condition": rec.condition, "seed": rec.seed, "task": rec.task,
+              "episode": rec.episode}
+    if rec.variant_field is not None:
+        fields[rec.variant_field] = rec.level
+    return ",".join(f"{k}={key_str(v)}" for k, v in fields.items())
+
+
+def parse_episode_key(text: str) -> dict:
+    text = text.strip()
+    if text.isdigit():
+        return {"episode": int(text)}
+    fields = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        name, sep, value = part.partition("=")
+        name, value = name.strip(), value.strip()
+        if not sep or name not in KEY_FIELDS or not value:
+            raise InputError(f"--episode {text!r}: {part!r} is not FIELD=VALUE with FIELD one of {', '.join(KEY_FIELDS)}")
+        if name in ("seed", "task", "episode"):
+            if not value.isdigit():
+                raise InputError(f"--episode {text!r}: {name} must be a whole number, got {value!r}")
+            fields[name] = int(value)
+        elif name in ("angle_deg", "shift_cm"):
+            try:
+                fields[name] = normalize_number(float(value))
+            except ValueError:
+                raise InputError(f"--episode {text!r}: {name} must be a number, got {value!r}") from None
+        else:
+            fields[name] = value
+    if not fields:
+        raise InputError(f"--episode {text!r}: expected FIELD=VALUE pairs (e.g. episode=3) or an episode number")
+    return fields
+
+
+def _matches(rec: EpisodeRecord, fields: dict) -> bool:
+    values = {"experiment": rec.experiment, "condition": rec.condition, "seed": rec.seed, "task": rec.task,
+              "episode": rec.episode}
+    if rec.variant_field is not None:
+        values[rec.variant_field] = rec.level
+    return all(values.get(k, object()) == v for k, v in fields.items())
+
+
+def find_episode(records: list[EpisodeRecord], key: str, where: str) -> EpisodeRecord:
+    """The one record of ``records`` that ``key`` names (InputError listing the candidates otherwise)."""
+    fields = parse_episode_key(key)
+    found = [r for r in records if _matches(r, fields)]
+    if len(found) == 1:
+        return found[0]
+    shown = "\n".join(f"  {episode_key(r)}" for r in (found or records)[:20])
+    more = len(found or records) - 20
+    if not found:
+        raise InputError(f"{where}: no episode matches --episode {key!r}; the records hold:\n{shown}"
+                         + (f"\n  ... and {more} more" if more > 0 else ""))
+    raise InputError(f"{where}: --episode {key!r} matches {len(found)} episodes; name more fields, e.g.:\n{shown}"
+                     + (f"\n  ... and {more} more" if more > 0 else ""))
+
+
+def records_file(rec: EpisodeRecord) -> Path:
+    """The ``.jsonl`` a record was read from (its ``source`` is ``file:line``)."""
+    return Path(rec.source.rsplit(":", 1)[0])
+
+
+def trajectory_of(rec: EpisodeRecord, cache: dict | None = None) -> Trajectory:
+    """The stored trajectory of a record read from disk (``<cell>.traj.npz`` beside its file)."""
+    path = trajectory_path(records_file(rec))
+    cache = {} if cache is None else cache
+    if path not in cache:
+        if not path.is_file():
+            raise InputError(f"{path}: no trajectories beside {records_file(rec)} (cells evaluated before "
+                             "trajectories were stored cannot be replayed; rerun the cell)")
+        cache[path] = read_trajectories(path)
+    key = identity_key(rec.to_json())
+    if key not in cache[path]:
+        raise InputError(f"{path}: no trajectory for {episode_key(rec)} ({rec.source}); expected one per record")
+    return cache[path][key]
+
+
+# ---- re-simulation ------------------------------------------------------------------------------
+def replay_sim_config(rec: EpisodeRecord, size: int, cameras=REPLAY_CAMERAS):
+    """The record's ``eval_settings.sim`` with the replay's cameras and image size."""
+    from geocond.settings import dataclass_from_dict
+    from geocond.sim.env import SimConfig
+
+    sim = (rec.extra.get("eval_settings") or {}).get("sim")
+    if not isinstance(sim, dict):
+        raise InputError(f"{rec.source}: field 'eval_settings.sim' missing; expected the sim settings the "
+                         "episode ran with (written by geocond evaluate)")
+    return dataclass_from_dict(SimConfig, {**sim, "cameras": list(cameras), "camera_size": int(size)},
+                               f"{rec.source}: eval_settings.sim")
+
+
+@dataclass
+class Frame:
+    """One rendered observation of a replay: after ``step`` actions (0: the first observation)."""
+
+    images: dict[str, np.ndarray]
+    step: int
+    steps: int  # of the episode
+    stage: str | None  # the last stage reached so far (None: none yet)
+    gripper: float | None  # the gripper command of the action just executed (None at step 0)
+
+
+@dataclass
+class ReplayResult:
+    outcome: dict  # success, the stages, min_ee_obj_dist (the record's outcome fields)
+    steps: int
+    trajectory: Trajectory  # the replayed poses (float32, as stored)
+    error: str | None  # why the replay stopped early (an invalid displacement), as the rollout said
+
+
+def _stage_so_far(tracker) -> str | None:
+    result = tracker.result()
+    reached = [s for s in STAGES if result[s]]
+    return reached[-1] if reached else None
+
+
+def replay_episode(env, rec: EpisodeRecord, traj: Trajectory, on_frame: Callable[[Frame], None] | None = None,
+                   frame_every: int = 1) -> ReplayResult:
+    """Re-simulate ``rec`` from ``traj``'s actions in ``env`` (built with :func:`replay_sim_config`);
+    every ``frame_every``-th observation (and the first and last) goes to ``on_frame``."""
+    from geocond.evaluate.episode import displacement_failure, episode_outcome, start_scene
+    from geocond.sim.stages import StageTracker
+
+    if env.task_id != rec.task:
+        raise InputError(f"{rec.source}: the episode is of task {rec.task}, the replay env of task {env.task_id}")
+    if len(traj.poses) == 0:
+        raise InputError(f"{rec.source}: {episode_key(rec)} ended before its first observation "
+                         f"({rec.error}); there is nothing to replay")
+    if frame_every < 1:
+        raise InputError(f"frame_every {frame_every}: expected a whole number >= 1")
+    variant = get_experiment(rec.experiment).episode_variant(rec.level)
+    tracker, recorder = StageTracker(env.cfg.stages), TrajectoryRecorder()
+    steps = traj.steps
+    obs, disp = start_scene(env, rec.episode, rec.seed, variant)
+    tracker.update(obs)
+    recorder.observed(obs)
+    if on_frame is not None:
+        on_frame(Frame(obs.images, 0, steps, _stage_so_far(tracker), None))
+    error = displacement_failure(variant, disp)
+    if error is None:
+        for t, action in enumerate(traj.actions, 1):
+            show = on_frame is not None and (t % frame_every == 0 or t == steps)
+            obs = env.step(action.astype(np.float64), render=show)
+            recorder.executed(action)
+            recorder.observed(obs)
+            tracker.update(obs)
+            if show:
+                on_frame(Frame(obs.images, t, steps, _stage_so_far(tracker), float(action[6])))
+    return ReplayResult(episode_outcome(tracker, error), steps, recorder.result(), error)
+
+
+def replay_differences(rec: EpisodeRecord, stored: Trajectory, replayed: ReplayResult) -> list[str]:
+    """How a replay differs from its record and stored trajectory beyond the tolerances (empty: none)."""
+    problems = []
+    for name in ("success",) + STAGES:
+        if replayed.outcome[name] != rec.stage(name):
+            problems.append(f"{name}: {rec.stage(name)} recorded, {replayed.outcome[name]} replayed")
+    if rec.steps != stored.steps:
+        problems.append(f"steps: {rec.steps} recorded, {stored.steps} actions stored")
+    a, b = rec.min_ee_obj_dist, replayed.outcome["min_ee_obj_dist"]
+    if (a is None) != (b is None) or (a is not None and abs(a - b) > DISTANCE_TOLERANCE_M):
+        problems.append(f"min_ee_obj_dist: {a} recorded, {b} replayed (tolerance {DISTANCE_TOLERANCE_M} m)")
+    if replayed.trajectory.poses.shape != stored.poses.shape:
+        problems.append(f"poses: {len(stored.poses)} observations stored, {len(replayed.trajectory.poses)} replayed")
+    else:
+        dev = position_deviation(stored, replayed.trajectory)
+        if dev > POSITION_TOLERANCE_M:
+            problems.append(f"positions deviate by up to {dev:.3g} m from the stored ones "
+                            f"(tolerance {POSITION_TOLERANCE_M} m)")
+    return problems
+
+
+def position_deviation(a: Trajectory, b: Trajectory) -> float:
+    """The largest difference of any stored position (EE, object, goal) between two trajectories (m)."""
+    cols = np.concatenate([np.arange(POSE.dim)[POSE.pos(body)] for body in POSE.bodies])
+    if not len(a.poses):
+        return 0.0
+    return float(np.max(np.abs(a.poses[:, cols].astype(np.float64) - b.poses[:, cols].astype(np.float64))))
+
+
+def final_object_deviation(a: Trajectory, b: Trajectory) -> float:
+    """Distance between the object's last positions in two trajectories (m)."""
+    obj = POSE.pos("obj")
+    return float(np.linalg.norm(a.poses[-1, obj].astype(np.float64) - b.poses[-1, obj].astype(np.float64)))
+
+
+def load_episode(records_path, key: str) -> tuple[EpisodeRecord, Trajectory]:
+    """The record ``key`` names in a ``.jsonl`` file or folder, with its stored trajectory."""
+    records = load_records([records_path])
+    rec = find_episode(records, key, str(records_path))
+    return rec, trajectory_of(rec)
