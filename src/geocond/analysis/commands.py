@@ -1,5 +1,6 @@
 """``geocond analyze PATH... --out DIR [--baseline c0] [--contrast A B]... | --no-contrasts
-[--training SUMMARY.json...] [--failed-run COND:SEED]...`` (:mod:`geocond.analysis.run`)."""
+[--training SUMMARY.json...] [--failed-run COND:SEED]...`` (:mod:`geocond.analysis.run`);
+``geocond trajectories PATH... --out DIR`` (:mod:`geocond.analysis.trajectories`)."""
 
 from __future__ import annotations
 
@@ -56,3 +57,20 @@ def register(subparsers) -> None:
                    help="analyse conditions and knockout modes outside the registries (with a warning) "
                         "instead of rejecting them")
     p.set_defaults(func=_cmd_analyze)
+
+    t = subparsers.add_parser(
+        "trajectories", help="EE paths seen from above, from the trajectories stored beside the records",
+        description="One figure per (condition, task) of main records, one grid (policy x angle) of frame "
+                    "records: the end effector's path in the world x-y plane, successes and failures "
+                    "drawn differently, with the object's and goal's start positions.")
+    t.add_argument("paths", nargs="+", metavar="PATH", help=".jsonl record file or folder (trajectories beside them)")
+    t.add_argument("--out", required=True, metavar="DIR", help="output folder (PNG files)")
+    t.set_defaults(func=_cmd_trajectories)
+
+
+def _cmd_trajectories(args: argparse.Namespace) -> int:
+    from geocond.analysis.trajectories import trajectory_figures
+
+    paths = trajectory_figures(args.paths, args.out)
+    print(f"[trajectories] {len(paths)} figures in {args.out}")
+    return 0

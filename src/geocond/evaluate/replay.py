@@ -25,16 +25,15 @@ file or ``condition=f0,task=4,episode=12`` in a folder; a bare number is ``episo
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from geocond.errors import InputError
-from geocond.evaluate.trajectory import Trajectory, TrajectoryRecorder, read_trajectories, trajectory_path
+from geocond.evaluate.trajectory import Trajectory, TrajectoryRecorder, trajectory_of
 from geocond.experiments import EXPERIMENTS, get_experiment, normalize_number
 from geocond.geometry import POSE
-from geocond.records import STAGES, EpisodeRecord, identity_key, key_str, load_records
+from geocond.records import STAGES, EpisodeRecord, key_str, load_records
 
 POSITION_TOLERANCE_M = 1e-5
 DISTANCE_TOLERANCE_M = 1e-5
@@ -101,26 +100,6 @@ def find_episode(records: list[EpisodeRecord], key: str, where: str) -> EpisodeR
                          + (f"\n  ... and {more} more" if more > 0 else ""))
     raise InputError(f"{where}: --episode {key!r} matches {len(found)} episodes; name more fields, e.g.:\n{shown}"
                      + (f"\n  ... and {more} more" if more > 0 else ""))
-
-
-def records_file(rec: EpisodeRecord) -> Path:
-    """The ``.jsonl`` a record was read from (its ``source`` is ``file:line``)."""
-    return Path(rec.source.rsplit(":", 1)[0])
-
-
-def trajectory_of(rec: EpisodeRecord, cache: dict | None = None) -> Trajectory:
-    """The stored trajectory of a record read from disk (``<cell>.traj.npz`` beside its file)."""
-    path = trajectory_path(records_file(rec))
-    cache = {} if cache is None else cache
-    if path not in cache:
-        if not path.is_file():
-            raise InputError(f"{path}: no trajectories beside {records_file(rec)} (cells evaluated before "
-                             "trajectories were stored cannot be replayed; rerun the cell)")
-        cache[path] = read_trajectories(path)
-    key = identity_key(rec.to_json())
-    if key not in cache[path]:
-        raise InputError(f"{path}: no trajectory for {episode_key(rec)} ({rec.source}); expected one per record")
-    return cache[path][key]
 
 
 # ---- re-simulation ------------------------------------------------------------------------------

@@ -34,6 +34,7 @@ import numpy as np
 
 from geocond.errors import InputError
 from geocond.geometry import POSE
+from geocond.records import identity_key
 
 FORMAT = "geocond-trajectories/1"
 ARRAYS = ("actions", "poses", "gripper")
@@ -152,6 +153,26 @@ def read_trajectories(path) -> dict[tuple, Trajectory]:
         out[key] = Trajectory.from_arrays({n: data.get(f"{n}_{i}") for n in ARRAYS if f"{n}_{i}" in data},
                                           f"{path}: episode {i} {text}")
     return out
+
+
+def records_file(rec) -> Path:
+    """The ``.jsonl`` a record was read from (its ``source`` is ``file:line``)."""
+    return Path(rec.source.rsplit(":", 1)[0])
+
+
+def trajectory_of(rec, cache: dict | None = None) -> Trajectory:
+    """The stored trajectory of a record read from disk (``<cell>.traj.npz`` beside its file)."""
+    path = trajectory_path(records_file(rec))
+    cache = {} if cache is None else cache
+    if path not in cache:
+        if not path.is_file():
+            raise InputError(f"{path}: no trajectories beside {records_file(rec)} (cells evaluated before "
+                             "trajectories were stored cannot be replayed; rerun the cell)")
+        cache[path] = read_trajectories(path)
+    key = identity_key(rec.to_json())
+    if key not in cache[path]:
+        raise InputError(f"{path}: no trajectory for the record at {rec.source}; expected one per record")
+    return cache[path][key]
 
 
 # ---- the chunks of a running cell ---------------------------------------------------------------

@@ -226,7 +226,8 @@ def cell_videos(cell_files: list, out_dir, size: int = DEFAULT_SIZE, frame_every
                 log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True)) -> list[Path]:
     """The workflow's videos of some cells: the first episode of every variant of each cell, as
     ``out_dir/<video_name>.mp4`` and its page ``.html``; one simulator per task."""
-    from geocond.evaluate.replay import records_file, replay_sim_config, trajectory_of
+    from geocond.evaluate.replay import replay_sim_config
+    from geocond.evaluate.trajectory import records_file, trajectory_of
     from geocond.records import load_records
     from geocond.sim.env import LiberoTaskEnv
 
