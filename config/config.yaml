@@ -73,6 +73,15 @@ knockout:
   seeds: [0]
   modes: [zero, shuffle]
 
+# Rollout videos for the report: replays of a fixed selection of recorded episodes
+# (geocond.evaluate.videos.VIDEO_CELLS): main, the first study seed's first held-out episode per
+# (condition, task); layout, one episode per shift (first layout condition and task); frame, one
+# episode per (state policy, angle). Trajectory figures are always drawn.
+videos:
+  experiments: [main, layout, frame]   # which selections to film; [] for none
+  size: 256                            # pixels per camera; both cameras side by side
+  frame_every: 2                       # one frame per N control steps: plays in real time at 20/N fps
+
 # Where torch runs training, vision features and rollouts: auto = CUDA when available, else CPU.
 device: auto
 

@@ -61,6 +61,29 @@ def test_default_config_dry_run_plans_the_whole_study(workdir):
     assert planned_cells(proc.stdout) == {"main": 6 * 3 * 3, "layout": 4 * 2, "knockout": 2 * 3, "frame": 3}
     assert counts["evaluate"] == 54 + 8 + 6 + 3
     assert counts["verify_manifest"] == 1 and counts["analyze"] == 1
+    assert counts["videos"] == 3 and counts["trajectory_figures"] == 2  # main, layout, frame; main, frame
+
+
+def test_videos_film_the_configured_selection_of_cells(workdir):
+    """main: the first seed's cell of every (condition, task); layout: the first condition's first
+    task; frame: every state policy. One job per experiment, reading those cells' trajectories."""
+    proc = snakemake("-n", "-p", "all", cwd=workdir)
+    config = yaml.safe_load((workdir / "config/config.yaml").read_text())
+    s, layout, frame = config["study"], config["layout"], config["frame"]
+    expected = {
+        "main": [f"results/eval/main/{c}/seed{s['seeds'][0]}/task{t}.jsonl" for c in s["conditions"] for t in s["tasks"]],
+        "layout": [f"results/eval/layout/{layout['conditions'][0]}/seed{layout['seed']}/task{layout['tasks'][0]}.jsonl"],
+        "frame": [f"results/eval/frame/{p}/seed{frame['seed']}/task{frame['task']}.jsonl" for p in frame["policies"]],
+    }
+    commands = [line.split("geocond videos ", 1)[1] for line in proc.stdout.splitlines() if "geocond videos " in line]
+    assert len(commands) == 3
+    for experiment, cells in expected.items():
+        [cmd] = [c for c in commands if f"--out results/videos/{experiment} " in c]
+        assert cmd.split(" --size")[0].split() == cells
+        assert "--size 256 --frame-every 2" in cmd
+    none = write_config(workdir, videos={"experiments": []})
+    counts = job_counts(snakemake("-n", "all", "--configfile", none, cwd=workdir).stdout)
+    assert "videos" not in counts and counts["trajectory_figures"] == 2
 
 
 def test_smoke_config_dry_run_runs_every_rule_and_experiment(workdir):
@@ -206,6 +229,9 @@ def test_smoke_dag_renders_with_graphviz(tmp_path, workdir):
         ({"train": {"log_every": 20}}, "config train.checkpoint_every: 50 is not a multiple of train.log_every"),
         ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
          "config condition_overrides.f0.train.checkpoint_every: 15"),
+        ({"videos": {"experiments": ["main", "knockout"]}},
+         "config videos.experiments: ['knockout'] is not in geocond.evaluate.videos.VIDEO_CELLS"),
+        ({"videos": {"size": 255}}, "size"),  # H.264 needs even sizes
     ],
 )
 def test_invalid_config_stops_the_run_naming_the_key(tmp_path, workdir, section, expected):

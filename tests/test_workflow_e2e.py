@@ -73,7 +73,9 @@ def test_finished_training_runs_leave_no_checkpoint_to_resume_from(smoke_run):
 def test_targeted_rerun_recomputes_only_that_cell_and_its_consumers(smoke_run):
     cell = "results/eval/main/f0/seed0/task0.jsonl"
     counts = job_counts(snakemake(smoke_run, "-n", "all", "--forcerun", cell).stdout)
-    assert counts == {"evaluate": 1, "analyze": 1, "keep_last_good_analysis": 1, "all": 1}
+    # its consumers: the analysis, the main videos (seed 0 is filmed) and main trajectory figures
+    assert counts == {"evaluate": 1, "analyze": 1, "keep_last_good_analysis": 1, "all": 1, "videos": 1,
+                      "trajectory_figures": 1}
     before = (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns
     snakemake(smoke_run, "-j2", cell, "--forcerun", cell)
     assert (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns == before
@@ -85,13 +87,40 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
     counts = job_counts(proc.stdout)
     tasks = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]["tasks"]
-    assert counts == {"train": 1, "evaluate": len(tasks), "analyze": 1, "keep_last_good_analysis": 1, "all": 1}
+    assert counts == {"train": 1, "evaluate": len(tasks), "analyze": 1, "keep_last_good_analysis": 1, "all": 1,
+                      "videos": 1, "trajectory_figures": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]
-    assert wildcards and all("condition=c1," in w or "name=c1," in w for w in wildcards), wildcards
+    assert wildcards and all("condition=c1," in w or "name=c1," in w or w == "wildcards: experiment=main"
+                             for w in wildcards), wildcards
 
 
-def test_report_holds_tables_figures_and_training_curves(smoke_run):
+def test_report_holds_tables_figures_training_curves_videos_and_trajectories(smoke_run):
+    import re
+
     snakemake(smoke_run, "--report", "report.html")
     html = (smoke_run / "report.html").read_text(errors="replace")
-    for name in ("stages.png", "frame.png", "main.html", "training.html", "curve.tsv"):
+    for name in ("stages.png", "frame.png", "main.html", "training.html", "curve.tsv", "c0_task0.png",
+                 "f0-shuffled_task8.png", '"Videos"', '"Trajectories"'):
         assert name in html, name
+    assert len(re.findall(r'"name": "episode\d+-(?:success|failure)\.html"', html)) == len(smoke_videos(smoke_run))
+
+
+def smoke_videos(workdir) -> list[dict]:
+    """What each video job found, per video (results/videos/<experiment>/videos.json)."""
+    return [{**v, "path": p.parent / v["video"]} for p in sorted((workdir / "results/videos").glob("*/videos.json"))
+            for v in json.loads(p.read_text())]
+
+
+def test_the_filmed_episodes_are_the_configured_selection_and_replay_as_recorded(smoke_run):
+    import imageio.v2 as imageio
+
+    smoke = yaml.safe_load((smoke_run / SMOKE).read_text())
+    study, layout, frame = smoke["study"], smoke["layout"], smoke["frame"]
+    videos = smoke_videos(smoke_run)
+    expected = (len(study["conditions"]) * len(study["tasks"]) + len(layout["shifts_cm"])
+                + len(yaml.safe_load((smoke_run / "config/config.yaml").read_text())["frame"]["policies"])
+                * len(frame["angles"]))
+    assert len(videos) == expected
+    assert all(v["check"] == [] and v["deviation_m"] == 0.0 for v in videos), videos
+    with imageio.get_reader(videos[0]["path"], format="FFMPEG") as reader:
+        assert len([f for f in reader]) == videos[0]["frames"]

@@ -20,6 +20,7 @@ from collections.abc import Iterable, Sequence
 from geocond.conditions import CONDITIONS
 from geocond.data.hdf5 import LIBERO_SPATIAL_N_INIT_STATES
 from geocond.errors import InputError
+from geocond.evaluate.videos import VIDEO_CELLS
 from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES
 from geocond.policies import STATE_POLICIES
 
@@ -70,6 +71,8 @@ def _vocabulary(config: dict) -> list[str]:
         *_not_in("frame.policies", config["frame"]["policies"], STATE_POLICIES, "in geocond.policies.STATE_POLICIES"),
         *_not_in("knockout.modes", config["knockout"]["modes"], KNOCKOUT_MODES,
                  "in geocond.experiments.KNOCKOUT_MODES"),
+        *_not_in("videos.experiments", config["videos"]["experiments"], list(VIDEO_CELLS),
+                 "in geocond.evaluate.videos.VIDEO_CELLS"),
     ]
 
 

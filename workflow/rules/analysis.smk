@@ -41,6 +41,33 @@ rule analyze:
         "{params.contrasts} {params.failed_runs} {params.training} > {log:q} 2>&1"
 
 
+# The end effector's paths seen from above, from the trajectories stored beside the records
+# (geocond.analysis.trajectories.TRAJECTORY_FIGURES): per (condition, task) of the main matrix, and
+# the frame diagnostic's policy x angle grid.
+rule trajectory_figures:
+    input:
+        records=lambda wildcards: eval_records(wildcards.experiment),
+        trajectories=lambda wildcards: trajectory_files(eval_records(wildcards.experiment)),
+    output:
+        report(
+            directory(f"{RESULTS}/trajectories/{{experiment}}"),
+            patterns=["{figure}.png"],
+            caption="../report/trajectories.rst",
+            category="Trajectories",
+            subcategory="{experiment}",
+        ),
+    wildcard_constraints:
+        experiment=_alternatives(TRAJECTORY_FIGURES),
+    log:
+        f"{RESULTS}/logs/trajectories/{{experiment}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/trajectories/{{experiment}}.tsv"
+    conda:
+        "../envs/geocond.yaml"
+    shell:
+        "geocond trajectories {input.records:q} --out {output:q} > {log:q} 2>&1"
+
+
 # Snakemake deletes a job's outputs before it runs, so a rejected analysis would leave no summary.
 # After every accepted one, `all` copies it here, outside any rule's outputs until that copy runs.
 rule keep_last_good_analysis:

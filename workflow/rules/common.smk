@@ -8,8 +8,11 @@ from pathlib import Path
 from snakemake.exceptions import WorkflowError
 
 try:
+    from geocond.analysis.trajectories import TRAJECTORY_FIGURES
     from geocond.conditions import CONDITIONS
     from geocond.errors import InputError
+    from geocond.evaluate.trajectory import trajectory_path
+    from geocond.evaluate.videos import VIDEO_CELLS
     from geocond.experiments import EXPERIMENTS
     from geocond.policies import POLICIES, STATE_POLICIES
     from geocond.workflow_config import check_config, check_device, command_line_config
@@ -162,9 +165,35 @@ def experiment_args(wildcards):
     return (f"--variants {' '.join(args)}" if args else "") + (f" --episodes {n}" if n is not None else "")
 
 
+def eval_record_file(experiment, name, seed, task):
+    return f"{RESULTS}/eval/{experiment}/{name}/seed{seed}/task{task}.jsonl"
+
+
 def eval_records(experiment):
-    cells = EXPERIMENTS[experiment].cells(config)
-    return [f"{RESULTS}/eval/{experiment}/{n}/seed{s}/task{t}.jsonl" for n, s, t in cells]
+    return [eval_record_file(experiment, n, s, t) for n, s, t in EXPERIMENTS[experiment].cells(config)]
+
+
+def trajectory_files(record_files):
+    """The trajectories stored beside each cell's records (geocond.evaluate.trajectory)."""
+    return [str(trajectory_path(f)) for f in record_files]
+
+
+# ---- videos and trajectory figures ------------------------------------------------------------
+def video_records(experiment):
+    """The cells the videos of ``experiment`` film (geocond.evaluate.videos.VIDEO_CELLS)."""
+    return [eval_record_file(experiment, n, s, t) for n, s, t in VIDEO_CELLS[experiment](config)]
+
+
+def video_targets():
+    if analysis_only():
+        return []
+    return [f"{RESULTS}/videos/{e}" for e in config["videos"]["experiments"] if video_records(e)]
+
+
+def trajectory_targets():
+    if analysis_only():
+        return []
+    return [f"{RESULTS}/trajectories/{e}" for e in TRAJECTORY_FIGURES if eval_records(e)]
 
 
 # ---- targets ----------------------------------------------------------------------------------
@@ -218,5 +247,5 @@ LAST_GOOD_ANALYSIS = f"{RESULTS}/analysis-last-good"
 def all_targets():
     targets = [LAST_GOOD_ANALYSIS]
     if not analysis_only():
-        targets += training_curves()
+        targets += training_curves() + video_targets() + trajectory_targets()
     return targets

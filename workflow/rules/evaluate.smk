@@ -1,6 +1,7 @@
 # Closed-loop rollouts, one cell per (experiment, policy, seed, task): the main matrix, the frame
 # relabeling (Sec. 3.3), the layout shift (Sec. 3.4) and the gate knockout. Which cells, variants
-# and initial states each experiment has comes from geocond.experiments.EXPERIMENTS.
+# and initial states each experiment has comes from geocond.experiments.EXPERIMENTS. Each cell also
+# stores every episode's actions and poses (.traj.npz), from which `videos` replays a selection.
 
 
 rule evaluate:
@@ -8,7 +9,8 @@ rule evaluate:
         policy=f"{train_dir('{name}', '{seed}')}/policy",
         manifest=MANIFEST,
     output:
-        f"{RESULTS}/eval/{{experiment}}/{{name}}/seed{{seed}}/task{{task}}.jsonl",
+        records=f"{RESULTS}/eval/{{experiment}}/{{name}}/seed{{seed}}/task{{task}}.jsonl",
+        trajectories=f"{RESULTS}/eval/{{experiment}}/{{name}}/seed{{seed}}/task{{task}}.traj.npz",
     params:
         settings=as_json(eval_settings()),
         experiment=experiment_args,
@@ -26,4 +28,39 @@ rule evaluate:
     shell:
         "geocond evaluate --experiment {wildcards.experiment} --policy {input.policy:q} --manifest {input.manifest:q} "
         "--task {wildcards.task} --seed {wildcards.seed} {params.experiment} --settings {params.settings} "
-        "--device {params.device:q} --threads {threads} --out {output:q} > {log:q} 2>&1"
+        "--device {params.device:q} --threads {threads} --out {output.records:q} > {log:q} 2>&1"
+
+
+# Replays of a fixed selection of recorded episodes (geocond.evaluate.videos.VIDEO_CELLS), both
+# cameras side by side, one job per experiment (one simulator per task); each video also gets an
+# HTML page that embeds it, which the report shows.
+rule videos:
+    input:
+        records=lambda wildcards: video_records(wildcards.experiment),
+        trajectories=lambda wildcards: trajectory_files(video_records(wildcards.experiment)),
+    output:
+        report(
+            directory(f"{RESULTS}/videos/{{experiment}}"),
+            patterns=["{name}/seed{seed}/task{task}/{variant}/episode{episode}-{outcome}.html"],
+            caption="../report/videos.rst",
+            category="Videos",
+            subcategory="{experiment}",
+            labels={"policy": "{name}", "seed": "{seed}", "task": "{task}", "variant": "{variant}",
+                    "episode": "{episode}", "outcome": "{outcome}"},
+        ),
+    wildcard_constraints:
+        experiment=_alternatives(VIDEO_CELLS),
+    params:
+        size=config["videos"]["size"],
+        frame_every=config["videos"]["frame_every"],
+    log:
+        f"{RESULTS}/logs/videos/{{experiment}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/videos/{{experiment}}.tsv"
+    resources:
+        mem_mb=config["resources"]["evaluate_mem_mb"],
+    conda:
+        "../envs/geocond.yaml"
+    shell:
+        "geocond videos {input.records:q} --size {params.size} --frame-every {params.frame_every} "
+        "--out {output:q} > {log:q} 2>&1"

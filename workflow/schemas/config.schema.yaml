@@ -139,6 +139,15 @@ properties:
       seeds: {type: array, items: {type: integer, minimum: 0}}
       modes: {type: array, items: {type: string}, uniqueItems: true, description: geocond.experiments.KNOCKOUT_MODES}
     required: [conditions, seeds, modes]
+  videos:
+    description: rollout videos in the report (geocond.evaluate.videos)
+    type: object
+    additionalProperties: false
+    properties:
+      experiments: {type: array, items: {type: string}, uniqueItems: true, description: selections of geocond.evaluate.videos.VIDEO_CELLS}
+      size: {type: integer, minimum: 32, multipleOf: 2, description: pixels per camera (even, for H.264)}
+      frame_every: {type: integer, minimum: 1, description: one frame per N control steps}
+    required: [experiments, size, frame_every]
   device:
     description: "torch device for training, vision features and rollouts: auto (CUDA when available, else CPU), cpu, cuda, cuda:N"
     type: string
@@ -176,4 +185,4 @@ properties:
         items: {type: string, pattern: "^[^:]+:[0-9]+$"}
         uniqueItems: true
     required: [records_dir, baseline, contrasts]
-required: [study, data, sim, backbone, policy, train, condition_overrides, evaluate, frame, layout, knockout, device, resources, analysis]
+required: [study, data, sim, backbone, policy, train, condition_overrides, evaluate, frame, layout, knockout, videos, device, resources, analysis]
