@@ -80,7 +80,7 @@ knockout:
 videos:
   experiments: [main, layout, frame]   # which selections to film; [] for none
   size: 256                            # pixels per camera; both cameras side by side
-  frame_every: 2                       # one frame per N control steps: plays in real time at 20/N fps
+  frame_every: 4                       # one frame per N control steps: plays in real time at 20/N fps (5 fps)
 
 # Where torch runs training, vision features and rollouts: auto = CUDA when available, else CPU.
 device: auto

@@ -80,7 +80,7 @@ def test_videos_film_the_configured_selection_of_cells(workdir):
     for experiment, cells in expected.items():
         [cmd] = [c for c in commands if f"--out results/videos/{experiment} " in c]
         assert cmd.split(" --size")[0].split() == cells
-        assert "--size 256 --frame-every 2" in cmd
+        assert "--size 256 --frame-every 4" in cmd
     none = write_config(workdir, videos={"experiments": []})
     counts = job_counts(snakemake("-n", "all", "--configfile", none, cwd=workdir).stdout)
     assert "videos" not in counts and counts["trajectory_figures"] == 2

@@ -20,6 +20,7 @@ import base64
 import html
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -162,6 +163,7 @@ def render_video(rec, traj, out: Path, size: int = DEFAULT_SIZE, frame_every: in
     check_size(size)
     if frame_every < 1:
         raise InputError(f"--frame-every {frame_every}: expected a whole number >= 1")
+    started = time.perf_counter()
     cfg = replay_sim_config(rec, size)
     own = env is None
     env = LiberoTaskEnv(rec.task, cfg) if own else env
@@ -184,8 +186,8 @@ def render_video(rec, traj, out: Path, size: int = DEFAULT_SIZE, frame_every: in
     found = {"key": episode_key(rec), "frames": writer.frames, "fps": CONTROL_HZ / frame_every,
              "deviation_m": position_deviation(traj, result.trajectory) if same_shape else None,
              "final_object_deviation_m": final_object_deviation(traj, result.trajectory) if same_shape else None,
-             "check": problems}
-    log(f"[replay] {found['key']}: {writer.frames} frames -> {out}; "
+             "check": problems, "wall_s": round(time.perf_counter() - started, 2)}
+    log(f"[replay] {found['key']}: {writer.frames} frames in {found['wall_s']:.1f} s -> {out}; "
         + ("reproduces the record" if not problems else "DIFFERS from the record: " + "; ".join(problems))
         + (f" (max position deviation {found['deviation_m']:.3g} m)" if found["deviation_m"] is not None else ""))
     return found
