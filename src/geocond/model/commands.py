@@ -1,4 +1,4 @@
-"""``geocond params`` and ``geocond vision-features``."""
+"""``geocond params``, ``geocond vision-features`` and ``geocond checkpoint``."""
 
 from __future__ import annotations
 
@@ -79,6 +79,17 @@ def cmd_vision_features(args) -> int:
     return 0
 
 
+def cmd_checkpoint(args) -> int:
+    import torch
+
+    from geocond.model.checkpoint import write_random_checkpoint
+
+    torch.set_num_threads(max(1, args.threads))
+    write_random_checkpoint(args.arch, args.out, seed=args.seed, dtype=args.dtype, tokenizer_vocab=args.tokenizer_vocab)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("params", help="trainable parameters per condition (meta device, no weights)")
     p.add_argument("--backbone", default="qwen3.5-0.8b", help="shipped architecture (qwen3.5-0.8b, tiny)")
@@ -94,3 +105,14 @@ def register(subparsers) -> None:
     v.add_argument("--image-size", type=int, default=None, help="square resize (multiple of 32); default: native, rounded")
     add_run_options(v, ("backbone",), "HDF5 written with episodes/<id>/vision (T, 2*D_v) float32")
     v.set_defaults(func=cmd_vision_features)
+
+    c = subparsers.add_parser("checkpoint", help="write a local checkpoint folder of a shipped architecture with "
+                              "random weights (config.json, safetensors, tokenizer), laid out as a download")
+    c.add_argument("--arch", default="qwen3.5-0.8b", help="shipped architecture (qwen3.5-0.8b, tiny)")
+    c.add_argument("--out", required=True, help="checkpoint folder to create (must not exist)")
+    c.add_argument("--seed", type=int, default=0, help="random-init seed")
+    c.add_argument("--dtype", default="bfloat16", help="weight dtype: bfloat16 (the paper profile's), float32, float16")
+    c.add_argument("--tokenizer-vocab", type=int, default=4096,
+                   help="largest tokenizer vocabulary (capped at the config's vocab_size)")
+    c.add_argument("--threads", type=int, default=1, help="torch threads")
+    c.set_defaults(func=cmd_checkpoint)

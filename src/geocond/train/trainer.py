@@ -224,6 +224,32 @@ def l1_losses(pred: torch.Tensor, batch: Batch) -> tuple[torch.Tensor, torch.Ten
     return weighted, plain
 
 
+def make_optimizer(policy, cfg: TrainConfig):
+    """(trainable parameters, AdamW, schedule: linear warm-up then cosine decay to 0 at ``cfg.steps``)."""
+    params = [p for p in policy.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    warmup = max(1, cfg.warmup_steps)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer,
+        lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)),
+    )
+    return params, optimizer, scheduler
+
+
+def optimization_step(policy, batch: Batch, params, optimizer, scheduler, cfg: TrainConfig) -> torch.Tensor:
+    """One step of the recipe (forward, event-weighted L1, backward, clipping, AdamW, schedule);
+    returns the batch's plain L1, detached (the trainer and bench/bench_gpu_paper.py share this)."""
+    pred = policy(batch.inputs)
+    objective, plain = l1_losses(pred, batch)
+    optimizer.zero_grad(set_to_none=True)
+    objective.backward()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+    optimizer.step()
+    scheduler.step()
+    return plain.detach()
+
+
 @dataclass
 class TrainResult:
     summary: dict
@@ -338,13 +364,7 @@ def train_policy(
     generator = torch.Generator().manual_seed(seed)
     batcher = EpisodeBatcher(episodes, policy.config.condition, policy.config.chunk, tokenizer, cfg, generator,
                              prev_action_steps=policy.config.prev_action_steps)
-    params = [p for p in policy.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    warmup = max(1, cfg.warmup_steps)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer,
-        lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)),
-    )
+    params, optimizer, scheduler = make_optimizer(policy, cfg)
     step, history, elapsed = 0, [], 0.0
     ckpt_path = workdir / CHECKPOINT_FILE
     fingerprint = run_fingerprint(policy, episodes, cfg, seed, provenance)
@@ -365,17 +385,9 @@ def train_policy(
     started = time.perf_counter() - elapsed
     interval: list[float] = []
     while step < cfg.steps:
-        batch = batcher.sample().to(device)
-        pred = policy(batch.inputs)
-        objective, plain = l1_losses(pred, batch)
-        optimizer.zero_grad(set_to_none=True)
-        objective.backward()
-        if cfg.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-        optimizer.step()
-        scheduler.step()
+        plain = optimization_step(policy, batcher.sample().to(device), params, optimizer, scheduler, cfg)
         step += 1
-        interval.append(float(plain.detach()))
+        interval.append(float(plain))
         if step % cfg.log_every == 0 or step == cfg.steps:
             mean_l1 = float(np.mean(interval))
             history.append([step, mean_l1])
