@@ -86,6 +86,32 @@ def test_reads_official_layout_without_our_attrs(tmp_path):
     assert demo.demo_id == 3 and demo.init_state_id is None and demo.images["agentview"].shape == (4, 8, 8, 3)
 
 
+def test_official_layout_writes_libero_fields_and_none_of_ours(tmp_path):
+    """`geocond demos --layout official`'s writer: what LIBERO's files hold, read back as official."""
+    rng = np.random.default_rng(2)
+    demos = [fake_demo(rng, 4 + i, i) for i in range(2)]
+    bddl = "/nonexistent/libero_spatial/pick_up_the_black_bowl_next_to_the_plate_and_place_it_on_the_plate.bddl"
+    for layout in ("geocond", "official"):
+        write_demos(tmp_path / f"{layout}.hdf5", demos, task_id=8, instruction="pick it",
+                    problem_name="libero_tabletop_manipulation", bddl_file_name=bddl, layout=layout)
+    with h5py.File(tmp_path / "geocond.hdf5", "r") as ours, h5py.File(tmp_path / "official.hdf5", "r") as off:
+        ours_only = {k for k in ours["data"].attrs if k.startswith("geocond_")}
+        assert ours_only and set(off["data"].attrs) == set(ours["data"].attrs) - ours_only
+        for name in ("demo_0", "demo_1"):
+            assert set(off["data"][name].attrs) == set(ours["data"][name].attrs) - {"init_state_id", "seed"}
+            assert set(off["data"][name]["obs"]) == set(ours["data"][name]["obs"]) - {"geocond_poses"}
+            assert off["data"][name].attrs["model_file"] == "<mujoco/>"
+    pytest.importorskip("libero")
+    info = read_info(tmp_path / "official.hdf5")
+    assert not info.ours and info.task_id == 8 and info.init_state_ids == {0: None, 1: None}
+    back = read_demos(tmp_path / "official.hdf5")
+    assert all(d.init_state_id is None and d.seed is None and d.poses is None for d in back)
+    assert np.array_equal(back[1].images["wrist"], demos[1].images["wrist"])
+    with pytest.raises(InputError, match="layout 'libero'"):
+        write_demos(tmp_path / "x.hdf5", demos, task_id=8, instruction="", problem_name="", bddl_file_name=bddl,
+                    layout="libero")
+
+
 @pytest.fixture
 def demo_dir(tmp_path):
     rng = np.random.default_rng(1)

@@ -9,7 +9,7 @@ def _demos(args) -> int:
     from geocond.data.expert import collect_demos
 
     ok, attempts = collect_demos(args.task, args.n, args.out, camera_size=args.camera_size,
-                                 seed=args.seed, max_steps=args.max_steps)
+                                 seed=args.seed, max_steps=args.max_steps, layout=args.layout)
     print(f"success {ok}/{attempts}")
     return 0
 
@@ -60,6 +60,8 @@ def _cache(args) -> int:
 
 
 def register(subparsers) -> None:
+    from geocond.data.hdf5 import DEMO_LAYOUTS
+
     p = subparsers.add_parser("demos", help="write N successful scripted-expert demos (LIBERO HDF5 layout)")
     p.add_argument("--task", type=int, required=True, help="LIBERO-Spatial task index (0-9)")
     p.add_argument("--n", type=int, required=True, help="number of successful demos to keep")
@@ -67,6 +69,9 @@ def register(subparsers) -> None:
     p.add_argument("--camera-size", type=int, default=128, help="stored image size (0: no images)")
     p.add_argument("--seed", type=int, default=0, help="episode seed = SEED + init state id")
     p.add_argument("--max-steps", type=int, default=220)
+    p.add_argument("--layout", choices=DEMO_LAYOUTS, default="geocond",
+                   help="official: as LIBERO's released files (no geocond attrs, no init_state_id; the scene "
+                        "is rebuilt from model_file); name such a file <task name>_demo.hdf5 as LIBERO does")
     p.set_defaults(func=_demos)
 
     m = subparsers.add_parser("manifest", help="make or verify the split manifest")

@@ -253,16 +253,19 @@ def rollout_to_demo(env, r: Rollout, init_state_id: int, seed: int):
 
 
 def collect_demos(task_id: int, n: int, out, camera_size: int = 128, seed: int = 0,
-                  max_steps: int = 220, log=None) -> tuple[int, int]:
+                  max_steps: int = 220, log=None, layout: str = "geocond") -> tuple[int, int]:
     """Write ``n`` successful expert demos of ``task_id`` to ``out``, trying init states
     0, 1, 2, ... in order (episode seed = ``seed + init_state_id``); returns (successes, attempts).
-    ``camera_size=0`` stores no images."""
+    ``camera_size=0`` stores no images. ``layout="official"`` writes the file as LIBERO's official
+    demos are (:data:`geocond.data.hdf5.DEMO_LAYOUTS`): no init-state ids, seeds or poses of ours."""
     import sys
 
-    from geocond.data.hdf5 import write_demos
+    from geocond.data.hdf5 import DEMO_LAYOUTS, write_demos
     from geocond.errors import InputError
     from geocond.sim.env import LiberoTaskEnv, SimConfig
 
+    if layout not in DEMO_LAYOUTS:  # before the simulator starts
+        raise InputError(f"demos: layout {layout!r}; expected one of {', '.join(DEMO_LAYOUTS)}")
     log = log or sys.stderr
     cams = ("agentview", "robot0_eye_in_hand") if camera_size > 0 else ()
     env = LiberoTaskEnv(task_id, SimConfig(camera_size=max(camera_size, 1), cameras=cams, max_steps=max_steps))
@@ -286,7 +289,7 @@ def collect_demos(task_id: int, n: int, out, camera_size: int = 128, seed: int =
         write_demos(out, demos, task_id=task_id, instruction=env.instruction,
                     problem_name=env.problem_name,
                     bddl_file_name=env.bddl_file, n_init_states=env.n_init_states,
-                    camera_size=camera_size or None,
+                    camera_size=camera_size or None, layout=layout,
                     env_kwargs={k: v for k, v in env.env_kwargs.items() if isinstance(v, (int, float, str, bool))})
     finally:
         env.close()

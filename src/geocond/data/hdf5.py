@@ -23,6 +23,10 @@ Layout (as LIBERO's ``scripts/create_dataset.py`` writes it)::
 
 Frame t of a demo is the observation *before* ``actions[t]`` is executed; ``states[t]`` is the
 simulator state at that observation. :func:`read_demos` returns images upright.
+
+:func:`write_demos` writes either layout (:data:`DEMO_LAYOUTS`): ``geocond`` (with "ours also"), or
+``official``: exactly LIBERO's fields, none of ours, so the demo's scene can only be rebuilt from its
+``model_file`` and the file reads as an official one (``read_info(...).ours`` is False).
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ from geocond.errors import InputError
 LIBERO_SPATIAL_N_INIT_STATES = 50
 OBS_KEYS = ("ee_pos", "ee_ori", "ee_states", "gripper_states", "joint_states")
 IMAGE_KEYS = {"agentview_rgb": "agentview", "eye_in_hand_rgb": "wrist"}
+# How write_demos lays a file out: with geocond's own attrs, or as LIBERO's official files are.
+DEMO_LAYOUTS = ("geocond", "official")
 
 
 @dataclass
@@ -238,10 +244,15 @@ def write_demos(
     n_init_states: int = LIBERO_SPATIAL_N_INIT_STATES,
     camera_size: int | None = None,
     versions: dict | None = None,
+    layout: str = "geocond",
 ) -> None:
-    """Write demos in LIBERO's layout (images given upright are stored in LIBERO's orientation)."""
+    """Write demos in LIBERO's layout (images given upright are stored in LIBERO's orientation);
+    ``layout="official"`` leaves out every field of geocond's own (module docstring)."""
     import h5py
 
+    if layout not in DEMO_LAYOUTS:
+        raise InputError(f"demos: layout {layout!r}; expected one of {', '.join(DEMO_LAYOUTS)}")
+    ours = layout == "geocond"
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -259,11 +270,12 @@ def write_demos(
             {"type": 1, "env_name": problem_name, "problem_name": problem_name,
              "bddl_file": str(bddl_file_name), "env_kwargs": env_kwargs or {}}
         )
-        grp.attrs["geocond_task_id"] = int(task_id)
-        grp.attrs["geocond_n_init_states"] = int(n_init_states)
-        grp.attrs["geocond_versions"] = json.dumps(versions or package_versions(), sort_keys=True)
-        if camera_size is not None:
-            grp.attrs["geocond_camera_size"] = int(camera_size)
+        if ours:
+            grp.attrs["geocond_task_id"] = int(task_id)
+            grp.attrs["geocond_n_init_states"] = int(n_init_states)
+            grp.attrs["geocond_versions"] = json.dumps(versions or package_versions(), sort_keys=True)
+            if camera_size is not None:
+                grp.attrs["geocond_camera_size"] = int(camera_size)
         total = 0
         for i, d in enumerate(demos):
             g = grp.create_group(f"demo_{i}")
@@ -286,16 +298,16 @@ def write_demos(
                 if name in d.images:
                     og.create_dataset(k, data=np.ascontiguousarray(d.images[name][:, ::-1, ::-1]),
                                       compression="gzip", compression_opts=4)
-            if d.poses is not None:
+            if ours and d.poses is not None:
                 og.create_dataset("geocond_poses", data=np.asarray(d.poses, dtype=np.float64))
             g.attrs["num_samples"] = T
             if d.init_state is not None:
                 g.attrs["init_state"] = np.asarray(d.init_state, dtype=np.float64)
             if d.model_file is not None:
                 g.attrs["model_file"] = d.model_file
-            if d.init_state_id is not None:
+            if ours and d.init_state_id is not None:
                 g.attrs["init_state_id"] = int(d.init_state_id)
-            if d.seed is not None:
+            if ours and d.seed is not None:
                 g.attrs["seed"] = int(d.seed)
             total += T
         grp.attrs["num_demos"] = len(demos)
