@@ -34,8 +34,7 @@ def test_checkpoint_has_the_download_layout_and_the_shipped_config(checkpoint):
 def test_checkpoint_loads_through_from_pretrained_and_autotokenizer(checkpoint):
     from transformers import Qwen3_5Tokenizer
 
-    from geocond.data.hdf5 import spatial_task_names
-    from geocond.model.checkpoint import instruction_corpus
+    from geocond.sim.env import task_info
 
     backbone = load_backbone(BackboneConfig(str(checkpoint)))
     assert backbone.folder == checkpoint and backbone.hidden_size == 64
@@ -43,7 +42,7 @@ def test_checkpoint_loads_through_from_pretrained_and_autotokenizer(checkpoint):
     assert isinstance(tok.impl, HFTokenizer) and isinstance(tok.impl.tok, Qwen3_5Tokenizer)
     vocab = int(backbone.text_config.vocab_size)
     assert tok.impl.vocab_size <= vocab
-    spatial = instruction_corpus()[: len(spatial_task_names())]
+    spatial = [task_info(t)["instruction"] for t in range(10)]  # what the rollouts feed the policy
     ids, mask = tok.encode(spatial)
     assert int(ids.max()) < vocab and bool(mask.any(dim=1).all())
     for row, m, text in zip(ids, mask, spatial):

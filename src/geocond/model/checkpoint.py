@@ -36,7 +36,9 @@ DEFAULT_TOKENIZER_VOCAB = 4096
 
 
 def instruction_corpus() -> list[str]:
-    """The language instructions of every LIBERO suite (LIBERO-Spatial's first), each once."""
+    """Every LIBERO suite's instructions (LIBERO-Spatial's first), each once: the BDDL files'
+    ``language_instruction`` (what the simulator, and so the policy, reads) and the benchmark's
+    task language (worded differently: "pick up the black bowl ..." vs "pick the akita black bowl ...")."""
     from geocond.sim.libero_setup import ensure_libero
 
     ensure_libero()
@@ -44,13 +46,16 @@ def instruction_corpus() -> list[str]:
     import io
 
     from libero.libero import benchmark
+    from libero.libero.envs import bddl_utils
 
     texts: list[str] = []
     with contextlib.redirect_stdout(io.StringIO()):  # LIBERO prints its task orders
         suites = benchmark.get_benchmark_dict()
         for name in LIBERO_SUITES:
             bench = suites[name]()
-            texts += [bench.get_task(i).language for i in range(bench.n_tasks)]
+            for i in range(bench.n_tasks):
+                bddl = bench.get_task_bddl_file_path(i)
+                texts += [bddl_utils.get_problem_info(bddl)["language_instruction"], bench.get_task(i).language]
     return list(dict.fromkeys(texts))
 
 
