@@ -28,13 +28,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def merged_config(workdir: Path) -> dict:
     """config.yaml <- paper.yaml <- paper-fullsize.yaml, merged as Snakemake merges config files."""
-    def merge(a, b):
-        return {**a, **{k: merge(a[k], v) if isinstance(v, dict) and isinstance(a.get(k), dict) else v
-                        for k, v in b.items()}}
+    from snakemake.utils import update_config
 
     config = yaml.safe_load((workdir / "config/config.yaml").read_text())
     for name in CONFIGS:
-        config = merge(config, yaml.safe_load((workdir / name).read_text()))
+        update_config(config, yaml.safe_load((workdir / name).read_text()))
     return config
 
 
