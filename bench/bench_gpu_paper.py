@@ -40,7 +40,6 @@ instruction) or a checkpoint folder (``geocond checkpoint``; its tokenizer is us
 from __future__ import annotations
 
 import argparse
-import importlib.abc
 import json
 import os
 import statistics
@@ -69,13 +68,11 @@ FIELDS = ("kernels", "condition", "device", "batch", "tokens_per_step", "train_s
           "stream_step_s", "flops", "flop_bound_s", "step_over_bound", "mfu", "peak_tflops")
 
 
-class _BlockPackages(importlib.abc.MetaPathFinder):
-    """Makes the kernel packages unimportable, so transformers binds its torch reference code."""
-
-    def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in KERNEL_PACKAGES:
-            raise ModuleNotFoundError(f"{name} blocked by bench_gpu_paper --kernels torch")
-        return None
+def block_kernel_packages() -> None:
+    """Makes the kernel packages unimportable (``import fla`` raises, ``find_spec`` says absent), so
+    transformers binds its torch reference code. Call before transformers is imported."""
+    for name in KERNEL_PACKAGES:
+        sys.modules[name] = None
 
 
 def peak_tflops_for(device_name: str) -> float | None:
@@ -295,7 +292,7 @@ def bench_condition(condition: str, args, profile: dict, device) -> dict:
         "flops": {**flops.as_dict(), "counted_tokens": flop_tokens, "per_token": per_token, "per_step": total},
         "flop_bound_s": bound, "step_over_bound": None if bound is None else step_s / bound,
         "mfu": None if bound is None else bound / step_s, "peak_tflops": peak_tflops,
-        "kernel_packages": {p: installed(p) for p in KERNEL_PACKAGES} if args.kernels == "fla" else {},
+        "kernel_packages": {p: installed(p) for p in KERNEL_PACKAGES}, "versions": versions(),
         "dtype": args.dtype, "arch": args.arch, "lengths": [args.min_len, args.max_len],
     }
 
@@ -324,6 +321,18 @@ def stream_step_seconds(policy, args, device) -> float:
     return statistics.median(times)
 
 
+def versions() -> dict:
+    from importlib import metadata
+
+    out = {}
+    for name in ("torch", "transformers", "flash-linear-attention", "causal-conv1d", "triton"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
 def device_name(device) -> str:
     import torch
 
@@ -337,7 +346,7 @@ def device_name(device) -> str:
 def run_mode(args) -> list[dict]:
     """This process measures one kernel mode (``--kernels torch|fla``)."""
     if args.kernels == "torch":
-        sys.meta_path.insert(0, _BlockPackages())
+        block_kernel_packages()
     import torch
 
     from geocond.settings import resolve_device
