@@ -40,6 +40,7 @@ instruction) or a checkpoint folder (``geocond checkpoint``; its tokenizer is us
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import statistics
@@ -356,7 +357,13 @@ def run_mode(args) -> list[dict]:
         raise SystemExit("bench_gpu_paper: --kernels fla, but the fla package is not importable")
     torch.manual_seed(0)
     profile = paper_profile()
-    return [bench_condition(c, args, profile, device) for c in args.conditions]
+    results = []
+    for condition in args.conditions:
+        results.append(bench_condition(condition, args, profile, device))
+        gc.collect()  # the last condition's host (its hooks hold reference cycles) leaves the device
+        if device.type == "cuda":
+            torch.cuda.empty_cache()
+    return results
 
 
 # ---------------------------------------------------------------------------------------------
