@@ -4,7 +4,7 @@ The host is the real Qwen3.5-0.8B architecture with random weights, loaded from 
 folder laid out as a download (`geocond checkpoint`); the demonstrations are scripted-expert demos
 written in LIBERO's official layout (`geocond demos --layout official`) and read through
 `data.source: official`. Every size is the paper's (bf16, 128 px through the real vision tower,
-LoRA on the real modules, 7 previous actions); only the budget shrinks. About 20 minutes on two
+LoRA on the real modules, 7 previous actions); only the budget shrinks. About 15 minutes on two
 cores, one job at a time (docs/benchmarks.md): `pytest -m slow tests/test_paper_full_size.py`.
 """
 
