@@ -11,16 +11,18 @@
 #   scripts/slurm_local.sh status    each daemon's state; exit 0 only when all run and the node answers
 #
 # Needs root (or sudo). Settings (environment): GEOCOND_SLURM_STATE (/var/lib/geocond-slurm),
-# GEOCOND_SLURM_PARTITION (local), GEOCOND_SLURM_ACCOUNT (geocond), GEOCOND_SLURM_CPUS (4).
+# GEOCOND_SLURM_PARTITION (local), GEOCOND_SLURM_ACCOUNT (geocond), GEOCOND_SLURM_CPUS (8),
+# GEOCOND_SLURM_GPU_GRES (gpu:a100:2).
 set -euo pipefail
 
 STATE=${GEOCOND_SLURM_STATE:-/var/lib/geocond-slurm}
 PARTITION=${GEOCOND_SLURM_PARTITION:-local}
 ACCOUNT=${GEOCOND_SLURM_ACCOUNT:-geocond}
-# The node offers as many CPUs as the largest request in profiles/slurm (train's cpus_per_task: 4),
-# so that profile's jobs can be scheduled on a smaller machine (slurmd takes the configured count over
-# the detected one: SlurmdParameters=config_overrides). The submitter's --jobs bounds what runs at once.
-CPUS=${GEOCOND_SLURM_CPUS:-4}
+# The node offers two of the largest request in profiles/slurm (train's cpus_per_task: 4), so that
+# the two jobs `snakemake -j2` submits run at once even when both train, on a machine with fewer
+# cores (slurmd takes the configured count over the detected one: SlurmdParameters=config_overrides).
+# The submitter's --jobs, not this count, bounds how many jobs share the real cores.
+CPUS=${GEOCOND_SLURM_CPUS:-8}
 # Two GPUs of the type profiles/slurm asks for, backed by placeholder devices: the node schedules the
 # profile's `gres` requests as a GPU node would, and the jobs run on the CPU (device: auto).
 GPU_GRES=${GEOCOND_SLURM_GPU_GRES:-gpu:a100:2}
@@ -90,7 +92,8 @@ write_if_ours() {  # write_if_ours PATH MODE (content on stdin): never overwrite
 CONFIG_CHANGED=""
 
 write_configs() {
-  local host mem_mb
+  local host mem_mb gpu_type=${GPU_GRES#gpu:}
+  gpu_type=${gpu_type%%:*}
   host=$(hostname -s)
   mem_mb=$(awk '/MemTotal/ {print int($2 / 1024)}' /proc/meminfo)
   mkdir -p "$CONF_DIR"
@@ -124,7 +127,9 @@ AccountingStorageType=accounting_storage/slurmdbd
 AccountingStorageHost=127.0.0.1
 AccountingStoragePort=$DBD_PORT
 AccountingStorageEnforce=associations
-AccountingStorageTRES=gres/gpu
+AccountingStorageTRES=gres/gpu,gres/gpu:$gpu_type
+# sacct shows the comment the executor plugin gives each job (rule and wildcards).
+AccountingStoreFlags=job_comment
 JobCompType=jobcomp/none
 GresTypes=gpu
 NodeName=$host NodeAddr=127.0.0.1 CPUs=$CPUS RealMemory=$mem_mb Gres=$GPU_GRES State=UNKNOWN
@@ -132,8 +137,7 @@ PartitionName=$PARTITION Nodes=$host Default=YES MaxTime=INFINITE State=UP
 EOF
   # slurmd drops GPUs without device files; each placeholder is a character device that reads
   # like /dev/null (nothing uses it: there is no GPU here).
-  local gpu_type=${GPU_GRES#gpu:} n_gpus=${GPU_GRES##*:} i
-  gpu_type=${gpu_type%%:*}
+  local n_gpus=${GPU_GRES##*:} i
   mkdir -p "$STATE/dev"
   for ((i = 0; i < n_gpus; i++)); do
     [ -c "$STATE/dev/gpu$i" ] || mknod "$STATE/dev/gpu$i" c 1 3

@@ -12,15 +12,18 @@ default-resources:
   slurm_account: "your_account" # your account
   runtime: 240                  # minutes
   mem_mb: 16000
+# The GPU rules ask for `gpu` GPUs themselves (config resources.gpu: 1 in paper.yaml); gpu_model
+# gives their type, and the plugin submits `--gpus=<model>:<gpu>`. (A `gres: gpu:<model>:1` here as
+# well would add an untyped --gpus to the typed --gres, which sbatch refuses.)
 set-resources:
   train:
-    gres: "gpu:a100:1"          # your GPU type
+    gpu_model: "a100"           # your GPU type
     cpus_per_task: 4
     runtime: 480
   vision_features:
-    gres: "gpu:a100:1"
+    gpu_model: "a100"
   evaluate:                     # every experiment's cells (main, frame, layout, knockout)
-    gres: "gpu:a100:1"
+    gpu_model: "a100"
     cpus_per_task: 2
   train_state_policy:
-    gres: "gpu:a100:1"
+    gpu_model: "a100"
