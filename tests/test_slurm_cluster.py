@@ -105,7 +105,11 @@ def slurm_run(cluster, tmp_path_factory):
         cancelled: list[str] = []
         watcher = threading.Thread(target=cancel_first_running_training_job, args=(workdir, proc, cancelled))
         watcher.start()
-        rc = proc.wait(timeout=3600)
+        try:
+            rc = proc.wait(timeout=2700)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rc = "killed after 45 min"
         watcher.join()
     stdout, stderr = (base / "snakemake.out").read_text(), (base / "snakemake.err").read_text()
     assert rc == 0, f"snakemake --executor slurm failed:\n{stdout[-3000:]}\n{stderr[-6000:]}"

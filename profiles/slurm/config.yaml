@@ -7,6 +7,11 @@ latency-wait: 60
 retries: 1
 printshellcmds: true
 rerun-triggers: [mtime, params, input, code]
+# Job states from squeue, not sacct: sacct reports a job cancelled by a user or an admin as
+# "CANCELLED by <uid>", which the plugin (2.8.0) does not recognise as failed, so it waits for that
+# job forever and `retries` never resubmits it. squeue says "CANCELLED". The plugin itself goes back
+# to sacct where the cluster forgets finished jobs sooner than 120 s (MinJobAge).
+slurm-status-command: squeue
 default-resources:
   slurm_partition: "gpu"        # your partition
   slurm_account: "your_account" # your account
