@@ -56,16 +56,13 @@ def job_env() -> dict:
     return {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
 
 
-def test_profile(folder: Path) -> Path:
+def cluster_profile(folder: Path) -> Path:
     """profiles/slurm/config.yaml with this cluster's partition and account, and nothing else changed."""
     profile = yaml.safe_load((ROOT / "profiles/slurm/config.yaml").read_text())
     profile["default-resources"].update(slurm_partition=PARTITION, slurm_account=ACCOUNT)
     (folder / "config.yaml").parent.mkdir(parents=True, exist_ok=True)
     (folder / "config.yaml").write_text(yaml.safe_dump(profile, sort_keys=False))
     return folder
-
-
-test_profile.__test__ = False  # a helper, not a test
 
 
 def squeue_jobs() -> list[dict]:
@@ -93,7 +90,7 @@ def cancel_first_running_training_job(workdir: Path, proc: subprocess.Popen, can
 def slurm_run(cluster, tmp_path_factory):
     base = tmp_path_factory.mktemp("slurm")
     workdir = copy_workflow(base)
-    profile = test_profile(base / "profile")
+    profile = cluster_profile(base / "profile")
     args = [sys.executable, "-m", "snakemake", "all", "--workflow-profile", str(profile), "-j2", "--verbose",
             # Keep every job's SLURM log (the plugin deletes those of successful jobs) and check job
             # states from 5 s after a submission on (default 40 s): both concern this test, not the profile.
@@ -121,7 +118,7 @@ def slurm_run(cluster, tmp_path_factory):
     accounting = {row["JobIDRaw"]: row for row in (dict(zip(SACCT_FIELDS, line.split("|")))
                                                    for line in sacct.splitlines() if line)}
     sbatch_calls = [line.split("sbatch call: ", 1)[1] for line in stderr.splitlines() if "sbatch call: " in line]
-    return dict(workdir=workdir, stdout=stdout, stderr=stderr, submissions=submissions, accounting=accounting,
+    return dict(workdir=workdir, output=stdout + stderr, submissions=submissions, accounting=accounting,
                 cancelled=cancelled, sbatch_calls=sbatch_calls)
 
 
@@ -133,7 +130,7 @@ def local_run(tmp_path_factory):
                           cwd=workdir, capture_output=True, text=True, env=job_env())
     assert proc.returncode == 0, f"local run failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     print(f"[slurm] the same smoke run locally (-j2): {time.monotonic() - started:.0f} s")
-    return dict(workdir=workdir, stdout=proc.stdout)
+    return dict(workdir=workdir, output=proc.stdout + proc.stderr)
 
 
 def rule_of(log: Path) -> str:
@@ -159,12 +156,12 @@ def test_every_job_ran_as_a_slurm_job_with_its_log_where_the_plugin_puts_it(slur
     completed = [s for s in slurm_run["submissions"] if accounting[s["slurm_id"]]["State"] == "COMPLETED"]
     # The same jobs as the local run, each once through SLURM, except the two that never leave the
     # submitting machine: the target `all` and the localrule that copies the last good analysis.
-    expected = {rule: n for rule, n in job_counts(local_run["stdout"]).items() if rule not in ("all", "keep_last_good_analysis")}
+    expected = {rule: n for rule, n in job_counts(local_run["output"]).items() if rule not in ("all", "keep_last_good_analysis")}
     ran = {}
     for s in completed:
         ran[rule_of(s["log"])] = ran.get(rule_of(s["log"]), 0) + 1
     assert ran == expected
-    assert job_counts(slurm_run["stdout"]) == job_counts(local_run["stdout"])
+    assert job_counts(slurm_run["output"]) == job_counts(local_run["output"])
     for s in slurm_run["submissions"]:
         row = accounting[s["slurm_id"]]
         assert Path(row["WorkDir"]) == workdir
