@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # A one-node SLURM cluster on this machine, for running the workflow through
 # `snakemake --executor slurm` (tests/test_slurm_cluster.py):
-#   munged, MariaDB, slurmdbd (accounting, which the executor plugin's `sacct` status checks and
-#   `sacctmgr` account checks need), slurmctld and slurmd, each started directly (no systemd) with
+#   munged, MariaDB, slurmdbd (accounting: the executor plugin checks accounts with `sacctmgr` and
+#   reads job states with `sacct` by default), slurmctld and slurmd, each started directly (no systemd) with
 #   its PID recorded under $GEOCOND_SLURM_STATE, so `stop` ends only the daemons `start` started.
 #
 #   scripts/slurm_local.sh install   Debian's slurm, munge and MariaDB packages (idempotent)
@@ -24,7 +24,7 @@ ACCOUNT=${GEOCOND_SLURM_ACCOUNT:-geocond}
 # The submitter's --jobs, not this count, bounds how many jobs share the real cores.
 CPUS=${GEOCOND_SLURM_CPUS:-8}
 # Two GPUs of the type profiles/slurm asks for, backed by placeholder devices: the node schedules the
-# profile's `gres` requests as a GPU node would, and the jobs run on the CPU (device: auto).
+# profile's GPU requests as a GPU node would, and the jobs run on the CPU (device: auto).
 GPU_GRES=${GEOCOND_SLURM_GPU_GRES:-gpu:a100:2}
 CLUSTER=geocond
 CONF_DIR=/etc/slurm
@@ -255,7 +255,9 @@ stop() {
 status() {
   local ok=0 name pid
   for name in "${DAEMONS[@]}"; do
-    if pid=$(running_pid "$name"); then log "$name running (pid $pid)"; else log "$name not running"; ok=1; fi
+    if pid=$(running_pid "$name"); then log "$name running (pid $pid)"
+    elif [ "$name" = munged ] && munge -n -S "$MUNGE_SOCKET" >/dev/null 2>&1; then log "munged: the machine's own (not ours)"
+    else log "$name not running"; ok=1; fi
   done
   if [ $ok -eq 0 ] && node_ready; then sinfo -N -o '%N %P %t %c %m %G'; else ok=1; fi
   return $ok
