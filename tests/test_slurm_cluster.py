@@ -3,7 +3,8 @@
 scripts/slurm_local.sh installs and starts the cluster (munge, MariaDB, slurmdbd, slurmctld, slurmd);
 the workflow profile is profiles/slurm/config.yaml with only its partition and account replaced. One
 training job is cancelled with `scancel` while it runs; the profile's `retries:` must bring the
-workflow to the end, with the same episode records as a local `-j2` run.
+workflow to the end, with the same episode records as a local `-j2` run. Those runs are marked slow
+(`pytest -m slow`); the profile's dry-run at the end needs no cluster and runs in CI.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ import yaml
 from conftest import ROOT, copy_workflow
 from test_workflow import job_counts
 
-pytestmark = [pytest.mark.sim, pytest.mark.slow]
 SMOKE = "config/smoke.yaml"
 SCRIPT = ROOT / "scripts/slurm_local.sh"
 PARTITION, ACCOUNT = "local", "geocond"   # the script's defaults
@@ -151,6 +151,8 @@ def episode_records(workdir: Path) -> dict[str, list[dict]]:
             for p in sorted((workdir / "results/eval").rglob("*.jsonl"))}
 
 
+@pytest.mark.sim
+@pytest.mark.slow
 def test_every_job_ran_as_a_slurm_job_with_its_log_where_the_plugin_puts_it(slurm_run, local_run):
     workdir, accounting = slurm_run["workdir"], slurm_run["accounting"]
     completed = [s for s in slurm_run["submissions"] if accounting[s["slurm_id"]]["State"] == "COMPLETED"]
@@ -169,6 +171,8 @@ def test_every_job_ran_as_a_slurm_job_with_its_log_where_the_plugin_puts_it(slur
         assert s["log"].name == f"{s['slurm_id']}.log" and row["Comment"].startswith(f"rule_{rule_of(s['log'])}")
 
 
+@pytest.mark.sim
+@pytest.mark.slow
 def test_episode_records_equal_a_local_runs_in_every_field_but_wall_time(slurm_run, local_run):
     through_slurm, local = episode_records(slurm_run["workdir"]), episode_records(local_run["workdir"])
     assert through_slurm and sum(map(len, through_slurm.values())) > 0
@@ -177,6 +181,8 @@ def test_episode_records_equal_a_local_runs_in_every_field_but_wall_time(slurm_r
     assert summary(slurm_run["workdir"]) == summary(local_run["workdir"])
 
 
+@pytest.mark.sim
+@pytest.mark.slow
 def test_a_training_job_cancelled_while_running_is_retried_and_the_workflow_completes(slurm_run, local_run):
     assert len(slurm_run["cancelled"]) == 1, "no training job was seen running to cancel"
     accounting = slurm_run["accounting"]
@@ -200,6 +206,8 @@ def minutes(timelimit: str) -> int:
     return int(days or 0) * 1440 + h * 60 + m + (s > 0)
 
 
+@pytest.mark.sim
+@pytest.mark.slow
 def test_memory_cpus_runtime_and_gpus_reach_sbatch(slurm_run):
     profile = yaml.safe_load((ROOT / "profiles/slurm/config.yaml").read_text())
     config = yaml.safe_load((slurm_run["workdir"] / "config/config.yaml").read_text())
@@ -237,3 +245,13 @@ def test_memory_cpus_runtime_and_gpus_reach_sbatch(slurm_run):
                  f"--gpus={per_rule['train']['gpu_model']}:1"):
         assert flag in call, (flag, call)
     assert "--gres" not in call
+
+
+def test_the_slurm_profile_names_only_options_the_installed_plugin_knows(workdir):
+    """A dry-run through profiles/slurm: Snakemake refuses a profile key it (or the plugin) does not
+    know, e.g. a misspelt `slurm-status-command`. Needs no cluster."""
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-n", "all", "--workflow-profile", "profiles/slurm",
+                           "--configfile", SMOKE], cwd=workdir, capture_output=True, text=True, env=job_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    smoke = yaml.safe_load((workdir / SMOKE).read_text())["study"]
+    assert job_counts(proc.stdout)["train"] == len(smoke["conditions"]) * len(smoke["seeds"])
