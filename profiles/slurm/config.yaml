@@ -7,20 +7,28 @@ latency-wait: 60
 retries: 1
 printshellcmds: true
 rerun-triggers: [mtime, params, input, code]
+# Job states from squeue, not sacct: sacct reports a job cancelled by a user or an admin as
+# "CANCELLED by <uid>", which the plugin (2.8.0) does not recognise as failed, so it waits for that
+# job forever and `retries` never resubmits it. squeue says "CANCELLED". The plugin itself goes back
+# to sacct where the cluster forgets finished jobs sooner than 120 s (MinJobAge).
+slurm-status-command: squeue
 default-resources:
   slurm_partition: "gpu"        # your partition
   slurm_account: "your_account" # your account
   runtime: 240                  # minutes
   mem_mb: 16000
+# The GPU rules ask for `gpu` GPUs themselves (config resources.gpu: 1 in paper.yaml); gpu_model
+# gives their type, and the plugin submits `--gpus=<model>:<gpu>`. (A `gres: gpu:<model>:1` here as
+# well would add an untyped --gpus to the typed --gres, which sbatch refuses.)
 set-resources:
   train:
-    gres: "gpu:a100:1"          # your GPU type
+    gpu_model: "a100"           # your GPU type
     cpus_per_task: 4
     runtime: 480
   vision_features:
-    gres: "gpu:a100:1"
+    gpu_model: "a100"
   evaluate:                     # every experiment's cells (main, frame, layout, knockout)
-    gres: "gpu:a100:1"
+    gpu_model: "a100"
     cpus_per_task: 2
   train_state_policy:
-    gres: "gpu:a100:1"
+    gpu_model: "a100"
