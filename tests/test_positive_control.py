@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 import torch
 
+from test_policies_state import _randomize
+
 pytestmark = pytest.mark.sim
 torch.set_num_threads(1)
 
@@ -38,17 +40,6 @@ def demonstration(tmp_path_factory):
     return demos, cache, vision
 
 
-def _perturbed(loaded, seed=0):
-    """Trained-looking weights (every trainable tensor moved off its initial value)."""
-    g = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for p in loaded.model.parameters():
-            if p.requires_grad:
-                p.add_(torch.randn(p.shape, generator=g) * 0.05)
-    loaded.model.eval()
-    return loaded
-
-
 @pytest.mark.parametrize("name, prev_steps", [("c2", 1), ("f0", 7), ("state-rel", 3)])
 def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstration, name, prev_steps):
     from geocond.data.cache import load_cache
@@ -68,11 +59,12 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
     episodes = training_episodes(spec, cached, load_vision_features(vision) if needs_vision else None)
     widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
               "vision_dim": int(episodes[0].vision.shape[1]) // 2}
-    loaded = _perturbed(build_policy(spec, BackboneConfig("tiny"), 0, {"prev_action_steps": prev_steps}, widths))
+    loaded = _randomize(build_policy(spec, BackboneConfig("tiny"), 0, {"prev_action_steps": prev_steps}, widths))
     batcher = EpisodeBatcher(episodes, spec.condition, loaded.model.config.chunk, loaded.tokenizer,
                              TrainConfig(batch_size=1, prev_action_noise_std=0.0), torch.Generator().manual_seed(0),
                              prev_action_steps=prev_steps)
     trained_on = batcher.sample().inputs
+    loaded.model.eval()
     with torch.no_grad():
         full = loaded.model(trained_on)[0]
 
