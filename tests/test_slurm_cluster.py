@@ -86,6 +86,21 @@ def cancel_first_running_training_job(workdir: Path, proc: subprocess.Popen, can
         time.sleep(0.5)
 
 
+def final_accounting(ids: list[str], wait_s: float = 60) -> dict[str, dict]:
+    """sacct's record of each job, once every one has its final state (slurmdbd may lag a moment
+    behind the controller)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        sacct = subprocess.run(["sacct", "-X", "-P", "-n", "-j", ",".join(ids), "-o", ",".join(SACCT_FIELDS)],
+                               capture_output=True, text=True, check=True).stdout
+        accounting = {row["JobIDRaw"]: row for row in (dict(zip(SACCT_FIELDS, line.split("|")))
+                                                       for line in sacct.splitlines() if line)}
+        unfinished = [i for i in ids if i not in accounting or accounting[i]["State"] in ("PENDING", "RUNNING")]
+        if not unfinished or time.monotonic() > deadline:
+            return accounting
+        time.sleep(2)
+
+
 @pytest.fixture(scope="module")
 def slurm_run(cluster, tmp_path_factory):
     base = tmp_path_factory.mktemp("slurm")
@@ -112,11 +127,7 @@ def slurm_run(cluster, tmp_path_factory):
     assert rc == 0, f"snakemake --executor slurm failed:\n{stdout[-3000:]}\n{stderr[-6000:]}"
     print(f"[slurm] smoke run through SLURM: {time.monotonic() - started:.0f} s")
     submissions = [dict(jobid=m[1], slurm_id=m[2], log=Path(m[3])) for m in SUBMITTED.finditer(stderr + stdout)]
-    ids = ",".join(s["slurm_id"] for s in submissions)
-    sacct = subprocess.run(["sacct", "-X", "-P", "-n", "-j", ids, "-o", ",".join(SACCT_FIELDS)],
-                           capture_output=True, text=True, check=True).stdout
-    accounting = {row["JobIDRaw"]: row for row in (dict(zip(SACCT_FIELDS, line.split("|")))
-                                                   for line in sacct.splitlines() if line)}
+    accounting = final_accounting([s["slurm_id"] for s in submissions])
     sbatch_calls = [line.split("sbatch call: ", 1)[1] for line in stderr.splitlines() if "sbatch call: " in line]
     return dict(workdir=workdir, output=stdout + stderr, submissions=submissions, accounting=accounting,
                 cancelled=cancelled, sbatch_calls=sbatch_calls)
