@@ -97,12 +97,10 @@ def official_lock_args():
 def check_demos_at_start():
     """Before any job: a changed, missing or extra demo file stops the run (the manifest rule would
     otherwise re-make the manifest from the altered files). Only the main process checks."""
-    from snakemake.exceptions import WorkflowError
     from snakemake.logging import logger
     from snakemake_interface_executor_plugins.settings import ExecMode
 
     from geocond.data.manifest import check_demos_before_work
-    from geocond.errors import InputError
 
     if analysis_only() or workflow.exec_mode != ExecMode.DEFAULT:
         return
