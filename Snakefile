@@ -36,3 +36,8 @@ rule all:
 onstart:
     stop_on_missing_device()
     check_demos_at_start()
+
+
+# After a successful run: the policies that failed their own training states (the fit check).
+onsuccess:
+    report_policies_that_did_not_fit()

@@ -47,6 +47,11 @@ condition_overrides: {}
 evaluate:
   threads: 1
 
+# Closed-loop fit check (beyond the paper): every (condition, seed) policy also rolled out from its own
+# training initial states, to tell "cannot fit" from "cannot generalise" when a held-out rate is low.
+fit:
+  n_states: 1             # training initial states per (condition, seed, task)
+
 frame:
   task: 0
   policies: [state-abs, state-rel, state-abs-mlp]

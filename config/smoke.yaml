@@ -8,6 +8,8 @@ data:
   demos_per_task: 2
   n_train: 1
   n_heldout: 1
+fit:
+  n_states: 1
 sim:
   camera_size: 32
   max_steps: 8

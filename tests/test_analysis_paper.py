@@ -386,6 +386,6 @@ def test_summary_json_is_strict_json(run):
     text = (run / "summary.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
     data = json.loads(text)
-    assert set(data) == {"records", "main", "frame", "layout", "knockout", "training", "failed_runs"}
+    assert set(data) == {"records", "main", "fit", "frame", "layout", "knockout", "training", "failed_runs"}
     assert data["records"]["no_observation"] == 0
-    assert data["knockout"] == {}
+    assert data["knockout"] == {} and data["fit"] == {}

@@ -52,6 +52,19 @@ def build(rng):
             for e in EPISODES:
                 recs.append(_rec("knockout", "x", 7, t, e, rng, knockout=mode))
         recs.append(_rec("knockout", "x", 99, 1, 0, rng, knockout=mode))
+    for cond in ("x", "base"):  # the fit check: two own training states per (seed, task)
+        for s in SEEDS:
+            for t in TASKS:
+                for e in (20, 21):
+                    recs.append(_rec("fit", cond, s, t, e, rng, steps=100))
+    for r in recs:  # x seed 3 fits none of task 5's own states; every other fit cell one or more
+        if r["experiment"] == "fit":
+            fails = (r["condition"], r["seed"], r["task"]) == ("x", 3, 5)
+            r.update(success=not fails and r["episode"] == 20 or (not fails and r["success"]))
+            r["place"] = r["success"]
+            r["reach"] = r["reach"] or r["success"]
+            r["grasp"] = r["grasp"] or r["success"]
+            r["transport"] = r["transport"] or r["success"]
     return recs
 
 
@@ -195,6 +208,31 @@ def test_knockout_table_written(data, tmp_path):
     tex = (tmp_path / "out" / "tables" / "knockout.tex").read_text()
     assert "zero" in tex and "shuffle" in tex and r"\bottomrule" in tex
     assert res.skipped_tables == ["training"]  # no training summaries given
+
+
+def test_fit_check_counts_own_state_successes_and_flags_the_policy_that_fits_no_state_of_a_task(data, tmp_path):
+    recs, s = data
+    fit = s["fit"]
+    assert list(fit["conditions"]) == ["x", "base"]
+    for cond in ("x", "base"):
+        own = outcomes(recs, "fit", cond)
+        c = fit["conditions"][cond]
+        assert len(own) == 8 and (c["successes"], c["n"]) == (sum(own.values()), 8)
+        for seed in SEEDS:
+            for task in TASKS:
+                cell = [v for (sd, t, _), v in own.items() if (sd, t) == (seed, task)]
+                assert c["cells"][f"{seed}/{task}"] == {"successes": sum(cell), "n": 2}
+        held = outcomes(recs, "main", cond)
+        assert c["heldout_rate_pct"] == pytest.approx(100 * sum(held.values()) / len(held))
+    assert fit["not_fitting"] == [{"condition": "x", "seed": 3, "tasks": [5]}]
+    p = tmp_path / "r.jsonl"
+    p.write_text("\n".join(json.dumps(r) for r in recs))
+    res = run_analysis([p], tmp_path / "out", baseline="base", allow_unknown_names=True)
+    text = format_report(res)
+    assert "warning: policy x seed 3 failed its own training states of task 5 (0/2)" in text
+    tex = (tmp_path / "out" / "tables" / "fit.tex").read_text()
+    assert tex.count(r"0/2$^\dagger$") == 1  # the one cell x fits none of
+    assert "did not fit" in tex
 
 
 def write_training(folder, runs):

@@ -99,3 +99,30 @@ def test_a_backbone_wraps_one_policy_only_and_can_be_reused_for_loading(tmp_path
     bb2 = load_backbone(BackboneConfig("tiny"))
     again = GeocondPolicy.from_pretrained(tmp_path / "p", BackboneConfig("tiny"), backbone=bb2)
     assert again.trainable_parameters() == build_policy(PolicyConfig(), BackboneConfig("tiny")).trainable_parameters()
+
+
+def test_cpu_delta_rule_chunks_give_the_default_chunks_outputs_and_gradients():
+    from transformers.models.qwen3_5 import modeling_qwen3_5
+
+    host = load_backbone(BackboneConfig("tiny")).model  # installs the CPU chunk size
+    from geocond.model.backbone import use_cpu_delta_rule_chunks
+
+    use_cpu_delta_rule_chunks()  # a second load wraps nothing twice
+    wrapped = modeling_qwen3_5.torch_chunk_gated_delta_rule
+    assert getattr(wrapped, "geocond_cpu_chunks", False)
+    assert not getattr(wrapped.__wrapped__, "geocond_cpu_chunks", False)
+    torch.manual_seed(0)
+    embeds = torch.randn(2, 150, host.config.text_config.hidden_size, requires_grad=True)  # > one 64-token chunk
+    outputs, grads = [], []
+    for chunks in (wrapped, wrapped.__wrapped__):  # ours, then transformers' default (64)
+        modeling_qwen3_5.torch_chunk_gated_delta_rule = chunks
+        try:
+            out = host.language_model(inputs_embeds=embeds).last_hidden_state
+        finally:
+            modeling_qwen3_5.torch_chunk_gated_delta_rule = wrapped
+        (grad,) = torch.autograd.grad(out.square().sum(), embeds)
+        outputs.append(out.detach())
+        grads.append(grad)
+    assert torch.allclose(outputs[0], outputs[1], atol=1e-5)
+    assert torch.allclose(grads[0], grads[1], atol=1e-4, rtol=1e-4)
+

@@ -93,3 +93,42 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
         state = loaded.model.start_episode(trained_on.instruction_ids, trained_on.instruction_mask)
         streamed = torch.stack([step(state, s)[None] for s in seen])[:, 0]
     assert (streamed - full).abs().max() <= 1e-4
+
+
+# Converged on the one demonstration: plain L1 ~0.003. c0 reads the images, the proprioception
+# and its executed previous actions (noised in training, as the recipe does), so this closed loop
+# exercises frames, actions fed back and timing; the bit-exact test above covers the features.
+CONTROL_TRAIN = {"steps": 1500, "batch_size": 1, "lr": 0.003, "warmup_steps": 10, "log_every": 50,
+                 "checkpoint_every": 1500}
+
+
+def test_policy_trained_to_convergence_on_one_demonstration_reproduces_it_closed_loop(demonstration, tmp_path):
+    from geocond.cli import main
+    from geocond.data.hdf5 import read_demos
+    from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, run_episode
+    from geocond.model.backbone import BackboneConfig
+    from geocond.model.vision import VisionEncoder
+    from geocond.policies import load_policy
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    demos, cache, vision = demonstration
+    manifest = cache.parent.parent / "manifest.json"
+    run = tmp_path / "run"
+    assert main(["train", "--policy", "c0", "--seed", "0", "--manifest", str(manifest), "--cache", str(cache),
+                 "--vision", str(vision), "--settings", json.dumps({"backbone": {"source": "tiny"},
+                                                                    "train": CONTROL_TRAIN}),
+                 "--device", "cpu", "--threads", "1", "--out", str(run)]) == 0
+    assert json.loads((run / "summary.json").read_text())["final_l1"] < 0.01  # converged
+    (demo,) = read_demos(demos, images=False)
+    loaded = load_policy(run / "policy", BackboneConfig("tiny"))
+    with LiberoTaskEnv(0, SimConfig(**SIM)) as env:
+        out = run_episode(env, PolicyRunner(loaded, VisionEncoder(loaded.backbone)),
+                          EpisodeSpec("main", episode=demo.init_state_id, seed=demo.seed))
+    ee = out["trajectory"].poses[:, :3].astype(np.float64)
+    n = min(len(ee), len(demo.poses))
+    deviation = np.linalg.norm(ee[:n] - demo.poses[:n, :3], axis=1)
+    profile = {t: round(float(deviation[t]), 4) for t in range(0, n, 10)}
+    assert out["error"] is None and out["success"], (out["steps"], profile)
+    # It follows the demonstration: the end effector within 1.5 cm of the demo's at every step
+    # both have (the rollout stops at its success, within a few steps of the demo's length).
+    assert abs(out["steps"] - len(demo.actions)) <= 15 and deviation.max() < 0.015, (out["steps"], profile)

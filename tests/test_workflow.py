@@ -58,8 +58,9 @@ def test_default_config_dry_run_plans_the_whole_study(workdir):
     proc = snakemake("-n", "all", cwd=workdir)
     counts = job_counts(proc.stdout)
     assert counts["train"] == 6 * 3 and counts["train_state_policy"] == 3
-    assert planned_cells(proc.stdout) == {"main": 6 * 3 * 3, "layout": 4 * 2, "knockout": 2 * 3, "frame": 3}
-    assert counts["evaluate"] == 54 + 8 + 6 + 3
+    assert planned_cells(proc.stdout) == {"main": 6 * 3 * 3, "fit": 6 * 3 * 3, "layout": 4 * 2, "knockout": 2 * 3,
+                                          "frame": 3}
+    assert counts["evaluate"] == 54 + 54 + 8 + 6 + 3
     assert counts["verify_manifest"] == 1 and counts["analyze"] == 1
     assert counts["videos"] == 3 and counts["trajectory_figures"] == 2  # main, layout, frame; main, frame
 
@@ -91,7 +92,7 @@ def test_smoke_config_dry_run_runs_every_rule_and_experiment(workdir):
     rules = {"demos", "manifest", "verify_manifest", "cache", "vision_features", "train", "train_state_policy",
              "evaluate", "analyze"}
     assert rules <= set(job_counts(proc.stdout))
-    assert set(planned_cells(proc.stdout)) == {"main", "frame", "layout", "knockout"}
+    assert set(planned_cells(proc.stdout)) == {"main", "fit", "frame", "layout", "knockout"}
 
 
 def test_one_main_cell_is_one_job(workdir):

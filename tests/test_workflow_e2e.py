@@ -51,6 +51,10 @@ def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
         assert stats["n"] == len(mine) and stats["successes"] == sum(r["success"] for r in mine)
     assert set(summary["frame"]) == {"state-abs", "state-rel", "state-abs-mlp"}
     assert set(summary["layout"]) == {"c0", "f0"} and set(summary["knockout"]) == {"f0"}
+    fit = read_records(smoke_run / "results/eval/fit")
+    assert list(summary["fit"]["conditions"]) == smoke["study"]["conditions"]
+    assert sum(c["n"] for c in summary["fit"]["conditions"].values()) == len(fit) == len(main)  # one own state per cell
+    assert all(r["init_states_from"] == "train" for r in fit)
     # The same numbers from the records and training summaries alone, without the workflow.
     contrasts = [tuple(c) for c in yaml.safe_load((smoke_run / "config/config.yaml").read_text())["analysis"]["contrasts"]]
     training = [smoke_run / f"results/train/{c}/seed{s}/summary.json"
@@ -59,7 +63,7 @@ def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
                          training=training)
     assert json.loads((tmp_path / "again/summary.json").read_text()) == summary
     assert list(summary["training"]) == smoke["study"]["conditions"]
-    for table in ("main", "cells", "sensitivity", "layout", "frame", "knockout", "training"):
+    for table in ("main", "cells", "sensitivity", "layout", "frame", "knockout", "fit", "training"):
         assert (smoke_run / f"results/analysis/tables/{table}.tex").is_file()
     train = json.loads((smoke_run / "results/train/f0/seed0/summary.json").read_text())
     assert train["steps"] == smoke["train"]["steps"] and "converged" in train
@@ -87,7 +91,8 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
     counts = job_counts(proc.stdout)
     tasks = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]["tasks"]
-    assert counts == {"train": 1, "evaluate": len(tasks), "analyze": 1, "keep_last_good_analysis": 1, "all": 1,
+    assert counts == {"train": 1, "evaluate": 2 * len(tasks),  # its main and fit cells
+                      "analyze": 1, "keep_last_good_analysis": 1, "all": 1,
                       "videos": 1, "trajectory_figures": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]
     assert wildcards and all("condition=c1," in w or "name=c1," in w or w == "wildcards: experiment=main"

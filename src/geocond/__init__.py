@@ -3,7 +3,7 @@
 One module per concept of the study (the README's "Layout" maps each to its home): the
 conditions (``conditions``), the feature families and g_t (``features``), rotations and pose
 layouts (``geometry``), the action layout and action frames (``actions``), what a policy reads
-(``inputs``), every trained policy (``policies``), the four experiments (``experiments``), the
+(``inputs``), every trained policy (``policies``), the evaluation experiments (``experiments``), the
 episode record (``records``), and the packages ``sim``, ``data``, ``model``, ``train``,
 ``evaluate`` and ``analysis``.
 """

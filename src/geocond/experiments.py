@@ -1,10 +1,10 @@
-"""The study's four evaluation experiments: one registry entry each (no torch, no simulator).
+"""The study's evaluation experiments: one registry entry each (no torch, no simulator).
 
 Every closed-loop evaluation is one *cell*: a saved policy (``name``, ``seed``) rolled out on one
 task's initial states, once per *variant*. An entry says
 
 * where the cell's initial states come from (``init_states``): the manifest's held-out states, or
-  the policy's own training states (the frame diagnostic, Sec. 3.3);
+  the policy's own training states (the closed-loop fit check; the frame diagnostic, Sec. 3.3);
 * what varies per episode (``variant_field``, the record field, and :class:`EpisodeVariant`, how a
   value changes the rollout): nothing (main), the world frame the policy reads (frame), the
   object's position (layout, Sec. 3.4) or the gate's input (knockout, beyond the paper);
@@ -83,6 +83,13 @@ EXPERIMENTS: dict[str, Experiment] = {
             "heldout", None, None, lambda v: EpisodeVariant(),
             cells=lambda c: _grid(c["study"]["conditions"], c["study"]["seeds"], c["study"]["tasks"]),
             variants=lambda c: [], n_states_key=None,
+        ),
+        Experiment(
+            "fit", "every condition x seed x task on a few of its own training initial states: a policy "
+            "that fails these cannot fit, whatever its held-out rate (beyond the paper)",
+            "train", None, None, lambda v: EpisodeVariant(),
+            cells=lambda c: _grid(c["study"]["conditions"], c["study"]["seeds"], c["study"]["tasks"]),
+            variants=lambda c: [], n_states_key="fit.n_states",
         ),
         Experiment(
             "frame", "state-only policies on their training states, world frame rotated (Sec. 3.3)",

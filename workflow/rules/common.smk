@@ -114,6 +114,20 @@ def check_demos_at_start():
         logger.info(f"geocond: {line}")
 
 
+def report_policies_that_did_not_fit():
+    """After a run: name every policy that failed all of its own training states of a task (the
+    closed-loop fit check, summary.json "fit"), so a low held-out rate is not read as generalisation."""
+    from snakemake.logging import logger
+
+    from geocond.analysis.summary import fit_warnings
+
+    summary = Path(f"{RESULTS}/analysis/summary.json")
+    if analysis_only() or not summary.is_file():
+        return
+    for line in fit_warnings(json.loads(summary.read_text())):
+        logger.warning(f"geocond: {line}")
+
+
 MANIFEST = f"{RESULTS}/data/manifest.json"
 VERIFIED = f"{RESULTS}/data/manifest.verified"
 

@@ -109,6 +109,13 @@ properties:
     properties:
       threads: {type: integer, minimum: 1}
     required: [threads]
+  fit:
+    description: closed-loop fit check (beyond the paper), every study policy on a few of its own training initial states
+    type: object
+    additionalProperties: false
+    properties:
+      n_states: {type: integer, minimum: 1, description: training initial states evaluated per (condition, seed, task) (at most data.n_train)}
+    required: [n_states]
   frame:
     description: frame-relabeling diagnostic (Sec. 3.3), state-only policies
     type: object
@@ -186,4 +193,4 @@ properties:
         items: {type: string, pattern: "^[^:]+:[0-9]+$"}
         uniqueItems: true
     required: [records_dir, baseline, contrasts]
-required: [study, data, sim, backbone, policy, train, condition_overrides, evaluate, frame, layout, knockout, videos, device, resources, analysis]
+required: [study, data, sim, backbone, policy, train, condition_overrides, evaluate, fit, frame, layout, knockout, videos, device, resources, analysis]

@@ -23,6 +23,7 @@ SKIP_REASONS = {
     "layout": "no layout records",
     "frame": "no frame records",
     "knockout": "no knockout records",
+    "fit": "no fit records",
     "training": "no training summaries (--training)",
 }
 
@@ -107,6 +108,7 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
 
 def format_report(result: AnalysisResult) -> str:
     """The short human summary printed to stdout."""
+    from geocond.analysis.summary import fit_warnings
     from geocond.analysis.tables import fexcluded, fl1, fmean_sd, fnum, fp, fwl
 
     s = result.summary
@@ -154,6 +156,12 @@ def format_report(result: AnalysisResult) -> str:
             for name, by in s[exp].items():
                 cells = ", ".join(f"{lvl}: {g['successes']}/{g['n']}" for lvl, g in by.items())
                 lines.append(f"  {name:<14} by {label}: {cells}")
+    if s["fit"]:
+        lines.append("closed-loop fit (own training states; held-out rate of the main experiment):")
+        for name, c in s["fit"]["conditions"].items():
+            held = "no main records" if c["heldout_rate_pct"] is None else f"held-out {fnum(c['heldout_rate_pct'])}%"
+            lines.append(f"  {name:<14} {c['successes']:>4}/{c['n']:<4} {fnum(c['rate_pct']):>5}%  {held}")
+        lines += [f"warning: {w}" for w in fit_warnings(s)]
     if s["knockout"]:
         lines.append("knockout:")
         for name, by in s["knockout"].items():

@@ -198,6 +198,49 @@ def summarize_levels(recs: Sequence[EpisodeRecord]) -> dict:
     return out
 
 
+def summarize_fit(recs: Sequence[EpisodeRecord], main: Sequence[EpisodeRecord]) -> dict:
+    """The closed-loop fit check: per condition, the policies' success on their own training states
+    (``cells``: per seed/task, successes and n) beside the same condition's held-out rate, and
+    ``not_fitting``: every (condition, seed) policy that failed all of its own training states of
+    some task ({} without fit records)."""
+    if not recs:
+        return {}
+    heldout: dict[str, list[EpisodeRecord]] = defaultdict(list)
+    for r in main:
+        heldout[r.condition].append(r)
+    groups: dict[str, dict[tuple, list[EpisodeRecord]]] = {}
+    for r in recs:
+        groups.setdefault(r.condition, {}).setdefault((r.seed, r.task), []).append(r)
+    conditions, not_fitting = {}, []
+    for c in condition_order(groups):
+        cells = {k: groups[c][k] for k in sorted(groups[c])}
+        g = group_stats([r for cell in cells.values() for r in cell])
+        conditions[c] = {
+            "successes": g["successes"], "n": g["n"], "rate_pct": g["rate_pct"],
+            "stages_pct": g["stages_pct"], "mean_min_dist_m": g["mean_min_dist_m"], "errors": g["errors"],
+            "cells": {f"{key_str(s)}/{key_str(t)}": {"successes": sum(r.success for r in cell), "n": len(cell)}
+                      for (s, t), cell in cells.items()},
+            "heldout_rate_pct": group_stats(heldout[c])["rate_pct"] if heldout.get(c) else None,
+        }
+        for seed in _ordered(s for s, _ in cells):
+            failed = [t for (s, t), cell in cells.items() if s == seed and not any(r.success for r in cell)]
+            if failed:
+                not_fitting.append({"condition": c, "seed": seed, "tasks": failed})
+    return {"conditions": conditions, "not_fitting": not_fitting}
+
+
+def fit_warnings(summary: dict) -> list[str]:
+    """One line per policy that failed all of its own training states of a task (summary["fit"])."""
+    lines = []
+    for p in (summary.get("fit") or {}).get("not_fitting", []):
+        cells = summary["fit"]["conditions"][p["condition"]]["cells"]
+        counts = [cells[f"{key_str(p['seed'])}/{key_str(t)}"] for t in p["tasks"]]
+        tasks = ", ".join(f"task {t} ({c['successes']}/{c['n']})" for t, c in zip(p["tasks"], counts))
+        lines.append(f"policy {p['condition']} seed {p['seed']} failed its own training states of {tasks}: "
+                     "it did not fit them, so its held-out failures there say nothing about generalisation")
+    return lines
+
+
 def summarize_knockout(recs: Sequence[EpisodeRecord], main: Sequence[EpisodeRecord]) -> dict:
     """{COND: {MODE: ...}}; ``vs_main`` pairs with the same condition's main records on shared keys."""
     main_success: dict[str, dict[tuple, bool]] = {}
@@ -235,7 +278,7 @@ def summarize(records: Sequence[EpisodeRecord], baseline: str = "c0",
     """The summary.json structure. ``contrasts`` None runs the study's (see ``summarize_main``).
     Raises InputError for a missing baseline/contrast condition, incomplete pairing or a declared
     failed run the main records lack. ``main`` is None when there are no main records (contrasts
-    then unused); ``training`` ({} without summaries) is App. B's fit table; ``failed_runs``
+    then unused); ``fit`` is the closed-loop fit check (:func:`summarize_fit`); ``training`` ({} without summaries) is App. B's fit table; ``failed_runs``
     lists the runs whose seed the contrasts also report excluded."""
     by_exp: dict[str, list[EpisodeRecord]] = defaultdict(list)
     for r in records:
@@ -248,6 +291,7 @@ def summarize(records: Sequence[EpisodeRecord], baseline: str = "c0",
         if main else None,
         "frame": summarize_levels(by_exp.get("frame", [])),
         "layout": summarize_levels(by_exp.get("layout", [])),
+        "fit": summarize_fit(by_exp.get("fit", []), main),
         "knockout": summarize_knockout(by_exp.get("knockout", []), main),
         "training": summarize_training(training, train_order),
         "failed_runs": summarize_failed(failed, condition_order([*train_order, *(f.condition for f in failed)])),

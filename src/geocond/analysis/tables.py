@@ -316,6 +316,37 @@ def knockout_table(summary: dict) -> Table | None:
     return Table("knockout", cols, rows, "llccrcccr", midrules_before=breaks)
 
 
+def fit_table(summary: dict) -> Table | None:
+    """The closed-loop fit check (beyond the paper): successes on each policy's own training
+    states per (seed, task), a dagger where it failed all of them, beside the held-out rate."""
+    fit = summary["fit"]
+    if not fit:
+        return None
+    keys = sorted({k for c in fit["conditions"].values() for k in c["cells"]},
+                  key=lambda k: tuple(float(x) for x in k.split("/")))
+    seeds = list(dict.fromkeys(k.split("/")[0] for k in keys))
+    tasks = sorted({k.split("/")[1] for k in keys}, key=float)
+    rows = []
+    for name, c in fit["conditions"].items():
+        row = [name]
+        for s in seeds:
+            for t in tasks:
+                cell = c["cells"].get(f"{s}/{t}")
+                row.append(NONE if cell is None else
+                           f"{cell['successes']}/{cell['n']}" + ("" if cell["successes"] else DAGGER))
+        held = c["heldout_rate_pct"]
+        rows.append(row + [f"{c['successes']}/{c['n']}", fnum(c["rate_pct"]), NONE if held is None else fnum(held)])
+    cols = ["condition"] + [f"t{t}" for _ in seeds for t in tasks] + ["own states", "fit %", "held-out %"]
+    groups = [("", 1)] + [(f"seed {s}", len(tasks)) for s in seeds] + [("", 3)]
+    align = "l" + "".join("c" * len(tasks) + "|" for _ in seeds) + "ccc"
+    notes = ["Closed-loop success on the policy's own training initial states (the states its "
+             "demonstrations start from), beside the held-out rate of the main experiment."]
+    if fit["not_fitting"]:
+        notes.append(f"{DAGGER}The policy failed all of its own training states of this task: it did not fit "
+                     "them, so its held-out failures there say nothing about generalisation.")
+    return Table("fit", cols, rows, align, groups, notes=notes)
+
+
 def training_table(summary: dict) -> Table | None:
     """App. B: final training L1 per condition and seed (dagger: not converged), mean +- sd."""
     training = summary["training"]
@@ -352,6 +383,7 @@ BUILDERS = {
     "layout": layout_table,
     "frame": frame_table,
     "knockout": knockout_table,
+    "fit": fit_table,
     "training": training_table,
 }
 

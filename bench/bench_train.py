@@ -1,0 +1,146 @@
+"""Training cost per step of the tiny host on CPU, and where it goes.
+
+For each batch size it times the trainer's own step (:func:`geocond.train.trainer.optimization_step`
+on batches from its ``EpisodeBatcher``) in three parts: forward (with the event-weighted L1),
+backward, and clipping + AdamW; and, inside the forward, the share of transformers' chunked gated
+delta rule (the GDN layers' core). Each is measured twice in the same process, alternating, with
+the delta rule in 64-token chunks (transformers' default) and in the
+:data:`geocond.model.backbone.CPU_DELTA_RULE_CHUNK`-token chunks geocond uses on CPU; the last
+column is the ratio. Episodes are random, of LIBERO-Spatial lengths (``--min-len``..``--max-len``
+control steps), on the tiny host's real classes.
+
+    python bench/bench_train.py                      # c0 and c2, batches 1 4 8
+    python bench/bench_train.py --batches 4 --steps 20 --json train.json
+
+Run it on a quiet machine (one torch thread; another process on the same cores distorts it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+DEFAULT_CHUNK = 64  # transformers' torch_chunk_gated_delta_rule default
+
+
+class DeltaRuleTimer:
+    """Sets the delta rule's chunk size and sums the time spent in it (forward only)."""
+
+    def __init__(self):
+        from transformers.models.qwen3_5 import modeling_qwen3_5
+
+        self.module = modeling_qwen3_5
+        self.wrapped = modeling_qwen3_5.torch_chunk_gated_delta_rule  # geocond's CPU wrapper
+        self.chunk, self.seconds = DEFAULT_CHUNK, 0.0
+
+    def __call__(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return self.wrapped.__wrapped__(*args, **{**kwargs, "chunk_size": self.chunk})
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+    def __enter__(self):
+        self.module.torch_chunk_gated_delta_rule = self
+        return self
+
+    def __exit__(self, *exc):
+        self.module.torch_chunk_gated_delta_rule = self.wrapped
+
+
+def timed_step(policy, batch, params, optimizer, scheduler, cfg, timer) -> dict:
+    """The parts of optimization_step, timed one by one (same operations, same order)."""
+    import torch
+
+    from geocond.train.trainer import l1_losses
+
+    timer.seconds = 0.0
+    t0 = time.perf_counter()
+    objective, _plain = l1_losses(policy(batch.inputs), batch)
+    t1 = time.perf_counter()
+    optimizer.zero_grad(set_to_none=True)
+    objective.backward()
+    t2 = time.perf_counter()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+    optimizer.step()
+    scheduler.step()
+    t3 = time.perf_counter()
+    return {"forward": t1 - t0, "backward": t2 - t1, "optimizer": t3 - t2, "step": t3 - t0,
+            "delta_rule_forward": timer.seconds}
+
+
+def bench(condition: str, batch_size: int, args) -> dict:
+    import torch
+
+    from bench_gpu_paper import FixedLengthInstructions, random_episodes
+    from geocond.model.backbone import BackboneConfig, load_backbone
+    from geocond.model.policy import GeocondPolicy, PolicyConfig
+    from geocond.model.tokenizer import InstructionTokenizer
+    from geocond.train.trainer import EpisodeBatcher, TrainConfig, make_optimizer
+
+    backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
+    policy = GeocondPolicy(PolicyConfig(condition=condition), backbone).train()
+    pc = policy.config
+    tokenizer = InstructionTokenizer(FixedLengthInstructions(backbone.text_config.vocab_size, 18))
+    cfg = TrainConfig(batch_size=batch_size, steps=10_000, warmup_steps=1)
+    episodes = random_episodes(max(batch_size, 8), args.min_len, args.max_len, pc.num_cameras * pc.vision_dim,
+                               pc.proprio_dim)
+    batcher = EpisodeBatcher(episodes, condition, pc.chunk, tokenizer, cfg, torch.Generator().manual_seed(0),
+                             prev_action_steps=pc.prev_action_steps)
+    params, optimizer, scheduler = make_optimizer(policy, cfg)
+    parts: dict[int, list[dict]] = {DEFAULT_CHUNK: [], args.chunk: []}
+    with DeltaRuleTimer() as timer:
+        for i in range(args.warmup + args.steps):
+            batch = batcher.sample()
+            for chunk in parts:  # the same batch under both chunk sizes, alternating
+                timer.chunk = chunk
+                row = timed_step(policy, batch, params, optimizer, scheduler, cfg, timer)
+                if i >= args.warmup:
+                    parts[chunk].append(row)
+    med = {chunk: {k: statistics.median(r[k] for r in rows) for k in rows[0]} for chunk, rows in parts.items()}
+    return {"condition": condition, "batch": batch_size, "chunks": {str(c): m for c, m in med.items()},
+            "speedup": med[DEFAULT_CHUNK]["step"] / med[args.chunk]["step"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--conditions", nargs="+", default=["c0", "c2"])
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 4, 8])
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--min-len", type=int, default=110)
+    ap.add_argument("--max-len", type=int, default=180)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from geocond.model.backbone import CPU_DELTA_RULE_CHUNK
+
+    torch.set_num_threads(1)
+    args.chunk = CPU_DELTA_RULE_CHUNK
+    rows = [bench(c, b, args) for c in args.conditions for b in args.batches]
+    print(f"tiny host, CPU, 1 thread, episodes of {args.min_len}-{args.max_len} steps, median of {args.steps} steps; "
+          f"ms per step (forward / backward / optimizer; delta rule = its share of the forward)")
+    print(f"{'cond':5s} {'B':>3s} {'chunk':>5s} {'step':>7s} {'fwd':>7s} {'bwd':>7s} {'opt':>6s} {'delta rule':>10s} "
+          f"{'per episode':>11s} {'64/' + str(args.chunk):>6s}")
+    for r in rows:
+        for chunk, m in r["chunks"].items():
+            speed = f"{r['speedup']:6.2f}" if chunk == str(args.chunk) else ""
+            print(f"{r['condition']:5s} {r['batch']:3d} {chunk:>5s} {1e3 * m['step']:7.1f} {1e3 * m['forward']:7.1f} "
+                  f"{1e3 * m['backward']:7.1f} {1e3 * m['optimizer']:6.1f} "
+                  f"{100 * m['delta_rule_forward'] / m['forward']:9.0f}% {1e3 * m['step'] / r['batch']:11.1f} {speed}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,22 @@
+"""bench/bench_train.py at tiny sizes: both chunk sizes timed on the same batches, parts add up."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+
+
+def test_train_bench_times_each_part_under_both_delta_rule_chunk_sizes(tmp_path):
+    import bench_train
+
+    out = tmp_path / "train.json"
+    assert bench_train.main(["--conditions", "c2", "--batches", "2", "--steps", "1", "--warmup", "1",
+                             "--min-len", "20", "--max-len", "24", "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())
+    assert set(row["chunks"]) == {"64", "16"} and row["speedup"] > 0
+    for m in row["chunks"].values():
+        assert m["step"] == pytest.approx(m["forward"] + m["backward"] + m["optimizer"], rel=1e-6)
+        assert 0 < m["delta_rule_forward"] < m["forward"]
