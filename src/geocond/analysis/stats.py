@@ -2,7 +2,11 @@
 identical keys, per-seed / leave-one-seed-out / task-exclusion differences and cell signs.
 
 Rates and differences are in percent / percentage points; nothing is rounded here.
-scipy and statsmodels are imported on first use, so importing this module stays cheap.
+scipy is imported on first use, so importing this module stays cheap. The Wilson interval and the
+exact McNemar test are statsmodels' (``proportion_confint(method="wilson")``, ``mcnemar(exact=True)``)
+term for term on scipy alone: importing statsmodels would cost every analysis job about 0.2 s
+more (its package imports its tools and their dependencies); the tests check both against
+statsmodels bit for bit.
 """
 
 from __future__ import annotations
@@ -14,9 +18,19 @@ PairKey = tuple[int, int, int]  # (seed, task, episode)
 
 def wilson_pct(successes: int, n: int) -> list[float]:
     """Wilson 95% interval of successes/n, in percent."""
-    from statsmodels.stats.proportion import proportion_confint
+    import numpy as np
+    from scipy.stats import norm
 
-    lo, hi = proportion_confint(successes, n, alpha=0.05, method="wilson")
+    # statsmodels' arithmetic, in its order, so the floats are the same bits
+    count, nobs = np.asarray(successes), np.asarray(n)
+    q = count / nobs
+    crit = norm.isf(0.05 / 2.0)
+    crit2 = crit**2
+    denom = 1 + crit2 / nobs
+    center = (q + crit2 / (2 * nobs)) / denom
+    dist = crit * np.sqrt(q * (1.0 - q) / nobs + crit2 / (4.0 * nobs**2))
+    dist /= denom
+    lo, hi = np.clip(center - dist, 0, 1), np.clip(center + dist, 0, 1)
     return [float(lo) * 100.0, float(hi) * 100.0]
 
 
@@ -24,10 +38,11 @@ def mcnemar_p(wins: int, losses: int) -> float:
     """Exact two-sided McNemar p from the discordant counts (1.0 when there are none)."""
     if wins + losses == 0:
         return 1.0
-    from statsmodels.stats.contingency_tables import mcnemar
+    from scipy.stats import binom
 
-    # Concordant cells do not enter the exact test; 0 keeps the table valid.
-    return float(mcnemar([[0, wins], [losses, 0]], exact=True).pvalue)
+    # Concordant cells do not enter the exact test. As statsmodels: twice the smaller tail of
+    # Binomial(wins + losses, 1/2), at most 1.
+    return float(min(binom.cdf(float(min(wins, losses)), int(wins + losses), 0.5) * 2, 1.0))
 
 
 def sign_test_p(wins: int, losses: int) -> float:
