@@ -1,0 +1,361 @@
+"""Per-job start-up of the workflow's ``geocond`` commands: a "before" revision vs this tree (issue 9).
+
+Every job is a real ``geocond`` command of a Snakemake rule, run on small real inputs this script
+builds itself, in a fresh ``python`` process per run (cwd: the inputs folder). Its start-up is the
+wall time from starting the process until the job's first real work begins, or until it exits for
+the jobs that are start-up and little else:
+
+* light jobs (neither the simulator nor the host): ``manifest verify``, ``manifest make``,
+  ``analyze`` (the paper's records of ``tests/fixtures/paper_records.py``), ``trajectories``: the
+  whole job;
+* torch jobs: ``train`` of the frame diagnostic's MLP and of c0 on the tiny host, ``vision-features``
+  on the tiny host: until the training loop (``train_policy``) / the first encoded frame
+  (``write_vision_features``) is entered;
+* simulator jobs: ``demos``, ``cache``, ``evaluate`` (frame: the MLP; main: c0 on the tiny host),
+  ``videos``: until the first episode starts (``run_expert``, ``replay_demo``, ``run_episode``,
+  ``render_video``), i.e. imports plus building the scene and loading the policy.
+
+A marker ``module:function`` is patched in as its module is imported (the import itself is not
+moved); the process exits when it is first called. A job whose marker never fires (renamed in the
+revision) is timed to its end and marked ``end*``. Each process also reports which of
+:data:`HEAVY_MODULES` it had imported by then.
+
+The "before" revision (``--before``, default ``dafab0e``) is checked out with ``git worktree add``
+into a temporary folder and run with ``PYTHONPATH`` at its ``src``; this tree with ``PYTHONPATH``
+at ``src``. Both run on the same inputs (built with this tree), interleaved run by run, and every
+cell is the median of ``--repeats`` runs. ``before/after`` > 1: this tree starts faster.
+
+    python bench/bench_startup.py                     # every job (builds sim inputs: ~1-2 min)
+    python bench/bench_startup.py --jobs light        # only the jobs without simulator and host
+    python bench/bench_startup.py --before HEAD~3 --repeats 5 --json startup.json
+
+Wall times depend on what else runs on the machine: note ``uptime`` with the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))  # the inputs are written with this tree's geocond
+HEAVY_MODULES = ("torch", "transformers", "peft", "libero", "robosuite", "mujoco", "statsmodels", "scipy.stats",
+                 "matplotlib", "h5py")
+REPORT_PREFIX = "GEOCOND-STARTUP "
+
+# Runs one geocond command in this process: argv[1] the modules to report, argv[2] the marker
+# ("" for none), the rest the command's arguments. Prints one REPORT_PREFIX line on stderr.
+PROBE = r'''
+import json, os, sys
+heavy, marker, argv = json.loads(sys.argv[1]), sys.argv[2], sys.argv[3:]
+def report(reached):
+    sys.stdout.flush()
+    seen = sorted(m for m in heavy if m in sys.modules)
+    sys.stderr.write("\n" + PREFIX + json.dumps({"marker_reached": reached, "imported": seen}) + "\n")
+    sys.stderr.flush()
+if marker:
+    import importlib.abc, importlib.util
+    module_name, function_name = marker.split(":")
+    class MarkerFinder(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name != module_name:
+                return None
+            sys.meta_path.remove(self)
+            spec = importlib.util.find_spec(name)
+            execute = spec.loader.exec_module
+            def exec_module(module):
+                execute(module)
+                def reached(*args, **kwargs):
+                    report(True)
+                    os._exit(0)
+                setattr(module, function_name, reached)
+            spec.loader.exec_module = exec_module
+            return spec
+    sys.meta_path.insert(0, MarkerFinder())
+from geocond.cli import main
+rc = main(argv)
+report(False)
+sys.exit(rc)
+'''.replace("PREFIX", repr(REPORT_PREFIX))
+
+TRAIN_STEPS = {"steps": 2, "batch_size": 2, "log_every": 1, "checkpoint_every": 2, "warmup_steps": 1}
+TINY = {"source": "tiny"}
+SIM = {"camera_size": 32, "max_steps": 20}
+
+
+@dataclass(frozen=True)
+class Job:
+    name: str
+    argv: tuple[str, ...]  # geocond arguments, relative to the inputs folder; "{out}": a fresh folder
+    marker: str | None = None  # "module:function" whose first call ends the start-up
+    kind: str = "light"  # light | torch | sim: which inputs it needs
+
+
+def _settings(**sections) -> str:
+    return json.dumps(sections, sort_keys=True)
+
+
+JOBS: tuple[Job, ...] = (
+    Job("manifest verify", ("manifest", "verify", "light/manifest.json")),
+    Job("manifest make", ("manifest", "make", "--demos", "light/demos/task0.hdf5", "light/demos/task4.hdf5",
+                          "--n-train", "3", "--n-heldout", "3", "--seed", "0", "--out", "{out}/manifest.json")),
+    Job("analyze", ("analyze", "light/records/paper.jsonl", "--out", "{out}")),
+    Job("trajectories", ("trajectories", "light/cells/eval", "--out", "{out}")),
+    Job("train state-abs-mlp", ("train", "--policy", "state-abs-mlp", "--seed", "0", "--manifest", "sim/manifest.json",
+                                "--cache", "sim/cache_task0.h5", "--settings", _settings(train=TRAIN_STEPS),
+                                "--out", "{out}"), "geocond.train.trainer:train_policy", "torch"),
+    Job("train c0 (tiny host)", ("train", "--policy", "c0", "--seed", "0", "--manifest", "sim/manifest.json",
+                                 "--cache", "sim/cache_task0.h5", "--vision", "sim/vision_task0.h5",
+                                 "--settings", _settings(backbone=TINY, train=TRAIN_STEPS), "--out", "{out}"),
+        "geocond.train.trainer:train_policy", "torch"),
+    Job("vision-features (tiny host)", ("vision-features", "--cache", "sim/cache_task0.h5",
+                                        "--settings", _settings(backbone=TINY), "--out", "{out}/vision.h5"),
+        "geocond.model.vision:write_vision_features", "torch"),
+    Job("demos", ("demos", "--task", "0", "--n", "1", "--camera-size", str(SIM["camera_size"]),
+                  "--out", "{out}/task0.hdf5"), "geocond.data.expert:run_expert", "sim"),
+    Job("cache", ("cache", "--manifest", "sim/manifest.json", "--task", "0", "--settings", _settings(sim=SIM),
+                  "--out", "{out}/cache.h5"), "geocond.data.cache:replay_demo", "sim"),
+    Job("evaluate frame state-abs-mlp", ("evaluate", "--experiment", "frame", "--policy", "sim/train_mlp/policy",
+                                         "--manifest", "sim/manifest.json", "--task", "0", "--seed", "0",
+                                         "--variants", "0", "--episodes", "1", "--settings", _settings(sim=SIM),
+                                         "--out", "{out}/task0.jsonl"), "geocond.evaluate.rollout:run_episode", "sim"),
+    Job("evaluate main c0 (tiny host)", ("evaluate", "--experiment", "main", "--policy", "sim/train_c0/policy",
+                                         "--manifest", "sim/manifest.json", "--task", "0", "--seed", "0",
+                                         "--settings", _settings(backbone=TINY, sim=SIM), "--out", "{out}/task0.jsonl"),
+        "geocond.evaluate.rollout:run_episode", "sim"),
+    Job("videos", ("videos", "sim/eval/frame/state-abs-mlp/seed0/task0.jsonl", "--out", "{out}"),
+        "geocond.evaluate.videos:render_video", "sim"),
+)
+KINDS = ("light", "torch", "sim")
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs
+# ---------------------------------------------------------------------------------------------
+def _synthetic_demos(path: Path, task: int, n: int, seed: int) -> None:
+    """``n`` demonstrations of random content in the LIBERO HDF5 layout (for the manifest jobs)."""
+    import numpy as np
+
+    from geocond.data.hdf5 import Demo, write_demos
+
+    rng = np.random.default_rng(seed)
+    demos = []
+    for i in range(n):
+        T = 5 + i
+        ee, ori = rng.normal(size=(T, 3)), rng.normal(size=(T, 3))
+        demos.append(Demo(
+            actions=rng.uniform(-1, 1, (T, 7)), states=rng.normal(size=(T, 92)), rewards=None, dones=None,
+            obs={"ee_pos": ee, "ee_ori": ori, "ee_states": np.hstack([ee, ori]),
+                 "gripper_states": rng.normal(size=(T, 2)), "joint_states": rng.normal(size=(T, 7))},
+            images={cam: rng.integers(0, 255, (T, 8, 8, 3), dtype=np.uint8) for cam in ("agentview", "wrist")},
+            robot_states=rng.normal(size=(T, 9)), poses=rng.normal(size=(T, 21)), init_state=rng.normal(size=92),
+            init_state_id=i, seed=i, model_file="<mujoco/>"))
+    write_demos(path, demos, task_id=task, instruction=f"task {task}", problem_name="libero_tabletop_manipulation",
+                bddl_file_name=f"/nonexistent/task{task}.bddl", n_init_states=50)
+
+
+def _trajectory_cells(root: Path) -> None:
+    """Cells of records with their ``.traj.npz`` (straight EE paths), main and frame, for ``trajectories``."""
+    import numpy as np
+
+    from geocond.evaluate.trajectory import Trajectory, trajectory_path, write_trajectories
+    from geocond.geometry import POSE
+    from geocond.records import EpisodeRecord, identity_key
+
+    def line(end_xy, steps=10):
+        poses = np.zeros((steps + 1, POSE.dim), np.float32)
+        s = np.linspace(0, 1, steps + 1)[:, None]
+        ee = POSE.pos("ee")
+        poses[:, ee.start:ee.start + 2] = (1 - s) * np.array([-0.2, 0.0]) + s * np.array(end_xy)
+        actions = np.zeros((steps, 7), np.float32)
+        actions[:, 6] = -1
+        return Trajectory(actions, poses, np.zeros((steps + 1, 2), np.float32))
+
+    cells = [("main", "c0", 0, None), ("main", "c0", 1, None), ("frame", "state-abs", 0, (0, 90)),
+             ("frame", "state-rel", 0, (0, 90))]
+    for experiment, policy, seed, levels in cells:
+        path = root / f"eval/{experiment}/{policy}/seed{seed}/task0.jsonl"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        records = [EpisodeRecord(experiment=experiment, condition=policy, seed=seed, task=0, episode=e,
+                                 success=ok, reach=ok, grasp=ok, transport=ok, place=ok, min_ee_obj_dist=0.02,
+                                 level=level, steps=10)
+                   for e, ok in ((3, True), (5, False)) for level in (levels or (None,))]
+        path.write_text("".join(r.to_line() for r in records))
+        write_trajectories(trajectory_path(path), [(identity_key(r.to_json()), line((0.1 * i, 0.1)))
+                                                   for i, r in enumerate(records)])
+
+
+def build_light_inputs(root: Path) -> None:
+    """Under ``root/light``: the paper's records, trajectory cells, two synthetic demo files and their manifest."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from fixtures.paper_records import paper_records, write_jsonl
+
+    from geocond.data.manifest import make_manifest
+
+    light = root / "light"
+    write_jsonl(light / "records/paper.jsonl", paper_records())
+    _trajectory_cells(light / "cells")
+    for task in (0, 4):
+        _synthetic_demos(light / f"demos/task{task}.hdf5", task, 6, seed=task)
+    cwd = os.getcwd()
+    os.chdir(root)  # the manifest lists the files relative to the folder the jobs run in
+    try:
+        make_manifest(["light/demos/task0.hdf5", "light/demos/task4.hdf5"], 3, 3, seed=0, out="light/manifest.json")
+    finally:
+        os.chdir(cwd)
+
+
+def build_sim_inputs(root: Path, log=print) -> None:
+    """Under ``root/sim``, with this tree's geocond (the real simulator, the tiny host): one demo of
+    task 0, its manifest, frame cache, vision features, two trained policies and one evaluated cell."""
+    steps = [
+        ("demos", "--task", "0", "--n", "1", "--camera-size", str(SIM["camera_size"]), "--out", "sim/demos/task0.hdf5"),
+        ("manifest", "make", "--demos", "sim/demos/task0.hdf5", "--n-train", "1", "--n-heldout", "2", "--seed", "0",
+         "--out", "sim/manifest.json"),
+        ("cache", "--manifest", "sim/manifest.json", "--task", "0", "--settings", _settings(sim=SIM),
+         "--out", "sim/cache_task0.h5"),
+        ("vision-features", "--cache", "sim/cache_task0.h5", "--settings", _settings(backbone=TINY),
+         "--out", "sim/vision_task0.h5"),
+        ("train", "--policy", "state-abs-mlp", "--seed", "0", "--manifest", "sim/manifest.json",
+         "--cache", "sim/cache_task0.h5", "--settings", _settings(train=TRAIN_STEPS), "--out", "sim/train_mlp"),
+        ("train", "--policy", "c0", "--seed", "0", "--manifest", "sim/manifest.json", "--cache", "sim/cache_task0.h5",
+         "--vision", "sim/vision_task0.h5", "--settings", _settings(backbone=TINY, train=TRAIN_STEPS),
+         "--out", "sim/train_c0"),
+        ("evaluate", "--experiment", "frame", "--policy", "sim/train_mlp/policy", "--manifest", "sim/manifest.json",
+         "--task", "0", "--seed", "0", "--variants", "0", "--episodes", "1", "--settings", _settings(sim=SIM),
+         "--out", "sim/eval/frame/state-abs-mlp/seed0/task0.jsonl"),
+    ]
+    for argv in steps:
+        log(f"[inputs] geocond {' '.join(argv[:2])} ...")
+        proc = subprocess.run([sys.executable, "-m", "geocond.cli", *argv], cwd=root, env=_env(ROOT / "src"),
+                              capture_output=True, text=True)
+        if proc.returncode:
+            raise RuntimeError(f"geocond {' '.join(argv)} failed:\n{proc.stderr[-3000:]}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Timing
+# ---------------------------------------------------------------------------------------------
+def _env(src: Path) -> dict[str, str]:
+    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env.pop("PYTHONSTARTUP", None)
+    return env
+
+
+def time_job(job: Job, src: Path, cwd: Path) -> dict:
+    """One fresh process of ``job`` with the geocond under ``src``: {"seconds", "marker_reached", "imported"}."""
+    out = Path(tempfile.mkdtemp(prefix="out-", dir=cwd))
+    argv = [a.replace("{out}", str(out)) for a in job.argv]
+    cmd = [sys.executable, "-c", PROBE, json.dumps(HEAVY_MODULES), job.marker or "", *argv]
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, env=_env(src), capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    shutil.rmtree(out, ignore_errors=True)
+    reports = [ln[len(REPORT_PREFIX):] for ln in proc.stderr.splitlines() if ln.startswith(REPORT_PREFIX)]
+    if proc.returncode or not reports:
+        raise RuntimeError(f"{job.name} ({src}): exit {proc.returncode}\n{proc.stderr[-3000:]}")
+    return {"seconds": seconds, **json.loads(reports[-1])}
+
+
+def measure(jobs, trees: dict[str, Path], cwd: Path, repeats: int, log=print) -> list[dict]:
+    """Per job and tree (label -> src folder): the median start-up of ``repeats`` fresh processes, the
+    trees interleaved run by run so that a change in the machine's load hits both alike."""
+    rows = []
+    for job in jobs:
+        runs: dict[str, list[dict]] = {label: [] for label in trees}
+        for _ in range(repeats):
+            for label, src in trees.items():
+                runs[label].append(time_job(job, src, cwd))
+        row = {"job": job.name, "until": "first work" if job.marker else "end", "command": "geocond " + " ".join(job.argv)}
+        for label, results in runs.items():
+            row[label] = {"median_s": statistics.median(r["seconds"] for r in results),
+                          "runs_s": [r["seconds"] for r in results],
+                          "marker_reached": all(r["marker_reached"] for r in results),
+                          "imported": results[-1]["imported"]}
+        rows.append(row)
+        log(format_row(row, list(trees)))
+    return rows
+
+
+def speedup(row: dict, before: str = "before", after: str = "after") -> float:
+    """before / after of the medians (> 1: ``after`` starts faster)."""
+    return row[before]["median_s"] / row[after]["median_s"]
+
+
+def _until(row: dict, labels: list[str]) -> str:
+    if row["until"] == "end":
+        return "end"
+    return "first work" if all(row[label]["marker_reached"] for label in labels) else "end*"
+
+
+def _imported(row: dict, before: str, after: str) -> str:
+    """The heavy modules ``after`` imported, then those only ``before`` imported, as ``-name``."""
+    now, then = row[after]["imported"], row[before]["imported"]
+    return " ".join([",".join(now) or "-"] + [f"-{m}" for m in then if m not in now])
+
+
+HEADER = f"{'job':<30} {'until':<10} {'before s':>9} {'after s':>8} {'before/after':>12}  imported by the job (after; -: only before)"
+
+
+def format_row(row: dict, labels: list[str]) -> str:
+    before, after = labels
+    return (f"{row['job']:<30} {_until(row, labels):<10} {row[before]['median_s']:>9.2f} {row[after]['median_s']:>8.2f} "
+            f"{speedup(row, before, after):>12.2f}  {_imported(row, before, after)}")
+
+
+def format_table(rows: list[dict], labels: list[str]) -> str:
+    return "\n".join([HEADER, *(format_row(r, labels) for r in rows)])
+
+
+# ---------------------------------------------------------------------------------------------
+def checkout(rev: str, parent: Path) -> Path:
+    """``rev`` as a detached git worktree under ``parent``; returns its folder."""
+    dest = parent / "before"
+    subprocess.run(["git", "worktree", "add", "--detach", "--quiet", str(dest), rev], cwd=ROOT, check=True)
+    return dest
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--before", default="dafab0e", help="git revision to compare with (default dafab0e)")
+    ap.add_argument("--repeats", type=int, default=3, help="fresh processes per job and tree (median)")
+    ap.add_argument("--jobs", nargs="+", choices=KINDS, default=list(KINDS), help="which kinds of job")
+    ap.add_argument("--json", default=None, help="also write the rows (every run's time) to this file")
+    args = ap.parse_args(argv)
+    jobs = [j for j in JOBS if j.kind in args.jobs]
+    with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
+        tmp = Path(tmp)
+        before = checkout(args.before, tmp)
+        try:
+            inputs = tmp / "inputs"
+            inputs.mkdir()
+            build_light_inputs(inputs)
+            if any(j.kind != "light" for j in jobs):
+                build_sim_inputs(inputs)
+            rev = subprocess.run(["git", "rev-parse", "--short", args.before], cwd=ROOT, capture_output=True,
+                                 text=True).stdout.strip()
+            head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                                  text=True).stdout.strip()
+            print(f"before: {args.before} ({rev}); after: this tree (HEAD {head}); median of {args.repeats} runs; "
+                  f"load average {os.getloadavg()[0]:.2f} at start")
+            print(HEADER)
+            rows = measure(jobs, {"before": before / "src", "after": ROOT / "src"}, inputs, args.repeats)
+            print(f"load average {os.getloadavg()[0]:.2f} at the end")
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"before": args.before, "repeats": args.repeats, "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
