@@ -4,6 +4,7 @@ heavy libraries, and bench/bench_startup.py times jobs and reports them in its t
 Each job runs as a real ``geocond`` command in a fresh process (the bench's probe), on inputs the
 bench builds; no wall-clock time is asserted."""
 
+import re
 import sys
 from pathlib import Path
 
@@ -25,9 +26,16 @@ def inputs(tmp_path_factory):
     return root
 
 
-def test_every_workflow_job_without_simulator_or_host_is_benchmarked():
-    assert {j.argv[0] if j.argv[0] != "manifest" else " ".join(j.argv[:2]) for j in LIGHT_JOBS} == {
-        "manifest verify", "manifest make", "analyze", "trajectories"}
+def _command(argv) -> str:
+    return " ".join(argv[:2]) if argv[0] == "manifest" else argv[0]
+
+
+def test_every_command_the_workflow_rules_run_is_benchmarked():
+    rules = "".join(p.read_text() for p in sorted((ROOT / "workflow/rules").glob("*.smk")))
+    commands = {_command(m.split()) for m in re.findall(r'"geocond ([a-z-]+(?: [a-z]+)?)', rules)}
+    assert "analyze" in commands and "manifest verify" in commands
+    assert commands <= {_command(j.argv) for j in bench.JOBS}
+    assert {_command(j.argv) for j in LIGHT_JOBS} == {"manifest verify", "manifest make", "analyze", "trajectories"}
 
 
 @pytest.mark.parametrize("job", LIGHT_JOBS, ids=lambda j: j.name)
