@@ -231,3 +231,70 @@ def test_collision_geoms_are_not_drawn_as_robosuite_cameras_do_not(env0):
     r.update_scene(env0.sim.data._data, camera="agentview", scene_option=option)
     with_collision = np.ascontiguousarray(r.render()[:, ::-1])
     assert np.abs(with_collision.astype(int) - obs.images["agentview"].astype(int)).mean() > 2
+
+
+def test_view_culling_skips_geoms_outside_the_view_with_identical_images_and_physics(env0):
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    plain = LiberoTaskEnv(0, SimConfig(camera_size=32, view_cull=False))
+    try:
+        groups = env0.sim.model._model.geom_group.copy()
+        a, b = env0.reset(2, 0), plain.reset(2, 0)
+        for act in np.random.default_rng(1).uniform(-0.5, 0.5, (8, 7)):
+            a, b = env0.step(act), plain.step(act)
+            np.testing.assert_array_equal(env0.get_state(), plain.get_state())
+            for cam in ("agentview", "wrist"):
+                np.testing.assert_array_equal(a.images[cam], b.images[cam])
+        # the wrist camera sees a part of the scene: the geoms outside it are left out of its scene
+        drawn = {}
+        for env in (env0, plain):
+            r = env._get_renderer()
+            env.render()  # the wrist camera is rendered last
+            drawn[env is env0] = r.scene.ngeom
+        assert drawn[True] <= drawn[False] - 10, drawn
+        np.testing.assert_array_equal(env0.sim.model._model.geom_group, groups)  # the physics model is untouched
+    finally:
+        plain.close()
+
+
+def test_view_culling_stands_aside_when_reflections_could_show_geoms_outside_the_view():
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    with LiberoTaskEnv(0, SimConfig(camera_size=16, reflections=True)) as env:
+        env.reset(0, 0)
+        assert not env._view_cull.enabled
+
+
+def test_consecutive_demos_of_one_scene_compile_it_once_and_replay_identically(monkeypatch):
+    """Official demos rebuild their scene from model_file; the same XML twice in a row is compiled once."""
+    import dataclasses
+
+    from geocond.sim.libero_setup import ensure_libero
+
+    ensure_libero()  # MUJOCO_GL=egl before mujoco is imported
+    import mujoco
+
+    from geocond.data.cache import replay_demo
+    from geocond.data.expert import rollout_to_demo, run_expert
+    from geocond.sim.env import LiberoTaskEnv, SimConfig
+
+    compiled = []
+    real = mujoco.MjModel.from_xml_string
+    monkeypatch.setattr(mujoco.MjModel, "from_xml_string", lambda *a, **k: compiled.append(1) or real(*a, **k))
+    with LiberoTaskEnv(8, SimConfig(camera_size=16)) as env:
+        assert len(compiled) == 1  # robosuite builds the task's scene
+        r = run_expert(env, 1, seed=4, max_steps=10)
+        official = dataclasses.replace(rollout_to_demo(env, r, 1, 4), init_state_id=None, seed=None)
+        assert len(compiled) == 1  # resets and rendering reuse it
+        first = replay_demo(env, official)
+        renderer = env._renderer
+        assert len(compiled) == 2
+        again = replay_demo(env, official)
+        assert len(compiled) == 2 and env._renderer is renderer
+        for x, y in zip(first, again):
+            np.testing.assert_array_equal(x.poses(), y.poses())
+            for cam in ("agentview", "wrist"):
+                np.testing.assert_array_equal(x.images[cam], y.images[cam])
+        env.reset(1, 4)  # a reset may move fixtures: the next demo compiles its scene again
+        replay_demo(env, official)
+        assert len(compiled) == 3

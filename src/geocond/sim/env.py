@@ -61,6 +61,7 @@ class SimConfig:
     reflections: bool = False
     shadows: bool = True
     render_max_faces: int | None = 5000  # visual meshes drawn with at most this many faces; None: full meshes
+    view_cull: bool = True  # skip geoms outside each camera's view (identical images, so not in RENDER_FIELDS)
     settle_steps: int = 10
     max_steps: int = 220
     hard_reset: bool = False
@@ -189,6 +190,7 @@ class LiberoTaskEnv:
         self.problem_name: str = self._ctl.problem_name
         self._renderer = None
         self._renderer_model = None
+        self._loaded_xml: str | None = None  # the XML of the model load_model_xml built last
         self.t = 0
         self.init_state_id: int | None = None
         self.seed: int | None = None
@@ -222,9 +224,11 @@ class LiberoTaskEnv:
 
     # ---- rendering ---------------------------------------------------------------------
     def _get_renderer(self):
+        import copy
+
         import mujoco
 
-        from geocond.sim.render_meshes import render_model
+        from geocond.sim.render_meshes import HIDDEN_GROUP, ViewCull, render_model
 
         model = self.sim.model._model
         if self._renderer is not None and self._renderer_model is model:
@@ -233,6 +237,8 @@ class LiberoTaskEnv:
             self._renderer.close()
         size = self.cfg.camera_size
         drawn = render_model(model, self.cfg.render_max_faces)
+        if drawn is model:  # the renderer changes its model (view culling, buffer size): never the physics one
+            drawn = copy.copy(model)
         drawn.vis.global_.offwidth = max(drawn.vis.global_.offwidth, size)
         drawn.vis.global_.offheight = max(drawn.vis.global_.offheight, size)
         if not self.cfg.multisample:
@@ -244,6 +250,12 @@ class LiberoTaskEnv:
         # are drawn in colour by MuJoCo's default options, on top of the visual meshes.
         self._scene_option = mujoco.MjvOption()
         self._scene_option.geomgroup[0] = 0
+        self._scene_option.geomgroup[HIDDEN_GROUP] = 0
+        # a geom outside the view can still show up in a reflection or a shadow
+        casts_shadows = self.cfg.shadows and bool(np.any(drawn.light_castshadow))
+        self._view_cull = ViewCull(drawn, enabled=self.cfg.view_cull and not self.cfg.reflections and not casts_shadows)
+        self._camera_ids = {cam: drawn.camera(cam).id for cam in self.cfg.cameras}
+        self._drawn = drawn
         self._renderer, self._renderer_model = r, model
         return r
 
@@ -255,6 +267,7 @@ class LiberoTaskEnv:
         data = self.sim.data._data
         out = {}
         for cam in self.cfg.cameras:
+            self._view_cull.hide_outside(self._drawn, data, self._camera_ids[cam])
             r.update_scene(data, camera=cam, scene_option=self._scene_option)
             # mujoco.Renderer flips rows already; LIBERO's cameras also need a left-right flip
             # (robosuite's raw frames are rotated 180 degrees).
@@ -295,6 +308,7 @@ class LiberoTaskEnv:
                 f"task {self.task_id}: init_state_id {init_state_id} out of range 0..{self.n_init_states - 1}"
             )
         np.random.seed(int(seed) % (2**32))
+        self._loaded_xml = None  # placement sampling may move fixtures of the loaded model
         self._ctl.reset()
         if self.cfg.hard_reset:
             self._bind()
@@ -343,11 +357,24 @@ class LiberoTaskEnv:
 
     def load_model_xml(self, xml: str) -> None:
         """Rebuild the simulator from a stored MuJoCo XML (LIBERO's per-demo ``model_file``;
-        asset paths are rewritten to this machine's LIBERO assets), as LIBERO's own replay does."""
+        asset paths are rewritten to this machine's LIBERO assets), as LIBERO's own replay does.
+        Consecutive demos of one scene (the same XML) compile it once."""
         from libero.libero.utils.utils import postprocess_model_xml
 
-        self._ctl.reset_from_xml_string(_rewrite_libero_assets(postprocess_model_xml(xml, {})))
+        xml = _rewrite_libero_assets(postprocess_model_xml(xml, {}))
+        if xml == self._loaded_xml:
+            # The same scene as the model loaded last, untouched since (``reset`` forgets it, as
+            # LIBERO's placement sampling may move fixtures): do what robosuite's
+            # reset_from_xml_string does after compiling, and keep the model (and the renderer's).
+            self.raw.deterministic_reset = True
+            try:
+                self.raw.reset()
+            finally:
+                self.raw.deterministic_reset = False
+        else:
+            self._ctl.reset_from_xml_string(xml)
         self._ctl.env.sim.reset()
+        self._loaded_xml = xml
         self._bind()
 
     def close(self) -> None:

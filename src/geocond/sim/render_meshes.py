@@ -18,6 +18,11 @@ own side of thin shells. Kept seams can leave a mesh a little above ``max_faces`
 ~5,700 for 5,000). Meshes at or under ``max_faces`` are drawn as they are. The arrays of a
 decimated mesh are cached on disk (``~/.cache/geocond/render-meshes``), keyed by a hash of the
 mesh and ``max_faces``, so a job pays the decimation once per machine.
+
+:class:`ViewCull` hides, per camera, the geoms that lie wholly outside its view (a bounding sphere
+outside the view cone): llvmpipe transforms every vertex it is given, also those it then clips.
+Those geoms cannot colour a pixel, so the images are identical with or without it; it stands aside
+when reflections or shadow-casting lights could bring a geom outside the view into the image.
 """
 
 from __future__ import annotations
@@ -129,3 +134,45 @@ def render_model(model, max_faces: int | None):
             out.mesh_texcoordnum[mid] = nv
         out.mesh_vertnum[mid], out.mesh_normalnum[mid], out.mesh_facenum[mid] = nv, nv, nf
     return out
+
+
+HIDDEN_GROUP = 5  # a geom group no LIBERO geom uses; the scene option hides it
+
+
+class ViewCull:
+    """Per-camera hiding of the geoms of ``drawn`` (the render model) outside the camera's view.
+
+    :meth:`hide_outside` moves them to :data:`HIDDEN_GROUP` of ``drawn`` (the physics model is
+    another object and never changes) before ``update_scene``; ``scene_option`` must hide that group.
+    A geom is outside when its bounding sphere misses the cone around the square image's corners.
+    """
+
+    def __init__(self, drawn, enabled: bool = True):
+        import mujoco
+
+        if enabled and np.any(drawn.geom_group == HIDDEN_GROUP):
+            raise ValueError(f"render model uses geom group {HIDDEN_GROUP}, which view culling hides")
+        self.enabled = enabled
+        self.groups = drawn.geom_group.copy()
+        radius = drawn.geom_rbound.astype(np.float64).copy()
+        for g in np.flatnonzero(drawn.geom_type == mujoco.mjtGeom.mjGEOM_MESH):
+            mid = drawn.geom_dataid[g]
+            va, nv = int(drawn.mesh_vertadr[mid]), int(drawn.mesh_vertnum[mid])
+            # decimated vertices may sit a little outside the original mesh's sphere
+            radius[g] = max(radius[g], float(np.linalg.norm(drawn.mesh_vert[va:va + nv], axis=1).max()))
+        self.radius = radius * 1.01 + 1e-3
+        self.unbounded = drawn.geom_rbound <= 0  # planes: never hidden
+
+    def hide_outside(self, drawn, data, camera: int) -> int:
+        """Hide the geoms outside ``camera``'s view in ``drawn``; returns how many were hidden."""
+        if not self.enabled:
+            return 0
+        half = np.arctan(np.sqrt(2.0) * np.tan(np.deg2rad(drawn.cam_fovy[camera]) / 2)) + np.deg2rad(0.5)
+        forward = -data.cam_xmat[camera].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
+        v = data.geom_xpos - data.cam_xpos[camera]
+        along = v @ forward
+        perp = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - along * along, 0.0))
+        # signed distance of the centre to the cone's surface (an underestimate behind the apex)
+        outside = (perp * np.cos(half) - along * np.sin(half) > self.radius) & ~self.unbounded
+        drawn.geom_group[:] = np.where(outside, HIDDEN_GROUP, self.groups)
+        return int(outside.sum())
