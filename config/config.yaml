@@ -21,6 +21,7 @@ sim:
   camera_size: 32
   multisample: false
   reflections: false
+  render_max_faces: 2000  # visual meshes decimated to this for rendering only (docs/benchmarks.md); null: full
   settle_steps: 10
   max_steps: 120          # paper profile: 220 (openvla-oft's libero_spatial limit)
   hard_reset: false

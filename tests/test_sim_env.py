@@ -298,3 +298,18 @@ def test_consecutive_demos_of_one_scene_compile_it_once_and_replay_identically(m
         env.reset(1, 4)  # a reset may move fixtures: the next demo compiles its scene again
         replay_demo(env, official)
         assert len(compiled) == 3
+
+
+def test_default_render_model_draws_under_a_quarter_of_the_visual_faces(env0):
+    """A frame on llvmpipe costs what its vertices cost: the default budget keeps ~64k of 293k."""
+    import mujoco
+
+    from geocond.sim.env import SimConfig
+    from geocond.sim.render_meshes import render_model
+
+    model = env0.sim.model._model
+    drawn = render_model(model, SimConfig().render_max_faces)
+    visual = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+              and model.geom_group[g] == 1]
+    faces = {m: sum(int(m.mesh_facenum[m.geom_dataid[g]]) for g in visual) for m in (model, drawn)}
+    assert faces[model] > 250_000 and faces[drawn] < 0.25 * faces[model], faces

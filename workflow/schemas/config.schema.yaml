@@ -75,6 +75,7 @@ properties:
       reflections: {type: boolean, description: floor reflections (costly on CPU)}
       shadows: {type: boolean}
       render_max_faces: {type: ["integer", "null"], minimum: 100, description: "visual meshes are drawn with at most this many faces (decimated, rendering only); null draws the full meshes"}
+      view_cull: {type: boolean, description: "leave out, per camera, the geoms wholly outside its view (identical images, less work)"}
       settle_steps: {type: integer, minimum: 0, description: no-op steps after reset}
       max_steps: {type: integer, minimum: 1, description: step limit of a rollout}
       hard_reset: {type: boolean}

@@ -18,13 +18,12 @@ Choices (documented, tested):
   in ``SimConfig.cameras`` (empty: nothing is rendered and no GL context is created);
   robosuite's own camera observables are disabled. Like robosuite's cameras it draws the visual
   geoms only (not the collision geoms), and it draws them from a render-only copy of the model
-  whose large visual meshes are decimated to ``render_max_faces`` faces
-  (:mod:`geocond.sim.render_meshes`; physics never sees the copy). ``multisample`` (MSAA, the MuJoCo
-  default of 4 samples) and ``reflections`` are off by default: on 2 CPU cores (llvmpipe)
-  at 128x128 with two cameras an ``env.step`` costs ~200 ms with both on, ~63 ms with both
-  off and ~13-16 ms physics only (docs/benchmarks.md). With geocond's renderer at 32x32 (task 0, machine
-  under load, 3 steps, indicative only): 15 ms physics, ~330 ms MSAA+reflections, ~90 ms
-  without; ``bench/bench_env.py`` re-measures on a quiet machine.
+  whose large visual meshes are decimated to ``render_max_faces`` faces (default 2,000), leaving
+  out, per camera, the geoms wholly outside its view (``view_cull``; identical images)
+  (:mod:`geocond.sim.render_meshes`; physics never sees the copy). ``multisample`` (MSAA, the
+  MuJoCo default of 4 samples) and ``reflections`` are off by default. On a CPU (llvmpipe) a
+  frame costs what its vertices cost, not its pixels: two 32-px cameras with full meshes cost
+  ~5x a physics-only step, with the defaults ~1.7-1.9x (``bench/bench_env.py``, docs/benchmarks.md).
   Images are returned upright (uint8, HxWx3), keys ``"agentview"`` and ``"wrist"``.
 * Poses are read from the simulator directly, with robosuite's definitions: EE position =
   ``gripper0_grip_site`` position, EE quaternion = body ``robot0_right_hand`` (xyzw);
@@ -60,7 +59,7 @@ class SimConfig:
     multisample: bool = False
     reflections: bool = False
     shadows: bool = True
-    render_max_faces: int | None = 5000  # visual meshes drawn with at most this many faces; None: full meshes
+    render_max_faces: int | None = 2000  # visual meshes drawn with at most this many faces; None: full meshes
     view_cull: bool = True  # skip geoms outside each camera's view (identical images, so not in RENDER_FIELDS)
     settle_steps: int = 10
     max_steps: int = 220

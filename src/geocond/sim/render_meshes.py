@@ -3,8 +3,9 @@
 Why: on a CPU (Mesa's llvmpipe) a LIBERO-Spatial frame costs what its vertices cost. Task 0's
 scene has ~307k mesh faces, 293k of them in visual meshes (the two black bowls alone 85k, the
 robot's links and pedestal ~150k), and two 32-px cameras took ~5x a physics-only step, almost
-independently of the image size. Drawing each visual mesh with at most ``max_faces`` faces brings
-the two cameras close to the physics step (docs/benchmarks.md, ``bench/bench_env.py``).
+independently of the image size. Drawing each visual mesh with at most ``max_faces`` faces
+(``SimConfig.render_max_faces``, default 2,000: ~64k visual faces in all) brings a rendered step
+under twice the physics step (docs/benchmarks.md, ``bench/bench_env.py``).
 
 Only the renderer sees the copy: the physics model, its collision geoms, masses and contacts are
 untouched, so trajectories are bit-identical with or without decimation. The copy has the same
@@ -14,9 +15,9 @@ Decimation (quadric edge collapse, ``fast_simplification``, a maintained library
 corners are welded by position and texture coordinate (seams stay seams), simplified to
 ``max_faces`` faces, and every kept vertex takes the normal and texture coordinate of an original
 corner it absorbed (replayed collapses give that mapping), so shading and textures stay on their
-own side of thin shells. Kept seams can leave a mesh a little above ``max_faces`` (task 0: at most
-~5,700 for 5,000). Meshes at or under ``max_faces`` are drawn as they are. The arrays of a
-decimated mesh are cached on disk (``~/.cache/geocond/render-meshes``), keyed by a hash of the
+own side of thin shells. Kept seams can leave a mesh above ``max_faces`` (task 0: at most ~5,700,
+the robot's pedestal, for 5,000 and for 2,000). Meshes at or under ``max_faces`` are drawn as they
+are. The arrays of a decimated mesh are cached on disk (``~/.cache/geocond/render-meshes``), keyed by a hash of the
 mesh and ``max_faces``, so a job pays the decimation once per machine.
 
 :class:`ViewCull` hides, per camera, the geoms that lie wholly outside its view (a bounding sphere
@@ -165,7 +166,8 @@ class ViewCull:
 
     def hide_outside(self, drawn, data, camera: int) -> int:
         """Hide the geoms outside ``camera``'s view in ``drawn``; returns how many were hidden."""
-        if not self.enabled:
+        if not self.enabled or drawn.cam_orthographic[camera] or np.any(drawn.cam_sensorsize[camera]):
+            drawn.geom_group[:] = self.groups  # only a perspective camera set by fovy has this cone
             return 0
         half = np.arctan(np.sqrt(2.0) * np.tan(np.deg2rad(drawn.cam_fovy[camera]) / 2)) + np.deg2rad(0.5)
         forward = -data.cam_xmat[camera].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
