@@ -151,8 +151,11 @@ class ViewCull:
     def __init__(self, drawn, enabled: bool = True):
         import mujoco
 
+        from geocond.errors import GeocondError
+
         if enabled and np.any(drawn.geom_group == HIDDEN_GROUP):
-            raise ValueError(f"render model uses geom group {HIDDEN_GROUP}, which view culling hides")
+            raise GeocondError(f"the scene uses geom group {HIDDEN_GROUP}, which view culling hides; "
+                               "set sim.view_cull: false")
         self.enabled = enabled
         self.groups = drawn.geom_group.copy()
         radius = drawn.geom_rbound.astype(np.float64).copy()
