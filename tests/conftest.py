@@ -1,22 +1,17 @@
-import shutil
-import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-WORKFLOW_PATHS = ("Snakefile", "workflow/", "config/", "profiles/", "requirements")
+sys.path.insert(0, str(ROOT / "bench"))
+
+from bench_parallel import copy_workflow as _copy_tracked_workflow  # noqa: E402  (one copy of the rule)
 
 
 def copy_workflow(parent: Path) -> Path:
     """A copy of the tracked workflow files under ``parent``, so no earlier results/ changes the plan."""
-    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
-    dest = parent / "wf"
-    for rel in files:
-        if rel.startswith(WORKFLOW_PATHS):
-            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(ROOT / rel, dest / rel)
-    return dest
+    return _copy_tracked_workflow(parent / "wf")
 
 
 @pytest.fixture
