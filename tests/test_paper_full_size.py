@@ -67,7 +67,7 @@ def test_full_size_overlay_keeps_the_papers_sizes_and_plans_every_rule(tmp_path)
     n_tasks = len(config["study"]["tasks"])
     assert counts["train"] == 6 and counts["train_state_policy"] == 3
     assert counts["cache"] == counts["vision_features"] == n_tasks
-    assert counts["evaluate"] == 6 * n_tasks + 3 + len(config["layout"]["conditions"]) * len(config["layout"]["tasks"]) \
+    assert counts["evaluate"] == 2 * 6 * n_tasks + 3 + len(config["layout"]["conditions"]) * len(config["layout"]["tasks"]) \
         + len(config["knockout"]["conditions"]) * n_tasks
 
 
