@@ -181,7 +181,8 @@ def _resolve_checkpoint(source: str) -> Path:
 
 # Tokens per chunk of transformers' torch gated delta rule on CPU. Its default, 64, runs a 63-step
 # Python loop per chunk; 16-token chunks compute the same outputs (to float rounding) and make a
-# training step of the tiny host about 1.4x faster (bench/bench_train.py). GPUs keep the default.
+# training step of the tiny host 1.08-1.14x faster at batch 4-8 (bench/bench_train.py). GPUs keep
+# the default.
 CPU_DELTA_RULE_CHUNK = 16
 
 
