@@ -278,8 +278,9 @@ def summarize(records: Sequence[EpisodeRecord], baseline: str = "c0",
     """The summary.json structure. ``contrasts`` None runs the study's (see ``summarize_main``).
     Raises InputError for a missing baseline/contrast condition, incomplete pairing or a declared
     failed run the main records lack. ``main`` is None when there are no main records (contrasts
-    then unused); ``fit`` is the closed-loop fit check (:func:`summarize_fit`); ``training`` ({} without summaries) is App. B's fit table; ``failed_runs``
-    lists the runs whose seed the contrasts also report excluded."""
+    then unused); ``fit`` is the closed-loop fit check (:func:`summarize_fit`); ``training`` ({}
+    without summaries) is App. B's fit table; ``failed_runs`` lists the runs whose seed the
+    contrasts also report excluded."""
     by_exp: dict[str, list[EpisodeRecord]] = defaultdict(list)
     for r in records:
         by_exp[r.experiment].append(r)
