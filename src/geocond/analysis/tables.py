@@ -322,10 +322,7 @@ def fit_table(summary: dict) -> Table | None:
     fit = summary["fit"]
     if not fit:
         return None
-    keys = sorted({k for c in fit["conditions"].values() for k in c["cells"]},
-                  key=lambda k: tuple(float(x) for x in k.split("/")))
-    seeds = list(dict.fromkeys(k.split("/")[0] for k in keys))
-    tasks = sorted({k.split("/")[1] for k in keys}, key=float)
+    seeds, tasks = _sorted_seeds_tasks(fit)  # its cells are keyed "seed/task", as the main ones
     rows = []
     for name, c in fit["conditions"].items():
         row = [name]
