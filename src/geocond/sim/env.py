@@ -23,7 +23,7 @@ Choices (documented, tested):
   (:mod:`geocond.sim.render_meshes`; physics never sees the copy). ``multisample`` (MSAA, the
   MuJoCo default of 4 samples) and ``reflections`` are off by default. On a CPU (llvmpipe) a
   frame costs what its vertices cost, not its pixels: two 32-px cameras with full meshes cost
-  ~5x a physics-only step, with the defaults ~1.7-1.9x (``bench/bench_env.py``, docs/benchmarks.md).
+  ~5x a physics-only step, with the defaults 1.66-1.95x (``bench/bench_env.py``, docs/benchmarks.md).
   Images are returned upright (uint8, HxWx3), keys ``"agentview"`` and ``"wrist"``.
 * Poses are read from the simulator directly, with robosuite's definitions: EE position =
   ``gripper0_grip_site`` position, EE quaternion = body ``robot0_right_hand`` (xyzw);
