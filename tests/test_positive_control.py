@@ -40,8 +40,8 @@ def demonstration(tmp_path_factory):
     return demos, cache, vision
 
 
-@pytest.mark.parametrize("name, prev_steps", [("c2", 1), ("f0", 7), ("state-rel", 3)])
-def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstration, name, prev_steps):
+@pytest.mark.parametrize("name, prev_steps, open_loop", [("c2", 1, 1), ("f0", 7, 1), ("state-rel", 3, 1), ("f0", 8, 8)])
+def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstration, name, prev_steps, open_loop):
     from geocond.data.cache import load_cache
     from geocond.data.hdf5 import read_demos
     from geocond.evaluate.rollout import PolicyRunner
@@ -59,11 +59,12 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
     episodes = training_episodes(spec, cached, load_vision_features(vision) if needs_vision else None)
     widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
               "vision_dim": int(episodes[0].vision.shape[1]) // 2}
-    loaded = _randomize(build_policy(spec, BackboneConfig("tiny"), 0, {"prev_action_steps": prev_steps}, widths))
+    values = {"prev_action_steps": prev_steps, "open_loop_steps": open_loop}
+    loaded = _randomize(build_policy(spec, BackboneConfig("tiny"), 0, values, widths))
     batcher = EpisodeBatcher(episodes, spec.condition, loaded.model.config.chunk, loaded.tokenizer,
                              TrainConfig(batch_size=1, prev_action_noise_std=0.0), torch.Generator().manual_seed(0),
-                             prev_action_steps=prev_steps)
-    trained_on = batcher.sample().inputs
+                             prev_action_steps=prev_steps, open_loop_steps=open_loop)
+    trained_on = batcher.batch([0]).inputs  # the demonstration's phase-0 queries: the rollout's
     loaded.model.eval()
     with torch.no_grad():
         full = loaded.model(trained_on)[0]
@@ -81,14 +82,16 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
         assert torch.equal(ids, trained_on.instruction_ids)
         for t, action in enumerate(demo.actions):
             runner.act(obs)
-            online = seen[-1]
+            assert len(seen) == t // open_loop + 1  # queried at frames 0, n, 2n, ... only
+            online, token = seen[-1], t // open_loop
             for field in ("vision", "proprio", "prev_action"):
-                assert torch.equal(getattr(online, field)[0, 0], getattr(trained_on, field)[0, t]), (field, t)
+                assert torch.equal(getattr(online, field)[0, 0], getattr(trained_on, field)[0, token]), (field, t)
             for family, values in trained_on.features.items():
-                assert torch.equal(online.features[family][0, 0], values[0, t]), (family, t)
+                assert torch.equal(online.features[family][0, 0], values[0, token]), (family, t)
             obs = env.step(action)
             runner.executed(action)
-    assert len(seen) == len(demo.actions) > 80
+    assert len(seen) == trained_on.proprio.shape[1] == -(-len(demo.actions) // open_loop)
+    assert len(demo.actions) > 80
     with torch.no_grad():  # the same inputs streamed one step at a time give the full forward's chunks
         state = loaded.model.start_episode(trained_on.instruction_ids, trained_on.instruction_mask)
         streamed = torch.stack([step(state, s)[None] for s in seen])[:, 0]

@@ -168,15 +168,22 @@ class SceneInputEncoder:
             return self._gate_history[int(self._rng.integers(len(self._gate_history)))]
         return g
 
-    def __call__(self, obs, prev_action: np.ndarray):
-        import torch
-
-        from geocond.model.policy import PolicyInputs
-
+    def observe(self, obs, prev_action: np.ndarray) -> dict:
+        """Advance the per-frame features by one control frame (every frame, queried or not, as
+        the cache computes them for every frame of a demonstration); returns them."""
         feats = self.features.update(obs.poses(), float(prev_action[-1]), True)
         gate_family = self.condition.gate_features
         if gate_family is not None:
             feats[gate_family] = self._gate_input(feats[gate_family])
+        return feats
+
+    def __call__(self, obs, prev_action: np.ndarray):
+        """The policy's inputs at a query frame (observes it first)."""
+        import torch
+
+        from geocond.model.policy import PolicyInputs
+
+        feats = self.observe(obs, prev_action)
         if self.num_cameras:
             # Both cameras in one vision-tower call: agent-view then wrist, as in training.
             vision = self.vision.encode(np.stack([obs.images["agentview"], obs.images["wrist"]])).reshape(1, -1)
@@ -208,12 +215,16 @@ class StateInputEncoder:
         grip = np.asarray(obs.proprio)[None, PROPRIO.gripper]
         return self.kind.state_vector(obs.poses()[None], grip, self.signs)[0]
 
+    def observe(self, obs, prev_action: np.ndarray) -> np.ndarray:
+        """Advance by one control frame without querying the policy (keeps the signs continuous)."""
+        return self.state(obs)
+
     def __call__(self, obs, prev_action: np.ndarray):
         import torch
 
         from geocond.model.policy import PolicyInputs
 
-        return PolicyInputs(instruction_ids=None, vision=torch.zeros(1, 1, 0), proprio=_row(self.state(obs)),
+        return PolicyInputs(instruction_ids=None, vision=torch.zeros(1, 1, 0), proprio=_row(self.observe(obs, prev_action)),
                             prev_action=_row(prev_action))
 
 

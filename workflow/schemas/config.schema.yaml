@@ -32,6 +32,7 @@ definitions:
     additionalProperties: false
     properties:
       chunk: {type: integer, minimum: 1, description: actions predicted per step (K)}
+      open_loop_steps: {type: integer, minimum: 1, description: "actions of each chunk executed before the next query (1: receding horizon; at most chunk)"}
       action_dim: {type: integer, minimum: 1}
       prev_action_steps: {type: integer, minimum: 0}
       num_cameras: {type: integer, minimum: 0}

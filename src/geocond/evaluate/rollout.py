@@ -1,8 +1,9 @@
 """Closed-loop rollouts of a saved policy in LIBERO, one episode record per rollout.
 
-Control: every step the policy streams one new token (GDN state and KV cache kept between steps)
-and predicts a chunk of K actions; the first action of the chunk is executed (receding horizon),
-so every control step sees a fresh observation. The policy's inputs come from
+Control: at every query frame the policy streams one new token (GDN state and KV cache kept
+between queries) and predicts a chunk of K actions; its first ``open_loop_steps`` actions are
+executed (1: receding horizon, every control step a query; K: the whole chunk), and the frames in
+between only advance the per-frame features and the action history. The policy's inputs come from
 :mod:`geocond.inputs` (the same code that built its training inputs), computed from what the
 policy is shown (relabeled poses in the frame diagnostic), so f0 and f0-shuffled receive correct
 geometry at evaluation. What varies per episode (a relabeling, a displacement, a gate knockout) is
@@ -66,8 +67,11 @@ class PolicyRunner:
         self.frame = ACTION_FRAMES[loaded.spec.action_frame]
         self.inputs = input_encoder(loaded.spec, self.policy, vision_encoder)
         self.state = None
+        self.open_loop_steps = int(self.policy.config.open_loop_steps)
         self.history = ActionHistory(self.policy.config.prev_action_steps)
         self._quat: np.ndarray | None = None  # EE orientation of the observation acted on last
+        self._chunk: np.ndarray | None = None  # the chunk being executed, and its next action
+        self._next = 0
 
     def start(self, instruction: str, knockout: str | None = None, rng: np.random.Generator | None = None) -> None:
         self.inputs.start(knockout, rng)
@@ -75,16 +79,24 @@ class PolicyRunner:
         with torch.no_grad():
             self.state = self.policy.start_episode(ids, mask)
         self.history = ActionHistory(self.policy.config.prev_action_steps)
-        self._quat = None
+        self._quat, self._chunk, self._next = None, None, 0
 
     @torch.no_grad()
     def act(self, obs) -> np.ndarray:
-        """The action to execute now, in the frame of ``obs``."""
+        """The action to execute now, in the frame of ``obs``: a query's first action, or the next
+        action of the chunk being executed (converted with the orientation of ``obs``, as the
+        trainer converts each demonstration action with that of its own frame)."""
         if self.state is None:
             raise InputError("PolicyRunner.act: call start() first")
         quat = np.asarray(obs.ee_quat, dtype=np.float64)
-        chunk = self.policy.step(self.state, self.inputs(obs, self.history.next_input()).to(self.policy.device))
-        action = chunk[0].double().cpu().numpy()
+        prev = self.history.next_input()
+        if self._chunk is None or self._next == self.open_loop_steps:
+            inputs = self.inputs(obs, prev).to(self.policy.device)
+            self._chunk, self._next = self.policy.step(self.state, inputs).double().cpu().numpy(), 0
+        else:
+            self.inputs.observe(obs, prev)
+        action = self._chunk[self._next]
+        self._next += 1
         if not np.all(np.isfinite(action)):
             raise FloatingPointError(f"policy produced a non-finite action {action.tolist()}")
         self._quat = quat

@@ -32,7 +32,7 @@ from geocond.features import FEATURE_DIMS
 from geocond.errors import InputError
 from geocond.model.backbone import Backbone, BackboneConfig, gdn_layers, load_backbone
 from geocond.model.gate import DecayGateAdapter
-from geocond.model.interface import PreTrainedPolicy
+from geocond.model.interface import PreTrainedPolicy, check_open_loop_steps
 
 # LoRA targets (module-name suffixes inside the text model). q/k/v/o: the 6 full-attention layers;
 # in_proj_qkv + in_proj_z: the GDN layers' QKV projection (Qwen3-Next's fused ``in_proj_qkvz``,
@@ -53,6 +53,10 @@ class PolicyConfig:
 
     condition: a name in ``geocond.conditions.CONDITIONS``.
     chunk: actions predicted per step (K). action_dim: 7 (OSC_POSE delta + gripper).
+    open_loop_steps: actions of each predicted chunk executed before the policy sees the next
+        observation (1..chunk). 1: receding horizon, a token per control step; ``chunk``: the
+        whole chunk, as openvla-oft executes it on LIBERO. The policy's tokens are the frames it
+        is queried at, in training (every phase of each demonstration) and in rollouts alike.
     proprio_dim: width P of the proprio input (B, T, P).
     prev_action_steps: how many previous actions the step token sees; the ``prev_action`` input is
         (B, T, prev_action_steps * action_dim), most recent last. 1 = the last executed action.
@@ -66,6 +70,7 @@ class PolicyConfig:
 
     condition: str = "c0"
     chunk: int = 8
+    open_loop_steps: int = 1
     action_dim: int = 7
     proprio_dim: int = 8
     prev_action_steps: int = 1
@@ -96,6 +101,7 @@ class PolicyConfig:
         for name in ("chunk", "action_dim", "lora_rank", "head_hidden"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"policy config: field {name!r} must be >= 1; got {getattr(self, name)}")
+        check_open_loop_steps(self, "policy config")
         # num_cameras = 0: state-only policies (frame diagnostic, Sec. 3.3) with a (B, T, 0) vision input.
         for name in ("num_cameras", "proprio_dim", "prev_action_steps"):
             if int(getattr(self, name)) < 0:

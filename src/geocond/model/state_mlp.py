@@ -14,7 +14,7 @@ from torch import nn
 
 from geocond.actions import ACTION_DIM
 from geocond.errors import InputError
-from geocond.model.interface import PreTrainedPolicy
+from geocond.model.interface import PreTrainedPolicy, check_open_loop_steps
 
 MLP_CONFIG_FILE = "state_mlp_config.json"
 MLP_WEIGHTS_FILE = "state_mlp.safetensors"
@@ -25,13 +25,14 @@ class StateMLPConfig:
     """``state-abs-mlp``'s configuration (saved as JSON next to its weights).
 
     condition: the registry condition the trainer's batcher consults for feature families
-        (c0: none). chunk / action_dim / proprio_dim / prev_action_steps: as in
+        (c0: none). chunk / open_loop_steps / action_dim / proprio_dim / prev_action_steps: as in
         :class:`geocond.model.policy.PolicyConfig`. hidden, layers: MLP width and number of hidden
         layers (GELU). seed: init seed.
     """
 
     condition: str = "c0"
     chunk: int = 8
+    open_loop_steps: int = 1
     action_dim: int = ACTION_DIM
     proprio_dim: int = 22
     prev_action_steps: int = 1
@@ -51,6 +52,7 @@ class StateMLPConfig:
                 raise InputError(f"state MLP config: field {name!r} must be >= 1; got {getattr(self, name)}")
         if int(self.prev_action_steps) < 0:
             raise InputError(f"state MLP config: field 'prev_action_steps' must be >= 0; got {self.prev_action_steps}")
+        check_open_loop_steps(self, "state MLP config")
 
     @property
     def prev_action_dim(self) -> int:

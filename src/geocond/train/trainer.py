@@ -143,12 +143,19 @@ class Batch:
 class EpisodeBatcher:
     """Draws batches of whole episodes (right-padded) with its own torch.Generator.
 
+    With ``open_loop_steps`` n > 1 a policy is queried every n control steps, so its token
+    sequence is the frames t = p, p + n, p + 2n, ... of an episode: the batcher draws an episode
+    and a phase p (every phase of every demonstration is a sequence of its own). Each token keeps
+    its per-frame inputs and full-rate targets (actions t..t+K-1, the last executed actions as
+    the previous action), exactly what the rollout feeds at a query frame.
+
     Gate features of conditions that shuffle them in training are permuted once per episode, with
     ``shuffle_seed``, when the batcher is built: a fixed scrambling, the same in every run.
     """
 
     def __init__(self, episodes: list[TrainingEpisode], condition: str, chunk: int, tokenizer,
-                 cfg: TrainConfig, generator: torch.Generator, prev_action_steps: int = 1):
+                 cfg: TrainConfig, generator: torch.Generator, prev_action_steps: int = 1,
+                 open_loop_steps: int = 1):
         if not episodes:
             raise InputError("training: no demonstrations to train on")
         self.cond = get_condition(condition)  # the registry entry (what the condition feeds where)
@@ -175,6 +182,10 @@ class EpisodeBatcher:
         ]
         self.prev_action_steps = int(prev_action_steps)
         self._prev = [previous_actions(ep.actions, self.prev_action_steps) for ep in episodes]
+        # (episode, query frames) of every token sequence; with n = 1 one per episode, all frames.
+        n = int(open_loop_steps)
+        self._sequences = [(i, np.arange(phase, ep.length, n)) for i, ep in enumerate(episodes)
+                           for phase in range(min(n, ep.length))]
 
     def features_of(self, i: int, family: str) -> np.ndarray:
         if family == self.cond.gate_features and i in self.gate_override:
@@ -184,15 +195,22 @@ class EpisodeBatcher:
     def sample(self) -> Batch:
         from geocond.model.policy import PolicyInputs
 
-        n = len(self.episodes)
-        idx = torch.randint(n, (self.cfg.batch_size,), generator=self.generator).tolist()
-        T = max(self.episodes[i].length for i in idx)
+        return self.batch(torch.randint(len(self._sequences), (self.cfg.batch_size,), generator=self.generator).tolist())
+
+    def batch(self, drawn: list[int]) -> Batch:
+        """The batch of token sequences ``drawn`` (indices into every (episode, phase) sequence, the
+        episodes' order, phase 0 first); ``sample`` draws them."""
+        from geocond.model.policy import PolicyInputs
+
+        sequences = [self._sequences[j] for j in drawn]
+        idx = [i for i, _ in sequences]
+        T = max(len(frames) for _, frames in sequences)
         B = len(idx)
 
         def pad(arrays: list[np.ndarray]) -> torch.Tensor:
             out = np.zeros((B, T) + arrays[0].shape[1:], dtype=np.float32)
-            for b, a in enumerate(arrays):
-                out[b, : len(a)] = a
+            for b, (a, (_, frames)) in enumerate(zip(arrays, sequences)):
+                out[b, : len(frames)] = a[frames]
             return torch.from_numpy(out)
 
         prev = pad([self._prev[i] for i in idx])
@@ -363,7 +381,8 @@ def train_policy(
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     batcher = EpisodeBatcher(episodes, policy.config.condition, policy.config.chunk, tokenizer, cfg, generator,
-                             prev_action_steps=policy.config.prev_action_steps)
+                             prev_action_steps=policy.config.prev_action_steps,
+                             open_loop_steps=policy.config.open_loop_steps)
     params, optimizer, scheduler = make_optimizer(policy, cfg)
     step, history, elapsed = 0, [], 0.0
     ckpt_path = workdir / CHECKPOINT_FILE
