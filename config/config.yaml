@@ -12,8 +12,8 @@ data:
   source: scripted        # scripted (geocond demos) | official (LIBERO-Spatial HDF5 in official_dir)
   official_dir: null
   official_lock: config/official-demos.lock.json  # pins the official files at their first verification
-  demos_per_task: 4       # scripted demonstrations generated per task
-  n_train: 3              # training demonstrations per task (paper: 35)
+  demos_per_task: 6       # scripted demonstrations generated per task
+  n_train: 4              # training demonstrations per task (paper: 35)
   n_heldout: 2            # held-out initial states per task (paper: 10)
   split_seed: 0
 
@@ -23,7 +23,7 @@ sim:
   reflections: false
   render_max_faces: 2000  # visual meshes decimated to this for rendering only (docs/benchmarks.md); null: full
   settle_steps: 10
-  max_steps: 120          # paper profile: 220 (openvla-oft's libero_spatial limit)
+  max_steps: 220          # openvla-oft's libero_spatial limit; the longest scripted demo takes 179
   hard_reset: false
 
 backbone:
@@ -31,15 +31,16 @@ backbone:
   seed: 0
   dtype: float32
 
-policy: {}                # geocond.model.policy.PolicyConfig fields shared by every condition
+policy:                   # geocond.model.policy.PolicyConfig fields shared by every condition
+  open_loop_steps: 8      # the whole K=8 chunk executed per query, as openvla-oft on LIBERO
 
 train:
-  steps: 150
-  batch_size: 4
-  lr: 0.001
-  warmup_steps: 10
-  log_every: 10
-  checkpoint_every: 50
+  steps: 800
+  batch_size: 16
+  lr: 0.003
+  warmup_steps: 20
+  log_every: 50
+  checkpoint_every: 400
   threads: 1
 
 # Per-condition overrides of the policy/train sections: changing one reruns only that condition.

@@ -12,7 +12,7 @@ fit:
   n_states: 1
 sim:
   camera_size: 32
-  max_steps: 8
+  max_steps: 10          # two policy queries per episode (open_loop_steps 8)
 train:
   steps: 4
   batch_size: 1

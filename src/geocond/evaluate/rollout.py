@@ -81,6 +81,11 @@ class PolicyRunner:
         self.history = ActionHistory(self.policy.config.prev_action_steps)
         self._quat, self._chunk, self._next = None, None, 0
 
+    @property
+    def queries_next(self) -> bool:
+        """Whether the next ``act`` queries the policy (and so reads the observation's images)."""
+        return self._chunk is None or self._next == self.open_loop_steps
+
     @torch.no_grad()
     def act(self, obs) -> np.ndarray:
         """The action to execute now, in the frame of ``obs``: a query's first action, or the next
@@ -90,7 +95,7 @@ class PolicyRunner:
             raise InputError("PolicyRunner.act: call start() first")
         quat = np.asarray(obs.ee_quat, dtype=np.float64)
         prev = self.history.next_input()
-        if self._chunk is None or self._next == self.open_loop_steps:
+        if self.queries_next:
             inputs = self.inputs(obs, prev).to(self.policy.device)
             self._chunk, self._next = self.policy.step(self.state, inputs).double().cpu().numpy(), 0
         else:
@@ -157,7 +162,7 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
             action = runner.act(seen)
             # Executed as the float32 values the trajectory stores, so a replay executes the same.
             executed = stored_action(executed_action(relabel.action_to_world(action) if relabel else action))
-            obs = env.step(executed)
+            obs = env.step(executed, render=runner.queries_next)  # images only where the policy reads them
             recorder.executed(executed)
             recorder.observed(obs)
             runner.executed(relabel.action_to_policy(executed) if relabel else executed)

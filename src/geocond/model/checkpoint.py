@@ -85,6 +85,21 @@ def train_tokenizer(texts: list[str], vocab_size: int):
     return Qwen3_5Tokenizer(vocab=state["vocab"], merges=merges, additional_special_tokens=list(SPECIAL_TOKENS[1:]))
 
 
+# The tiny host's shipped tokenizer (geocond/configs/TINY_TOKENIZER_DIR): the same BPE, trained on
+# the same corpus, below the tiny config's first vision special id (507), so an instruction is
+# 14-19 tokens instead of 64-90 bytes and the policy's sequence is mostly its own step tokens.
+TINY_TOKENIZER_DIR = "qwen3.5-tiny-tokenizer"
+TINY_TOKENIZER_VOCAB = 507
+
+
+def write_tiny_tokenizer(out) -> Path:
+    """Write the tiny host's tokenizer files to ``out`` (how the shipped folder was made:
+    ``python -c "from geocond.model.checkpoint import write_tiny_tokenizer as w; w('src/geocond/configs/qwen3.5-tiny-tokenizer')"``)."""
+    tokenizer = train_tokenizer(instruction_corpus(), TINY_TOKENIZER_VOCAB)
+    tokenizer.save_pretrained(out)
+    return Path(out)
+
+
 def image_processor_config(vision_config) -> dict:
     """Qwen3-VL's image processor settings for this vision tower (what a download carries)."""
     patch, merge = int(vision_config.patch_size), int(vision_config.spatial_merge_size)

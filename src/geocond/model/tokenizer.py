@@ -86,7 +86,14 @@ class InstructionTokenizer:
 
 
 def load_tokenizer(backbone) -> InstructionTokenizer:
-    """The tokenizer that belongs to a loaded ``Backbone``: the checkpoint's, else byte-level."""
+    """The tokenizer that belongs to a loaded ``Backbone``: the checkpoint's; for the tiny host the
+    shipped one (:data:`geocond.model.checkpoint.TINY_TOKENIZER_DIR`); else byte-level."""
     if backbone.folder is not None:
         return InstructionTokenizer(HFTokenizer(backbone.folder))
+    if backbone.source in ("tiny", "qwen3.5-tiny"):
+        from importlib import resources
+
+        from geocond.model.checkpoint import TINY_TOKENIZER_DIR
+
+        return InstructionTokenizer(HFTokenizer(resources.files("geocond").joinpath("configs", TINY_TOKENIZER_DIR)))
     return InstructionTokenizer(ByteTokenizer(int(backbone.text_config.vocab_size)))
