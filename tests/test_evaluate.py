@@ -207,9 +207,9 @@ def test_a_policy_is_not_evaluated_on_images_rendered_otherwise_than_its_trainin
 
     settings = RunSettings({"backbone": {"source": "tiny"}, "sim": {"camera_size": 32, "multisample": True}})
     with pytest.raises(InputError, match=r"sim.multisample: False in training vs True here"):
-        evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", 0, 0, [], None,
-                              settings, torch.device("cpu"), tmp_path / "cell.jsonl")
+        evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", [0], 0, [], None,
+                              settings, torch.device("cpu"), [tmp_path / "cell.jsonl"])
     (tmp_path / "policy" / "rendering.json").unlink()
     with pytest.raises(InputError, match="rendering.json: missing"):
-        evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", 0, 0, [], None,
-                              settings, torch.device("cpu"), tmp_path / "cell.jsonl")
+        evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", [0], 0, [], None,
+                              settings, torch.device("cpu"), [tmp_path / "cell.jsonl"])

@@ -227,3 +227,34 @@ def test_evaluate_rejects_episodes_that_are_not_a_positive_number(tmp_path, caps
     assert info.value.code == 2
     assert "argument --episodes: expected a positive whole number" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_cell_completed_by_a_job_that_then_fails_is_continued_from_its_kept_partial_records(tmp_path):
+    # A multi-task evaluation job completes its cells one by one but keeps their partial files
+    # until the last is done: if the job then fails, Snakemake deletes every output of it, and the
+    # rerun must not roll out the completed cell's episodes again.
+    out = tmp_path / "task0.jsonl"
+    prov = provenance()
+    with CellOutput(out, lambda s: None) as cell:
+        recs = [record(3, prov), record(7, prov)]
+        for rec in recs:
+            cell.append(rec, trajectory(fill=rec.episode))
+        cell.complete(recs, [trajectory(fill=3), trajectory(fill=7)], keep_partial=True)
+    assert out.is_file() and out.with_name("task0.jsonl.partial").is_file()
+    out.unlink()
+    trajectory_path(out).unlink()  # what Snakemake does with a failed job's outputs
+    logs = []
+    with CellOutput(out, logs.append) as cell:
+        assert sorted(r.episode for r in cell.reusable(prov, identities([3, 7])).values()) == [3, 7]
+        cell.discard_partial()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_evaluate_needs_one_out_file_per_task_before_loading_anything(tmp_path, capsys):
+    args = list(EVALUATE)
+    args.insert(args.index("--task") + 2, "8")  # --task 0 8
+    assert cli_main(args + ["--out", str(tmp_path / "task0.jsonl")]) == 2
+    assert "2 --task values but 1 --out files (one per task, same order)" in capsys.readouterr().err
+    assert cli_main(args + ["--out", str(tmp_path / "a.jsonl"), str(tmp_path / "a.jsonl")]) == 2
+    assert "must not repeat a task or a file" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -57,7 +57,8 @@ def test_full_size_overlay_keeps_the_papers_sizes_and_plans_every_rule(tmp_path)
     paper = yaml.safe_load((workdir / "config/paper.yaml").read_text())
     assert config["backbone"]["dtype"] == paper["backbone"]["dtype"] == "bfloat16"
     assert config["sim"]["camera_size"] == paper["sim"]["camera_size"] == 128
-    assert config["policy"] == paper["policy"] and config["data"]["source"] == "official"
+    default = yaml.safe_load((workdir / "config/config.yaml").read_text())
+    assert config["policy"] == {**default["policy"], **paper["policy"]} and config["data"]["source"] == "official"
     assert config["study"]["conditions"] == ["c0", "c1", "c2", "f0", "f0-shuffled", "b1"]
     folder = workdir / config["data"]["official_dir"]
     folder.mkdir(parents=True)
@@ -67,8 +68,9 @@ def test_full_size_overlay_keeps_the_papers_sizes_and_plans_every_rule(tmp_path)
     n_tasks = len(config["study"]["tasks"])
     assert counts["train"] == 6 and counts["train_state_policy"] == 3
     assert counts["cache"] == counts["vision_features"] == n_tasks
-    assert counts["evaluate"] == 2 * 6 * n_tasks + 3 + len(config["layout"]["conditions"]) * len(config["layout"]["tasks"]) \
-        + len(config["knockout"]["conditions"]) * n_tasks
+    # one evaluation job per (experiment, policy, seed): main and fit, frame, layout, knockout
+    assert counts["evaluate"] == 2 * 6 + len(config["knockout"]["conditions"])
+    assert counts["evaluate_frame"] == 3 and counts["evaluate_layout"] == len(config["layout"]["conditions"])
 
 
 @pytest.fixture(scope="module")

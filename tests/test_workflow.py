@@ -45,13 +45,19 @@ def write_config(tmp_path, **sections):
 
 
 def planned_cells(output: str) -> dict[str, int]:
-    """Evaluation cells planned per experiment (from each job's output path)."""
+    """Evaluation cells planned per experiment (every records file among the jobs' outputs)."""
     cells: dict[str, int] = {}
     for line in output.splitlines():
-        parts = line.strip().split("/")
-        if line.strip().startswith("output: results/eval/") and len(parts) > 2:
-            cells[parts[2]] = cells.get(parts[2], 0) + 1
+        if line.strip().startswith("output: results/eval/"):
+            for path in line.strip().removeprefix("output: ").split(", "):
+                if path.endswith(".jsonl"):
+                    experiment = path.split("/")[2]
+                    cells[experiment] = cells.get(experiment, 0) + 1
     return cells
+
+
+def evaluation_jobs(counts: dict[str, int]) -> int:
+    return sum(n for rule, n in counts.items() if rule.startswith("evaluate"))
 
 
 def test_default_config_dry_run_plans_the_whole_study(workdir):
@@ -60,7 +66,9 @@ def test_default_config_dry_run_plans_the_whole_study(workdir):
     assert counts["train"] == 6 * 3 and counts["train_state_policy"] == 3
     assert planned_cells(proc.stdout) == {"main": 6 * 3 * 3, "fit": 6 * 3 * 3, "layout": 4 * 2, "knockout": 2 * 3,
                                           "frame": 3}
-    assert counts["evaluate"] == 54 + 54 + 8 + 6 + 3
+    # one job per (experiment, policy, seed) on all of its experiment's tasks
+    assert evaluation_jobs(counts) == 18 + 18 + 4 + 2 + 3
+    assert counts["evaluate_layout"] == 4 and counts["evaluate_frame"] == 3
     assert counts["verify_manifest"] == 1 and counts["analyze"] == 1
     assert counts["videos"] == 3 and counts["trajectory_figures"] == 2  # main, layout, frame; main, frame
 
@@ -95,10 +103,11 @@ def test_smoke_config_dry_run_runs_every_rule_and_experiment(workdir):
     assert set(planned_cells(proc.stdout)) == {"main", "fit", "frame", "layout", "knockout"}
 
 
-def test_one_main_cell_is_one_job(workdir):
+def test_one_main_cell_is_made_by_the_job_of_its_policy_on_every_study_task(workdir):
     cell = "results/eval/main/f0/seed1/task4.jsonl"
-    proc = snakemake("-n", cell, cwd=workdir)
-    assert planned_cells(proc.stdout) == {"main": 1}
+    proc = snakemake("-n", "-p", cell, cwd=workdir)
+    assert planned_cells(proc.stdout) == {"main": 3} and evaluation_jobs(job_counts(proc.stdout)) == 1
+    assert "--task 0 4 8 " in proc.stdout
 
 
 def test_rules_read_the_vocabulary_from_the_registries():
@@ -224,10 +233,10 @@ def test_smoke_dag_renders_with_graphviz(tmp_path, workdir):
         ({"layout": {"tasks": [0, 9]}}, "config layout.tasks: [9] is not in study.tasks"),
         ({"analysis": {"baseline": "state-abs"}}, "config analysis.baseline: 'state-abs' is not in study.conditions"),
         ({"analysis": {"contrasts": [["f0", "c9"]]}}, "config analysis.contrasts[0]: ['c9']"),
-        ({"data": {"n_train": 5}}, "config data.n_train: 5 training demos per task"),
+        ({"data": {"n_train": 7}}, "config data.n_train: 7 training demos per task"),
         ({"data": {"demos_per_task": 45, "n_train": 45, "n_heldout": 10}}, "config data.n_train + data.n_heldout"),
-        ({"frame": {"n_states": 4}}, "config frame.n_states: 4 initial states per cell"),
-        ({"train": {"log_every": 20}}, "config train.checkpoint_every: 50 is not a multiple of train.log_every"),
+        ({"frame": {"n_states": 5}}, "config frame.n_states: 5 initial states per cell"),
+        ({"train": {"log_every": 30}}, "config train.checkpoint_every: 400 is not a multiple of train.log_every"),
         ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
          "config condition_overrides.f0.train.checkpoint_every: 15"),
         ({"videos": {"experiments": ["main", "knockout"]}},

@@ -91,7 +91,7 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
     counts = job_counts(proc.stdout)
     tasks = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]["tasks"]
-    assert counts == {"train": 1, "evaluate": 2 * len(tasks),  # its main and fit cells
+    assert len(tasks) > 1 and counts == {"train": 1, "evaluate": 2,  # its main and fit jobs, every task each
                       "analyze": 1, "keep_last_good_analysis": 1, "all": 1,
                       "videos": 1, "trajectory_figures": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]

@@ -8,8 +8,10 @@ task's initial states, once per *variant*. An entry says
 * what varies per episode (``variant_field``, the record field, and :class:`EpisodeVariant`, how a
   value changes the rollout): nothing (main), the world frame the policy reads (frame), the
   object's position (layout, Sec. 3.4) or the gate's input (knockout, beyond the paper);
-* which cells and variants a workflow config asks for (``cells``, ``variants``), and the config key
-  that limits the initial states per cell (``n_states_key``; None: all the source has).
+* which cells and variants a workflow config asks for (``cells``, ``variants``), the config key
+  of its tasks (``tasks_key``: one evaluation job rolls a policy out on every one of them, so the
+  simulator's and the host's start-up is paid once per policy, not once per task), and the config
+  key that limits the initial states per cell (``n_states_key``; None: all the source has).
 
 The evaluation command, the rules and the analysis all read this registry; adding an experiment
 is one entry here (and its mechanism in :func:`geocond.evaluate.rollout.run_episode`).
@@ -54,21 +56,37 @@ class Experiment:
     cells: Callable[[dict], list[Cell]]
     variants: Callable[[dict], list]
     n_states_key: str | None  # dotted workflow config key, e.g. "frame.n_states"
+    tasks_key: str = "study.tasks"  # dotted workflow config key of its tasks (a list, or one task)
 
     def n_states(self, config: dict) -> int | None:
         """Initial states per cell that ``config`` asks for (None: all of the source's)."""
         if self.n_states_key is None:
             return None
-        value = config
-        for part in self.n_states_key.split("."):
-            value = value[part]
-        return int(value)
+        return int(config_value(config, self.n_states_key))
+
+    def tasks(self, config: dict) -> list[int]:
+        """The tasks of its cells (``tasks_key``), in config order."""
+        return config_tasks(config, self.tasks_key)
 
     def parse_variant(self, text: str):
         """A command-line variant value as the record stores it."""
         if self.variant_kind == "number":
             return normalize_number(float(text))
         return text
+
+
+def config_value(config: dict, key: str):
+    """The value of a dotted key (``"layout.tasks"``) in a workflow config."""
+    value = config
+    for part in key.split("."):
+        value = value[part]
+    return value
+
+
+def config_tasks(config: dict, key: str) -> list[int]:
+    """The task list at a dotted key; a single task (``frame.task``) is a list of one."""
+    value = config_value(config, key)
+    return [int(t) for t in (value if isinstance(value, (list, tuple)) else [value])]
 
 
 def _grid(names, seeds, tasks) -> list[Cell]:
@@ -94,14 +112,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             "frame", "state-only policies on their training states, world frame rotated (Sec. 3.3)",
             "train", "angle_deg", "number", lambda v: EpisodeVariant(relabel_deg=v),
-            cells=lambda c: _grid(c["frame"]["policies"], [c["frame"]["seed"]], [c["frame"]["task"]]),
-            variants=lambda c: list(c["frame"]["angles"]), n_states_key="frame.n_states",
+            cells=lambda c: _grid(c["frame"]["policies"], [c["frame"]["seed"]], config_tasks(c, "frame.task")),
+            variants=lambda c: list(c["frame"]["angles"]), n_states_key="frame.n_states", tasks_key="frame.task",
         ),
         Experiment(
             "layout", "the manipulated object displaced after settling (Sec. 3.4)",
             "heldout", "shift_cm", "number", lambda v: EpisodeVariant(shift_cm=v),
-            cells=lambda c: _grid(c["layout"]["conditions"], [c["layout"]["seed"]], c["layout"]["tasks"]),
-            variants=lambda c: list(c["layout"]["shifts_cm"]), n_states_key=None,
+            cells=lambda c: _grid(c["layout"]["conditions"], [c["layout"]["seed"]], config_tasks(c, "layout.tasks")),
+            variants=lambda c: list(c["layout"]["shifts_cm"]), n_states_key=None, tasks_key="layout.tasks",
         ),
         Experiment(
             "knockout", "gate conditions with the gate's input knocked out at test time (beyond the paper)",

@@ -63,15 +63,16 @@ def parse_settings(text: str, allowed: set[str]) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 # Command plumbing shared by every ``geocond`` command that runs a model or the simulator
 # ---------------------------------------------------------------------------------------------
-def add_run_options(parser, sections: tuple[str, ...], out_help: str, manifest: str | None = None) -> None:
-    """``--settings`` (a JSON object with ``sections``), ``--device``, ``--threads``, ``--out`` and,
-    with ``manifest`` (its help text), ``--manifest``."""
+def add_run_options(parser, sections: tuple[str, ...], out_help: str, manifest: str | None = None,
+                    several_outs: bool = False) -> None:
+    """``--settings`` (a JSON object with ``sections``), ``--device``, ``--threads``, ``--out`` (one
+    path, or with ``several_outs`` one or more) and, with ``manifest`` (its help text), ``--manifest``."""
     if manifest is not None:
         parser.add_argument("--manifest", required=True, help=manifest)
     parser.add_argument("--settings", default="{}", help=f"JSON object with sections {', '.join(sections)}")
     parser.add_argument("--device", default="auto", help="auto (CUDA when available) or a torch device")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
-    parser.add_argument("--out", required=True, help=out_help)
+    parser.add_argument("--out", required=True, nargs="+" if several_outs else None, help=out_help)
     parser.set_defaults(settings_sections=tuple(sections))
 
 

@@ -13,7 +13,7 @@ try:
     from geocond.errors import InputError
     from geocond.evaluate.trajectory import trajectory_path
     from geocond.evaluate.videos import VIDEO_CELLS
-    from geocond.experiments import EXPERIMENTS
+    from geocond.experiments import EXPERIMENTS, config_tasks
     from geocond.policies import POLICIES, STATE_POLICIES
     from geocond.workflow_config import check_config, check_device, command_line_config
 except ImportError as err:
@@ -175,6 +175,21 @@ def experiment_args(wildcards):
     args = [str(v) for v in exp.variants(config)]
     n = exp.n_states(config)
     return (f"--variants {' '.join(args)}" if args else "") + (f" --episodes {n}" if n is not None else "")
+
+
+def experiments_on_tasks(tasks_key):
+    """The experiments whose tasks are the config list at ``tasks_key`` (their registry entries')."""
+    return [e.name for e in EXPERIMENTS.values() if e.tasks_key == tasks_key]
+
+
+def eval_job_outputs(tasks_key, suffix):
+    """One evaluation job's files: a cell per task at ``tasks_key``, for any experiment/name/seed."""
+    return [f"{RESULTS}/eval/{{experiment}}/{{name}}/seed{{seed}}/task{t}{suffix}"
+            for t in config_tasks(config, tasks_key)]
+
+
+def eval_job_tasks(wildcards):
+    return " ".join(str(t) for t in EXPERIMENTS[wildcards.experiment].tasks(config))
 
 
 def eval_record_file(experiment, name, seed, task):

@@ -1,7 +1,10 @@
-# Closed-loop rollouts, one cell per (experiment, policy, seed, task): the main matrix, the frame
-# relabeling (Sec. 3.3), the layout shift (Sec. 3.4) and the gate knockout. Which cells, variants
-# and initial states each experiment has comes from geocond.experiments.EXPERIMENTS. Each cell also
-# stores every episode's actions and poses (.traj.npz), from which `videos` replays a selection.
+# Closed-loop rollouts, one cell per (experiment, policy, seed, task): the main matrix, the closed-loop
+# fit check, the frame relabeling (Sec. 3.3), the layout shift (Sec. 3.4) and the gate knockout.
+# Which cells, variants and initial states each experiment has comes from
+# geocond.experiments.EXPERIMENTS. One job rolls a policy out on every task of its experiment (the
+# host and the simulator start once per policy, not once per task); each cell also stores every
+# episode's actions and poses (.traj.npz), from which `videos` replays a selection. The rules differ
+# only in the config key of their experiments' tasks (the entries' tasks_key).
 
 
 rule evaluate:
@@ -9,16 +12,19 @@ rule evaluate:
         policy=f"{train_dir('{name}', '{seed}')}/policy",
         manifest=MANIFEST,
     output:
-        records=f"{RESULTS}/eval/{{experiment}}/{{name}}/seed{{seed}}/task{{task}}.jsonl",
-        trajectories=f"{RESULTS}/eval/{{experiment}}/{{name}}/seed{{seed}}/task{{task}}.traj.npz",
+        records=eval_job_outputs("study.tasks", ".jsonl"),
+        trajectories=eval_job_outputs("study.tasks", ".traj.npz"),
+    wildcard_constraints:
+        experiment=_alternatives(experiments_on_tasks("study.tasks")),
     params:
         settings=as_json(eval_settings()),
         experiment=experiment_args,
+        tasks=eval_job_tasks,
         device=config["device"],
     log:
-        f"{RESULTS}/logs/eval/{{experiment}}/{{name}}_seed{{seed}}_task{{task}}.log",
+        f"{RESULTS}/logs/eval/{{experiment}}/{{name}}_seed{{seed}}.log",
     benchmark:
-        f"{RESULTS}/benchmarks/eval/{{experiment}}/{{name}}_seed{{seed}}_task{{task}}.tsv"
+        f"{RESULTS}/benchmarks/eval/{{experiment}}/{{name}}_seed{{seed}}.tsv"
     threads: config["evaluate"]["threads"]
     resources:
         mem_mb=config["resources"]["evaluate_mem_mb"],
@@ -27,8 +33,24 @@ rule evaluate:
         "../envs/geocond.yaml"
     shell:
         "geocond evaluate --experiment {wildcards.experiment} --policy {input.policy:q} --manifest {input.manifest:q} "
-        "--task {wildcards.task} --seed {wildcards.seed} {params.experiment} --settings {params.settings} "
+        "--task {params.tasks} --seed {wildcards.seed} {params.experiment} --settings {params.settings} "
         "--device {params.device:q} --threads {threads} --out {output.records:q} > {log:q} 2>&1"
+
+
+use rule evaluate as evaluate_layout with:
+    output:
+        records=eval_job_outputs("layout.tasks", ".jsonl"),
+        trajectories=eval_job_outputs("layout.tasks", ".traj.npz"),
+    wildcard_constraints:
+        experiment=_alternatives(experiments_on_tasks("layout.tasks")),
+
+
+use rule evaluate as evaluate_frame with:
+    output:
+        records=eval_job_outputs("frame.task", ".jsonl"),
+        trajectories=eval_job_outputs("frame.task", ".traj.npz"),
+    wildcard_constraints:
+        experiment=_alternatives(experiments_on_tasks("frame.task")),
 
 
 # Replays of a fixed selection of recorded episodes (geocond.evaluate.videos.VIDEO_CELLS), both

@@ -21,14 +21,15 @@ def positive_int(text: str) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("evaluate", help="closed-loop rollouts of one saved policy on one task (one cell)")
+    p = subparsers.add_parser("evaluate", help="closed-loop rollouts of one saved policy on one or more tasks (one cell each)")
     p.add_argument("--experiment", required=True, help="main | frame | layout | knockout (geocond.experiments)")
     p.add_argument("--policy", required=True, help="a saved policy folder (geocond train's OUT/policy)")
-    p.add_argument("--task", type=int, required=True)
+    p.add_argument("--task", type=int, nargs="+", required=True, help="one or more tasks, one cell each")
     p.add_argument("--seed", type=int, required=True, help="the policy's training seed (also seeds the simulator)")
     p.add_argument("--variants", nargs="+", default=[], help="the experiment's variant values (angles, shifts in cm, knockout modes)")
     p.add_argument("--episodes", type=positive_int, default=None, help="only the first N initial states (required by frame)")
-    add_run_options(p, ("backbone", "sim"), "episode records (.jsonl)", manifest="split manifest (initial states)")
+    add_run_options(p, ("backbone", "sim"), "episode records (.jsonl), one file per --task, same order",
+                    manifest="split manifest (initial states)", several_outs=True)
     p.set_defaults(func=run)
 
     from geocond.evaluate.videos import DEFAULT_SIZE

@@ -224,8 +224,11 @@ class CellOutput:
         self._fh.write(rec.to_line().encode())
         self._fh.flush()
 
-    def complete(self, records: list[EpisodeRecord], trajectories: list[Trajectory]) -> None:
-        """Write the trajectories, then every record to ``out`` at once, and remove the partial files."""
+    def complete(self, records: list[EpisodeRecord], trajectories: list[Trajectory], keep_partial: bool = False) -> None:
+        """Write the trajectories, then every record to ``out`` at once, and remove the partial files
+        (``keep_partial``: later, with :meth:`discard_partial`; a job that writes several cells
+        keeps them until its last cell is complete, since Snakemake deletes every output of a job
+        that fails, and the partial records are then what a rerun continues from)."""
         if len(trajectories) != len(records):
             raise ValueError(f"{len(records)} records but {len(trajectories)} trajectories")
         write_trajectories(self.trajectories_out,
@@ -233,7 +236,12 @@ class CellOutput:
         tmp = self.out.with_name(self.out.name + ".tmp")
         tmp.write_text("".join(r.to_line() for r in records))
         os.replace(tmp, self.out)
-        self.partial.unlink()
+        if not keep_partial:
+            self.discard_partial()
+
+    def discard_partial(self) -> None:
+        """Remove the partial records and trajectory chunks (the cell's output is complete)."""
+        self.partial.unlink(missing_ok=True)
         shutil.rmtree(self.chunks, ignore_errors=True)
 
     def _release(self) -> None:

@@ -196,6 +196,7 @@ def evaluate_cell(
     out_path: Path,
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
     output: CellOutput | None = None,
+    keep_partial: bool = False,
 ) -> list[EpisodeRecord]:
     """Roll out every spec and write one record per line to ``out_path``.
 
@@ -207,6 +208,7 @@ def evaluate_cell(
     trajectories (``.traj.npz`` beside it, :mod:`geocond.evaluate.trajectory`) appear only when
     the cell is complete. ``output``: the cell's :class:`CellOutput`, already entered
     (the caller took the lock before loading the policy); by default it is opened here.
+    ``keep_partial``: see :meth:`CellOutput.complete`.
     """
     provenance = {**provenance, "eval_settings": {**provenance.get("eval_settings", {}), "sim": sim_settings(env.cfg)}}
     with contextlib.nullcontext(output) if output is not None else CellOutput(out_path, log) as cell:
@@ -232,34 +234,42 @@ def evaluate_cell(
                 f"({i}/{len(specs)}): {'success' if rec.success else 'failure'} in {rec.steps} steps, "
                 f"{rec.wall_s:.1f} s" + (f", error: {rec.error}" if rec.error else "")
             )
-        cell.complete(records, trajectories)
+        cell.complete(records, trajectories, keep_partial=keep_partial)
     no_obs = sum(r.min_ee_obj_dist is None for r in records)
     log(f"[evaluate] done: {sum(r.success for r in records)}/{len(records)} successes, {errors} episode errors"
         + (f" ({no_obs} before the first observation)" if no_obs else ""))
     return records
 
 
-def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, task: int, seed: int, variants: list[str],
-                          n_states: int | None, settings, device, out) -> list[EpisodeRecord]:
-    """One cell of ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`): the policy saved in
-    ``policy_dir`` on ``task``'s initial states (as the experiment says), once per variant, with
-    ``seed`` seeding the simulator's resets; writes the records to ``out``."""
+def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, tasks: list[int], seed: int,
+                          variants: list[str], n_states: int | None, settings, device,
+                          outs: list) -> dict[int, list[EpisodeRecord]]:
+    """The cells of ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`) of one saved policy:
+    for each task, the policy saved in ``policy_dir`` on that task's initial states (as the
+    experiment says), once per variant, with ``seed`` seeding the simulator's resets; the task's
+    records go to its ``outs`` entry (same order). The policy is loaded once for all tasks."""
     exp = get_experiment(experiment)
+    tasks, outs = [int(t) for t in tasks], [Path(o) for o in outs]
     if exp.variant_field is None and variants:
         raise InputError(f"evaluate --experiment {experiment}: takes no --variants (got {variants})")
     if exp.variant_field is not None and not variants:
         raise InputError(f"evaluate --experiment {experiment}: needs --variants (values of {exp.variant_field})")
     if n_states is not None and n_states < 1:
         raise InputError(f"evaluate --episodes {n_states}: expected a positive number of initial states")
-    # The lock and a writable --out first: a second run on the same cell stops before loading anything.
+    if len(outs) != len(tasks):
+        raise InputError(f"evaluate: {len(tasks)} --task values but {len(outs)} --out files (one per task, same order)")
+    if len(set(tasks)) != len(tasks) or len({o.resolve() for o in outs}) != len(outs):
+        raise InputError(f"evaluate: --task {tasks} and --out must not repeat a task or a file")
+    # The locks and writable --out files first: a second run on a cell stops before loading anything.
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
-    with CellOutput(out, log) as output:
-        return _evaluate_locked(exp, policy_dir, manifest_path, task, seed, variants, n_states, settings,
-                                device, out, output, log)
+    with contextlib.ExitStack() as stack:
+        cells = [stack.enter_context(CellOutput(out, log)) for out in outs]
+        return _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_states, settings,
+                                device, cells, log)
 
 
-def _evaluate_locked(exp, policy_dir, manifest_path, task, seed, variants, n_states, settings, device, out,
-                     output, log) -> list[EpisodeRecord]:
+def _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_states, settings, device,
+                     cells: list[CellOutput], log) -> dict[int, list[EpisodeRecord]]:
     from geocond.data.manifest import initial_states, load_manifest
     from geocond.inputs import INPUTS
     from geocond.model.vision import VisionEncoder
@@ -267,7 +277,7 @@ def _evaluate_locked(exp, policy_dir, manifest_path, task, seed, variants, n_sta
     from geocond.sim.env import LiberoTaskEnv
 
     experiment = exp.name
-    states, source = initial_states(load_manifest(manifest_path), task, exp.init_states, n_states)
+    manifest = load_manifest(manifest_path)
     backbone_cfg = settings.backbone()
     loaded = load_policy(policy_dir, backbone_cfg)
     needs_vision = INPUTS[loaded.spec.inputs].needs_vision
@@ -287,14 +297,22 @@ def _evaluate_locked(exp, policy_dir, manifest_path, task, seed, variants, n_sta
         loaded.backbone.visual.to(device)
         encoder = VisionEncoder(loaded.backbone, device=device)
     runner = PolicyRunner(loaded, encoder)
-    provenance = {"condition": loaded.spec.name, "task": int(task), "checkpoint_sha256": checkpoint_sha256(Path(policy_dir)),
-                  "eval_settings": {"backbone": as_json(dataclasses.asdict(backbone_cfg))}}
-    if source is not None:
-        provenance["init_states_from"] = source
+    checkpoint = checkpoint_sha256(Path(policy_dir))
     values = [exp.parse_variant(v) for v in variants] or [None]
-    specs = [EpisodeSpec(experiment=experiment, episode=int(s), seed=int(seed), variant=v) for v in values for s in states]
-    print(f"[evaluate] {experiment}: {loaded.spec.name} seed {seed} task {task}, states {states}"
-          + (f" ({source})" if source else "") + (f", {exp.variant_field} {values}" if exp.variant_field else ""),
-          file=sys.stderr, flush=True)
-    with LiberoTaskEnv(int(task), sim_cfg) as env:
-        return evaluate_cell(env, runner, specs, provenance, Path(out), log=log, output=output)
+    results = {}
+    for task, cell in zip(tasks, cells):
+        states, source = initial_states(manifest, task, exp.init_states, n_states)
+        provenance = {"condition": loaded.spec.name, "task": task, "checkpoint_sha256": checkpoint,
+                      "eval_settings": {"backbone": as_json(dataclasses.asdict(backbone_cfg))}}
+        if source is not None:
+            provenance["init_states_from"] = source
+        specs = [EpisodeSpec(experiment=experiment, episode=int(s), seed=int(seed), variant=v)
+                 for v in values for s in states]
+        log(f"[evaluate] {experiment}: {loaded.spec.name} seed {seed} task {task}, states {states}"
+            + (f" ({source})" if source else "") + (f", {exp.variant_field} {values}" if exp.variant_field else ""))
+        with LiberoTaskEnv(task, sim_cfg) as env:
+            results[task] = evaluate_cell(env, runner, specs, provenance, cell.out, log=log, output=cell,
+                                          keep_partial=len(cells) > 1)
+    for cell in cells:  # every cell is complete: nothing left to continue from
+        cell.discard_partial()
+    return results
