@@ -9,7 +9,7 @@ the delta rule in 64-token chunks (transformers' default) and in the
 column is the ratio. Episodes are random, of LIBERO-Spatial lengths (``--min-len``..``--max-len``
 control steps), on the tiny host's real classes.
 
-    python bench/bench_train.py                      # c0 and c2, batches 1 4 8
+    python bench/bench_train.py                      # c0 and c2, batches 1 4 8; token layouts at batch 16
     python bench/bench_train.py --batches 4 --steps 20 --json train.json
 
 Run it on a quiet machine (one torch thread; another process on the same cores distorts it).
@@ -109,6 +109,42 @@ def bench(condition: str, batch_size: int, args) -> dict:
             "speedup": med[DEFAULT_CHUNK]["step"] / med[args.chunk]["step"]}
 
 
+def token_layouts(args) -> list[dict]:
+    """A training step (c0, batch ``--layout-batch``) for each token layout of an episode: the
+    instruction as 90 bytes (the tiny host's byte tokenizer before) or as 18 BPE tokens, and a
+    token per control step (``open_loop_steps`` 1) or per query of an 8-step open-loop chunk.
+    The four are timed alternating on the same policy, so their ratios come from the same rounds."""
+    import torch
+
+    from bench_gpu_paper import FixedLengthInstructions, random_episodes
+    from geocond.model.backbone import BackboneConfig, load_backbone
+    from geocond.model.policy import GeocondPolicy, PolicyConfig
+    from geocond.model.tokenizer import InstructionTokenizer
+    from geocond.train.trainer import EpisodeBatcher, TrainConfig, make_optimizer, optimization_step
+
+    backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
+    policy = GeocondPolicy(PolicyConfig(condition="c0"), backbone).train()
+    pc = policy.config
+    cfg = TrainConfig(batch_size=args.layout_batch, steps=10_000, warmup_steps=1)
+    episodes = random_episodes(16, args.min_len, args.max_len, pc.num_cameras * pc.vision_dim, pc.proprio_dim)
+    params, optimizer, scheduler = make_optimizer(policy, cfg)
+    layouts = {(tokens, n): EpisodeBatcher(episodes, "c0", pc.chunk,
+                                           InstructionTokenizer(FixedLengthInstructions(backbone.text_config.vocab_size, tokens)),
+                                           cfg, torch.Generator().manual_seed(0), open_loop_steps=n)
+               for tokens in (90, 18) for n in (1, 8)}
+    times: dict[tuple, list[float]] = {k: [] for k in layouts}
+    for i in range(args.warmup + args.steps):
+        for key, batcher in layouts.items():
+            batch = batcher.sample()
+            t0 = time.perf_counter()
+            optimization_step(policy, batch, params, optimizer, scheduler, cfg)
+            if i >= args.warmup:
+                times[key].append(time.perf_counter() - t0)
+    base = statistics.median(times[(90, 1)])
+    return [{"instruction_tokens": tokens, "open_loop_steps": n, "step_s": statistics.median(t),
+             "ratio_to_bytes_every_step": base / statistics.median(t)} for (tokens, n), t in times.items()]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--conditions", nargs="+", default=["c0", "c2"])
@@ -117,6 +153,7 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--min-len", type=int, default=110)
     ap.add_argument("--max-len", type=int, default=180)
+    ap.add_argument("--layout-batch", type=int, default=16, help="batch of the token-layout comparison (0: skip it)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -137,8 +174,15 @@ def main(argv=None) -> int:
             print(f"{r['condition']:5s} {r['batch']:3d} {chunk:>5s} {1e3 * m['step']:7.1f} {1e3 * m['forward']:7.1f} "
                   f"{1e3 * m['backward']:7.1f} {1e3 * m['optimizer']:6.1f} "
                   f"{100 * m['delta_rule_forward'] / m['forward']:9.0f}% {1e3 * m['step'] / r['batch']:11.1f} {speed}")
+    layouts = token_layouts(args) if args.layout_batch else []
+    if layouts:
+        print(f"\ntoken layouts, c0, batch {args.layout_batch}: ms per step and speed-up over 90 instruction bytes "
+              f"+ a token per control step")
+        for r in layouts:
+            print(f"instruction {r['instruction_tokens']:2d} tokens, open_loop_steps {r['open_loop_steps']}: "
+                  f"{1e3 * r['step_s']:7.1f} ms  {r['ratio_to_bytes_every_step']:5.2f}x")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+        Path(args.json).write_text(json.dumps({"chunks": rows, "token_layouts": layouts}, indent=1))
     return 0
 
 

@@ -1,4 +1,5 @@
-"""bench/bench_train.py at tiny sizes: both chunk sizes timed on the same batches, parts add up."""
+"""bench/bench_train.py at tiny sizes: both chunk sizes timed on the same batches, parts add up;
+every token layout timed."""
 
 import json
 import sys
@@ -14,8 +15,12 @@ def test_train_bench_times_each_part_under_both_delta_rule_chunk_sizes(tmp_path)
 
     out = tmp_path / "train.json"
     assert bench_train.main(["--conditions", "c2", "--batches", "2", "--steps", "1", "--warmup", "1",
-                             "--min-len", "20", "--max-len", "24", "--json", str(out)]) == 0
-    (row,) = json.loads(out.read_text())
+                             "--min-len", "20", "--max-len", "24", "--layout-batch", "2", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    (row,) = result["chunks"]
+    layouts = {(r["instruction_tokens"], r["open_loop_steps"]) for r in result["token_layouts"]}
+    assert layouts == {(90, 1), (90, 8), (18, 1), (18, 8)}
+    assert all(r["step_s"] > 0 for r in result["token_layouts"])
     assert set(row["chunks"]) == {"64", "16"} and row["speedup"] > 0
     for m in row["chunks"].values():
         assert m["step"] == pytest.approx(m["forward"] + m["backward"] + m["optimizer"], rel=1e-6)
