@@ -160,6 +160,24 @@ def state_policy_settings():
     return {"backbone": config["backbone"], "train": without_threads(config["frame"]["train"])}
 
 
+# ---- scheduling -------------------------------------------------------------------------------
+# The videos wait for a few cells (VIDEO_CELLS) and are long jobs: their policies' training and
+# their cells go first (priority 1) and the videos as soon as they can (2), so that they run beside
+# the other evaluations instead of alone at the end of a run.
+def filmed_cells():
+    """(experiment, policy, seed) of every cell the configured videos film."""
+    return {(exp, n, int(s)) for exp in config["videos"]["experiments"] for n, s, _ in VIDEO_CELLS[exp](config)}
+
+
+def filmed_training_first(wildcards):
+    name = getattr(wildcards, "condition", None) or wildcards.policy
+    return int(any((n, s) == (name, int(wildcards.seed)) for _, n, s in filmed_cells()))
+
+
+def filmed_cells_first(wildcards):
+    return int((wildcards.experiment, wildcards.name, int(wildcards.seed)) in filmed_cells())
+
+
 def train_dir(name, seed):
     return f"{RESULTS}/train/{name}/seed{seed}"
 

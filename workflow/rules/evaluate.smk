@@ -26,6 +26,7 @@ rule evaluate:
     benchmark:
         f"{RESULTS}/benchmarks/eval/{{experiment}}/{{name}}_seed{{seed}}.tsv"
     threads: config["evaluate"]["threads"]
+    priority: filmed_cells_first
     resources:
         mem_mb=config["resources"]["evaluate_mem_mb"],
         gpu=config["resources"]["gpu"],
@@ -72,6 +73,7 @@ rule videos:
         ),
     wildcard_constraints:
         experiment=_alternatives(VIDEO_CELLS),
+    priority: 2
     params:
         size=config["videos"]["size"],
         frame_every=config["videos"]["frame_every"],

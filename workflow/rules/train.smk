@@ -29,6 +29,7 @@ rule train:
     benchmark:
         f"{RESULTS}/benchmarks/train/{{condition}}_seed{{seed}}.tsv"
     threads: config["train"]["threads"]
+    priority: filmed_training_first
     resources:
         mem_mb=config["resources"]["train_mem_mb"],
         gpu=config["resources"]["gpu"],
