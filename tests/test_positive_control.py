@@ -111,7 +111,9 @@ CONTROL_TRAIN = {"steps": 2000, "batch_size": 1, "lr": 0.003, "warmup_steps": 10
 
 
 @pytest.mark.slow
-def test_policy_trained_to_convergence_on_one_demonstration_reproduces_it_closed_loop(demonstration, tmp_path):
+@pytest.mark.parametrize("open_loop_steps", [1, 8])  # a query every step; the whole chunk (every profile's)
+def test_policy_trained_to_convergence_on_one_demonstration_reproduces_it_closed_loop(demonstration, tmp_path,
+                                                                                    open_loop_steps):
     from geocond.cli import main
     from geocond.data.hdf5 import read_demos
     from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, run_episode
@@ -125,6 +127,7 @@ def test_policy_trained_to_convergence_on_one_demonstration_reproduces_it_closed
     run = tmp_path / "run"
     assert main(["train", "--policy", "c0", "--seed", "0", "--manifest", str(manifest), "--cache", str(cache),
                  "--vision", str(vision), "--settings", json.dumps({"backbone": {"source": "tiny"},
+                                                                    "policy": {"open_loop_steps": open_loop_steps},
                                                                     "train": CONTROL_TRAIN}),
                  "--device", "cpu", "--threads", "1", "--out", str(run)]) == 0
     assert json.loads((run / "summary.json").read_text())["final_l1"] < 0.01  # converged
