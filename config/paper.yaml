@@ -17,6 +17,7 @@ backbone:
   dtype: bfloat16
 # Sec. 2 feeds "previous actions" (plural); 7 of them, with no input-projection bias, give Table 1's
 # trainable-parameter counts exactly (c0 = 6,215,224). The default profile keeps 1, with bias.
+# open_loop_steps: 8 (the whole chunk per query) comes from config/config.yaml.
 policy:
   prev_action_steps: 7
   input_proj_bias: false

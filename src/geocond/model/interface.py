@@ -54,7 +54,8 @@ class PreTrainedPolicy(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def step(self, state, step_inputs):
-        """One control step of one episode (B = T = 1): the action chunk (K, action_dim)."""
+        """One query of one episode (B = T = 1): the action chunk (K, action_dim); the caller
+        executes its first ``config.open_loop_steps`` actions."""
 
     @abc.abstractmethod
     def save_pretrained(self, directory) -> Path:

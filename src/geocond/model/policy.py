@@ -1,4 +1,4 @@
-"""The geocond policy: frozen Qwen3.5 text model + LoRA, one token per control step, chunked action head.
+"""The geocond policy: frozen Qwen3.5 text model + LoRA, one token per query frame, chunked action head.
 
 Sequence fed to the text model (as ``inputs_embeds``; the transformers forward is used as is):
 

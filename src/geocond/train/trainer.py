@@ -1,7 +1,9 @@
 """Behaviour cloning of one (condition, seed) policy on the manifest's training demonstrations.
 
-Recipe (Sec. 2): whole demonstrations of the three tasks, jointly, one token per control step after
-the instruction prefix; the head predicts a chunk of K actions at every step; L1 loss with
+Recipe (Sec. 2): whole demonstrations of the three tasks, jointly, one token per query frame after
+the instruction prefix (every control step, or every ``open_loop_steps``-th in each of the
+demonstration's phases: :class:`EpisodeBatcher`); the head predicts a chunk of K actions at every
+token; L1 loss with
 gripper-event proximity weighting; Gaussian noise on the previous-action input; frozen vision
 features computed once per demonstration frame. f0-shuffled's gate features are permuted over the
 valid timesteps of each episode with a fixed seed, during training only (the registry says which
