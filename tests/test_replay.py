@@ -28,6 +28,8 @@ torch.set_num_threads(1)
 class ExpertRunner:
     """The scripted expert (privileged poses) in the rollout's runner interface."""
 
+    queries_next = True  # it acts on every frame
+
     def __init__(self, task: int):
         self.task = task
 

@@ -263,7 +263,7 @@ def test_nested_command_line_values_are_typed(workdir):
     target = "results/train/f0/seed0/summary.json"
     proc = snakemake("-n", "-p", target, "--config", "train={steps: 5, lr: 0.002}", cwd=workdir)
     assert '"steps":5' in proc.stdout and '"lr":0.002' in proc.stdout
-    assert '"log_every":10' in proc.stdout  # a nested override changes only the keys it names
+    assert '"log_every":50' in proc.stdout  # a nested override changes only the keys it names
 
 
 def test_command_line_null_is_null_not_the_string(tmp_path, workdir):
@@ -317,7 +317,7 @@ def test_manifest_is_made_and_verified_in_folders_with_spaces(tmp_path):
     demos.mkdir()
     rng = np.random.default_rng(0)
     for task in (0, 4):
-        write_fake(demos / f"task {task}_demo.hdf5", task, 3, rng)
+        write_fake(demos / f"task {task}_demo.hdf5", task, 6, rng)  # n_train + n_heldout of the default
     official = write_config(tmp_path, data={"source": "official", "official_dir": str(demos)})
     proc = run_snakemake(workdir, "results/data/manifest.verified", "--configfile", official)
     assert proc.returncode == 0, proc.stdout + proc.stderr
