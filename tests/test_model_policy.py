@@ -264,3 +264,13 @@ def test_same_seed_conditions_start_from_the_same_shared_weights():
             if name != "input_proj.weight":
                 assert torch.equal(other[name], c0[name]), name
     assert not torch.equal(weights("c0", seed=4)["head.fc1.weight"], c0["head.fc1.weight"])
+
+
+def test_a_policy_cannot_execute_more_actions_per_query_than_its_chunk():
+    from geocond.model.state_mlp import StateMLPConfig
+
+    assert PolicyConfig(open_loop_steps=8).open_loop_steps == 8
+    for make in (PolicyConfig, StateMLPConfig):
+        for n in (0, 9):
+            with pytest.raises(InputError, match=r"field 'open_loop_steps': .*expected 1..chunk \(8\)"):
+                make(open_loop_steps=n)

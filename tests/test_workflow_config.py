@@ -64,6 +64,9 @@ def test_shipped_configs_have_no_problems(profile):
          "frame.train.log_every (3)"),
         ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
          "config condition_overrides.f0.train.checkpoint_every: 15", "multiple"),
+        ({"policy": {"open_loop_steps": 9}}, "config policy.open_loop_steps: 9", "expected 1..chunk (8)"),
+        ({"condition_overrides": {"c2": {"policy": {"chunk": 4}}}},
+         "config condition_overrides.c2.policy.open_loop_steps: 8", "expected 1..chunk (4)"),
         # names that must be registry entries
         ({"condition_overrides": {"c7": {"train": {"lr": 0.1}}}}, "config condition_overrides: ['c7']",
          "in geocond.conditions.CONDITIONS"),

@@ -24,6 +24,15 @@ import numpy as np
 from geocond.geometry import quat_to_mat
 
 ACTION_DIM = 7
+CHUNK = 8  # K: actions a policy predicts per query (Sec. 2, "action chunking (K=8)")
+
+
+def open_loop_problem(chunk: int, open_loop_steps: int) -> str | None:
+    """Why ``open_loop_steps`` is not in 1..chunk (a policy cannot execute actions it did not
+    predict), or None."""
+    if 1 <= int(open_loop_steps) <= int(chunk):
+        return None
+    return f"{open_loop_steps}; expected 1..chunk ({chunk}): a policy executes at most the actions it predicts"
 TRANSLATION = slice(0, 3)
 ROTATION = slice(3, 6)
 GRIPPER = 6

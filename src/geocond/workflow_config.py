@@ -183,7 +183,25 @@ def _train_intervals(config: dict) -> list[str]:
     return problems
 
 
-CHECKS = (_vocabulary, _diagnostics_use_the_study, _analysis, _data_sizes, _experiment_states, _train_intervals)
+def _chunk_execution(config: dict) -> list[str]:
+    """A policy executes at most the chunk it predicts: open_loop_steps <= chunk in the policy
+    section every condition gets, per-condition overrides included (as PolicyConfig checks it)."""
+    from geocond.actions import CHUNK, open_loop_problem
+
+    sections = {"policy": config["policy"]}
+    for condition, override in config["condition_overrides"].items():
+        if "policy" in override:
+            sections[f"condition_overrides.{condition}.policy"] = {**config["policy"], **override["policy"]}
+    problems = []
+    for key, policy in sections.items():
+        why = open_loop_problem(policy.get("chunk", CHUNK), policy.get("open_loop_steps", 1))
+        if why is not None:
+            problems.append(f"config {key}.open_loop_steps: {why}")
+    return problems
+
+
+CHECKS = (_vocabulary, _diagnostics_use_the_study, _analysis, _data_sizes, _experiment_states, _train_intervals,
+          _chunk_execution)
 
 
 def config_problems(config: dict) -> list[str]:

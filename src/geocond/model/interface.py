@@ -31,13 +31,6 @@ def load_weights(path: Path, what: str) -> dict:
         raise InputError(f"{path}: {what} unreadable ({err}); retrain the policy") from None
 
 
-def check_open_loop_steps(config, where: str) -> None:
-    """``open_loop_steps`` must lie in 1..chunk (a policy cannot execute actions it did not predict)."""
-    n = int(config.open_loop_steps)
-    if not 1 <= n <= int(config.chunk):
-        raise InputError(f"{where}: field 'open_loop_steps' must be in 1..chunk ({config.chunk}); got {n}")
-
-
 class PreTrainedPolicy(nn.Module, abc.ABC):
     """``config`` is the policy's config dataclass (``condition``, ``chunk``, ``open_loop_steps``,
     ``action_dim``, ``proprio_dim``, ``seed``, ...)."""

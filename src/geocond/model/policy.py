@@ -27,12 +27,13 @@ from typing import Any
 import torch
 from torch import nn
 
+from geocond.actions import CHUNK, open_loop_problem
 from geocond.conditions import Condition, get_condition
 from geocond.features import FEATURE_DIMS
 from geocond.errors import InputError
 from geocond.model.backbone import Backbone, BackboneConfig, gdn_layers, load_backbone
 from geocond.model.gate import DecayGateAdapter
-from geocond.model.interface import PreTrainedPolicy, check_open_loop_steps
+from geocond.model.interface import PreTrainedPolicy
 
 # LoRA targets (module-name suffixes inside the text model). q/k/v/o: the 6 full-attention layers;
 # in_proj_qkv + in_proj_z: the GDN layers' QKV projection (Qwen3-Next's fused ``in_proj_qkvz``,
@@ -69,7 +70,7 @@ class PolicyConfig:
     """
 
     condition: str = "c0"
-    chunk: int = 8
+    chunk: int = CHUNK
     open_loop_steps: int = 1
     action_dim: int = 7
     proprio_dim: int = 8
@@ -101,7 +102,8 @@ class PolicyConfig:
         for name in ("chunk", "action_dim", "lora_rank", "head_hidden"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"policy config: field {name!r} must be >= 1; got {getattr(self, name)}")
-        check_open_loop_steps(self, "policy config")
+        if (why := open_loop_problem(self.chunk, self.open_loop_steps)) is not None:
+            raise InputError(f"policy config: field 'open_loop_steps': {why}")
         # num_cameras = 0: state-only policies (frame diagnostic, Sec. 3.3) with a (B, T, 0) vision input.
         for name in ("num_cameras", "proprio_dim", "prev_action_steps"):
             if int(getattr(self, name)) < 0:

@@ -12,9 +12,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from geocond.actions import ACTION_DIM
+from geocond.actions import ACTION_DIM, CHUNK, open_loop_problem
 from geocond.errors import InputError
-from geocond.model.interface import PreTrainedPolicy, check_open_loop_steps
+from geocond.model.interface import PreTrainedPolicy
 
 MLP_CONFIG_FILE = "state_mlp_config.json"
 MLP_WEIGHTS_FILE = "state_mlp.safetensors"
@@ -31,7 +31,7 @@ class StateMLPConfig:
     """
 
     condition: str = "c0"
-    chunk: int = 8
+    chunk: int = CHUNK
     open_loop_steps: int = 1
     action_dim: int = ACTION_DIM
     proprio_dim: int = 22
@@ -52,7 +52,8 @@ class StateMLPConfig:
                 raise InputError(f"state MLP config: field {name!r} must be >= 1; got {getattr(self, name)}")
         if int(self.prev_action_steps) < 0:
             raise InputError(f"state MLP config: field 'prev_action_steps' must be >= 0; got {self.prev_action_steps}")
-        check_open_loop_steps(self, "state MLP config")
+        if (why := open_loop_problem(self.chunk, self.open_loop_steps)) is not None:
+            raise InputError(f"state MLP config: field 'open_loop_steps': {why}")
 
     @property
     def prev_action_dim(self) -> int:
