@@ -143,7 +143,7 @@ class Batch:
 
 
 class EpisodeBatcher:
-    """Draws batches of whole episodes (right-padded) with its own torch.Generator.
+    """Draws batches of whole token sequences (right-padded) with its own torch.Generator.
 
     With ``open_loop_steps`` n > 1 a policy is queried every n control steps, so its token
     sequence is the frames t = p, p + n, p + 2n, ... of an episode: the batcher draws an episode
@@ -195,8 +195,6 @@ class EpisodeBatcher:
         return self.episodes[i].features[family]
 
     def sample(self) -> Batch:
-        from geocond.model.policy import PolicyInputs
-
         return self.batch(torch.randint(len(self._sequences), (self.cfg.batch_size,), generator=self.generator).tolist())
 
     def batch(self, drawn: list[int]) -> Batch:
