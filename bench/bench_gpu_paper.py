@@ -186,7 +186,7 @@ def random_episodes(n: int, min_len: int, max_len: int, vision_width: int, propr
     import numpy as np
 
     from geocond.features import FEATURE_DIMS
-    from geocond.train.trainer import TrainingEpisode
+    from geocond.contracts import TrainingEpisode
 
     rng = np.random.default_rng(seed)
     episodes = []

@@ -27,7 +27,8 @@ import torch
 
 from geocond.features import FEATURE_DIMS
 from geocond.model.backbone import BackboneConfig
-from geocond.model.policy import PolicyConfig, PolicyInputs, build_policy
+from geocond.contracts import PolicyInputs
+from geocond.model.policy import PolicyConfig, build_policy
 
 
 def make_inputs(policy, B, T, L, seed=0):

@@ -9,7 +9,8 @@ import pytest
 
 from geocond.cli import main as cli_main
 from geocond.data.hdf5 import Demo, read_demos, read_info, write_demos
-from geocond.data.manifest import make_manifest, sha256_file, verify_manifest
+from geocond.data.manifest import make_manifest, verify_manifest
+from geocond.hashing import sha256_file
 from geocond.errors import InputError
 
 

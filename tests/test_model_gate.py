@@ -4,7 +4,8 @@ import torch
 
 from geocond.model.backbone import BackboneConfig, gdn_layers, load_backbone
 from geocond.model.gate import DecayGateAdapter
-from geocond.model.policy import PolicyConfig, PolicyInputs, build_policy
+from geocond.contracts import PolicyInputs
+from geocond.model.policy import PolicyConfig, build_policy
 
 torch.set_num_threads(1)
 

@@ -7,7 +7,8 @@ from geocond.conditions import CONDITIONS
 from geocond.features import FEATURE_DIMS
 from geocond.errors import InputError
 from geocond.model.backbone import BackboneConfig, load_backbone
-from geocond.model.policy import FORBIDDEN_LORA_TARGETS, GeocondPolicy, PolicyConfig, PolicyInputs, build_policy
+from geocond.model.policy import FORBIDDEN_LORA_TARGETS, GeocondPolicy, PolicyConfig, build_policy
+from geocond.contracts import PolicyInputs
 from geocond.model.tokenizer import load_tokenizer
 
 torch.set_num_threads(1)

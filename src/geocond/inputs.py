@@ -31,6 +31,8 @@ from typing import Callable
 
 import numpy as np
 
+from geocond.actions import ACTION_FRAMES
+from geocond.contracts import PolicyInputs, TrainingEpisode
 from geocond.errors import InputError
 from geocond.features import OnlineFeatures, relative_geometry_of
 from geocond.geometry import POSE, POSE_DIM, PROPRIO, QuatSigns, quat_normalize, quat_to_axisangle
@@ -88,14 +90,11 @@ INPUTS: dict[str, InputKind] = {
 # Training episodes (from the frame cache)
 # ---------------------------------------------------------------------------------------------
 def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None = None, source: str = "") -> list:
-    """Trainer episodes (:class:`geocond.train.trainer.TrainingEpisode`) of one policy
+    """Trainer episodes (:class:`geocond.contracts.TrainingEpisode`) of one policy
     (:class:`geocond.policies.PolicySpec`) from cached demonstrations
     (:class:`geocond.data.cache.EpisodeFeatures`); ``vision``: ``demo_<N>`` -> (T, cameras * D_v)
     for the kinds that need it; ``source`` names the files in messages. State kinds: vision (T, 0), proprio = the state vector (all zero on
     invalid frames), actions in the policy's action frame, no features."""
-    from geocond.actions import ACTION_FRAMES
-    from geocond.train.trainer import TrainingEpisode
-
     kind = INPUTS[spec.inputs]
     frame = ACTION_FRAMES[spec.action_frame]
     out = []
@@ -181,8 +180,6 @@ class SceneInputEncoder:
         """The policy's inputs at a query frame (observes it first)."""
         import torch
 
-        from geocond.model.policy import PolicyInputs
-
         feats = self.observe(obs, prev_action)
         if self.num_cameras:
             # Both cameras in one vision-tower call: agent-view then wrist, as in training.
@@ -221,8 +218,6 @@ class StateInputEncoder:
 
     def __call__(self, obs, prev_action: np.ndarray):
         import torch
-
-        from geocond.model.policy import PolicyInputs
 
         return PolicyInputs(instruction_ids=None, vision=torch.zeros(1, 1, 0), proprio=_row(self.observe(obs, prev_action)),
                             prev_action=_row(prev_action))

@@ -93,7 +93,7 @@ def build_policy(spec: PolicySpec, backbone_cfg, seed: int, values: dict[str, An
     """A fresh policy. ``values``: extra fields of the model's config (``settings.policy``);
     ``data_widths``: ``proprio_dim``/``vision_dim`` the training data has (defaults only)."""
     from geocond.inputs import INPUTS
-    from geocond.settings import dataclass_from_dict
+    from geocond.serialization import dataclass_from_dict
 
     kind = INPUTS[spec.inputs]
     values = {**values, "condition": spec.condition, "seed": int(seed)}

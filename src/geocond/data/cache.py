@@ -98,7 +98,8 @@ def build_cache(demos_file, manifest_path, task: int, out, sim=None, log=None) -
     import h5py
 
     from geocond.data.hdf5 import read_demos
-    from geocond.data.manifest import load_manifest, sha256_file, training_split
+    from geocond.data.manifest import load_manifest, training_split
+    from geocond.hashing import sha256_file
     from geocond.features import CLOCK_HORIZON_STEPS
     from geocond.sim.env import LiberoTaskEnv, SimConfig
 

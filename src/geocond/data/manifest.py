@@ -35,7 +35,6 @@ verification is the anchor.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -43,19 +42,9 @@ import numpy as np
 
 from geocond.data.hdf5 import package_versions, read_info
 from geocond.errors import InputError
+from geocond.hashing import sha256_file
 
 MANIFEST_VERSION = 1
-
-
-def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            b = f.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
 
 
 def make_manifest(

@@ -32,6 +32,7 @@ from typing import Callable
 from geocond.errors import GeocondError, InputError
 from geocond.evaluate.trajectory import Trajectory, read_chunk, trajectory_path, write_chunk, write_trajectories
 from geocond.records import PROVENANCE_FIELDS, EpisodeRecord, identity_key, parse_line
+from geocond.serialization import json_value
 
 
 def _flat(value, prefix: str) -> dict[str, object]:
@@ -44,17 +45,12 @@ def _flat(value, prefix: str) -> dict[str, object]:
     return {prefix: value}
 
 
-def as_json(value):
-    """``value`` as a record stores it (tuples become lists), so settings compare with ``==``."""
-    return json.loads(json.dumps(value))
-
-
 def provenance_mismatch(rec: EpisodeRecord, provenance: dict) -> str | None:
     """None when ``rec`` was made with ``provenance``; else the first field that differs, with
     both values ("eval_settings.sim.max_steps: 30 in the partial record, 10 now")."""
     absent = object()
     now = {"condition": provenance.get("condition"), "task": provenance.get("task"),
-           **{k: as_json(provenance[k]) if k in provenance else absent for k in PROVENANCE_FIELDS}}
+           **{k: json_value(provenance[k]) if k in provenance else absent for k in PROVENANCE_FIELDS}}
     then = {"condition": rec.condition, "task": rec.task,
             **{k: rec.extra.get(k, absent) for k in PROVENANCE_FIELDS}}
 

@@ -105,7 +105,7 @@ def find_episode(records: list[EpisodeRecord], key: str, where: str) -> EpisodeR
 # ---- re-simulation ------------------------------------------------------------------------------
 def replay_sim_config(rec: EpisodeRecord, size: int, cameras=REPLAY_CAMERAS):
     """The record's ``eval_settings.sim`` with the replay's cameras and image size."""
-    from geocond.settings import dataclass_from_dict
+    from geocond.serialization import dataclass_from_dict
     from geocond.sim.env import SimConfig
 
     sim = (rec.extra.get("eval_settings") or {}).get("sim")

@@ -16,8 +16,6 @@ failure with its error text in ``error``; it never aborts the cell.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import hashlib
 import sys
 import time
 import traceback
@@ -30,23 +28,20 @@ import torch
 
 from geocond.actions import ACTION_FRAMES, ActionHistory, executed_action
 from geocond.errors import InputError
-from geocond.evaluate.partial import CellOutput, as_json
+from geocond.evaluate.partial import CellOutput
 from geocond.experiments import get_experiment
 from geocond.records import EpisodeRecord, identity_key
+from geocond.hashing import sha256_tree
+from geocond.serialization import dataclass_to_dict
 
 
 def checkpoint_sha256(policy_dir: Path) -> str:
     """SHA-256 over every file of a saved policy (relative names and bytes, sorted)."""
-    h = hashlib.sha256()
     root = Path(policy_dir)
-    files = sorted(p for p in root.rglob("*") if p.is_file())
+    files = [p for p in root.rglob("*") if p.is_file()]
     if not files:
         raise InputError(f"{root}: no saved policy files")
-    for p in files:
-        h.update(str(p.relative_to(root)).encode())
-        with open(p, "rb") as fh:
-            h.update(fh.read())
-    return h.hexdigest()
+    return sha256_tree(root, files)
 
 
 class PolicyRunner:
@@ -185,7 +180,7 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
 
 def sim_settings(cfg) -> dict:
     """A :class:`geocond.sim.env.SimConfig` as the records' ``eval_settings.sim`` store it."""
-    return as_json(dataclasses.asdict(cfg))
+    return dataclass_to_dict(cfg)
 
 
 def evaluate_cell(
@@ -303,7 +298,7 @@ def _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_st
     for task, cell in zip(tasks, cells):
         states, source = initial_states(manifest, task, exp.init_states, n_states)
         provenance = {"condition": loaded.spec.name, "task": task, "checkpoint_sha256": checkpoint,
-                      "eval_settings": {"backbone": as_json(dataclasses.asdict(backbone_cfg))}}
+                      "eval_settings": {"backbone": dataclass_to_dict(backbone_cfg)}}
         if source is not None:
             provenance["init_states_from"] = source
         specs = [EpisodeSpec(experiment=experiment, episode=int(s), seed=int(seed), variant=v)

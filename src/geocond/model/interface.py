@@ -1,6 +1,6 @@
 """The one interface every geocond policy implements (cf. LeRobot's ``PreTrainedPolicy``).
 
-A policy maps a batch of per-step inputs (:class:`geocond.model.policy.PolicyInputs`) to a chunk
+A policy maps a batch of per-step inputs (:class:`geocond.contracts.PolicyInputs`) to a chunk
 of K actions per step, ``(B, T, K, action_dim)``, trained with a full-sequence ``forward`` and
 rolled out with ``start_episode`` + ``step`` (one control step at a time, any recurrent state kept
 in the returned episode state). ``save_pretrained`` writes safetensors plus a JSON config;

@@ -20,7 +20,7 @@ import contextlib
 import hashlib
 import json
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,7 @@ from geocond.features import FEATURE_DIMS
 from geocond.errors import InputError
 from geocond.model.backbone import Backbone, BackboneConfig, gdn_layers, load_backbone
 from geocond.model.gate import DecayGateAdapter
+from geocond.contracts import PolicyInputs
 from geocond.model.interface import PreTrainedPolicy
 
 # LoRA targets (module-name suffixes inside the text model). q/k/v/o: the 6 full-attention layers;
@@ -130,41 +131,6 @@ class PolicyConfig:
         if unknown:
             raise InputError(f"{where}: unknown fields {unknown}; expected a subset of {sorted(known)}")
         return cls(**d)
-
-
-@dataclass
-class PolicyInputs:
-    """Batched inputs. T = control steps; all float tensors share one dtype/device.
-
-    instruction_ids (B, L) long: the tokenized instruction (left-padded); may be None for ``step``.
-    instruction_mask (B, L) bool: True on real tokens (None: no padding).
-    vision (B, T, num_cameras * vision_dim): pooled frozen vision features, agent-view then wrist.
-    proprio (B, T, proprio_dim). prev_action (B, T, prev_action_steps * action_dim).
-    features: feature family ("g", "rel14", "clock") -> (B, T, FEATURE_DIMS[family]); the policy
-        uses only the families its condition consumes (others are ignored).
-    """
-
-    instruction_ids: torch.Tensor | None
-    vision: torch.Tensor
-    proprio: torch.Tensor
-    prev_action: torch.Tensor
-    features: dict[str, torch.Tensor] = field(default_factory=dict)
-    instruction_mask: torch.Tensor | None = None
-
-    def to(self, device=None, dtype=None) -> "PolicyInputs":
-        def mv(t, floating=True):
-            if t is None:
-                return None
-            return t.to(device=device, dtype=dtype if floating and dtype is not None else None)
-
-        return PolicyInputs(
-            instruction_ids=mv(self.instruction_ids, False),
-            vision=mv(self.vision),
-            proprio=mv(self.proprio),
-            prev_action=mv(self.prev_action),
-            features={k: mv(v) for k, v in self.features.items()},
-            instruction_mask=mv(self.instruction_mask, False),
-        )
 
 
 @dataclass

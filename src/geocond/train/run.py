@@ -27,7 +27,7 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
     from geocond.model.policy import PolicyConfig
     from geocond.model.vision import load_vision_features
     from geocond.policies import build_policy, get_policy, save_policy
-    from geocond.data.manifest import sha256_file
+    from geocond.hashing import sha256_file
     from geocond.train.trainer import CHECKPOINT_FILE, train_policy, write_summary
 
     spec = get_policy(name)

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from geocond.conditions import get_condition
-from geocond.features import FEATURE_DIMS
+from geocond.contracts import PolicyInputs, TrainingEpisode
 from geocond.errors import InputError
 from geocond.actions import GRIPPER, gripper_events, previous_actions
 from geocond.features import shuffle_valid
@@ -80,33 +80,6 @@ class TrainConfig:
                              f"multiple of 'log_every' ({self.log_every})")
 
 
-@dataclass
-class TrainingEpisode:
-    """One demonstration, as the trainer consumes it (arrays are per control step, length T)."""
-
-    episode_id: str
-    task: int
-    instruction: str
-    actions: np.ndarray  # (T, 7)
-    proprio: np.ndarray  # (T, P)
-    vision: np.ndarray  # (T, cameras * D_v)
-    features: dict[str, np.ndarray]  # family -> (T, d)
-    valid: np.ndarray  # (T,) bool: poses valid at that frame
-
-    def __post_init__(self) -> None:
-        T = len(self.actions)
-        for name in ("proprio", "vision", "valid"):
-            if len(getattr(self, name)) != T:
-                raise InputError(f"episode {self.episode_id}: {name} has {len(getattr(self, name))} steps, actions {T}")
-        for fam, arr in self.features.items():
-            if arr.shape != (T, FEATURE_DIMS[fam]):
-                raise InputError(f"episode {self.episode_id}: feature {fam!r} has shape {arr.shape}; expected {(T, FEATURE_DIMS[fam])}")
-
-    @property
-    def length(self) -> int:
-        return len(self.actions)
-
-
 def event_distance(actions: np.ndarray) -> np.ndarray:
     """Steps from each step to the nearest gripper event (:func:`geocond.actions.gripper_events`)."""
     events = np.flatnonzero(gripper_events(actions[:, GRIPPER]))
@@ -131,7 +104,7 @@ def chunk_targets(actions: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarr
 
 @dataclass
 class Batch:
-    inputs: "object"  # geocond.model.policy.PolicyInputs
+    inputs: PolicyInputs
     targets: torch.Tensor  # (B, T, K, 7)
     mask: torch.Tensor  # (B, T, K) bool
     weights: torch.Tensor  # (B, T, K)
@@ -200,8 +173,6 @@ class EpisodeBatcher:
     def batch(self, drawn: list[int]) -> Batch:
         """The batch of token sequences ``drawn`` (indices into every (episode, phase) sequence, the
         episodes' order, phase 0 first); ``sample`` draws them."""
-        from geocond.model.policy import PolicyInputs
-
         sequences = [self._sequences[j] for j in drawn]
         idx = [i for i, _ in sequences]
         T = max(len(frames) for _, frames in sequences)

@@ -1,0 +1,54 @@
+"""Dataclasses to and from JSON-able dicts: the one (de)serialisation of every config and saved file.
+
+:func:`dataclass_from_dict` builds a dataclass from a dict and names the key it rejects;
+:func:`json_value` is a value as a JSON file stores it (tuples become lists), so that settings read
+back from a file compare with ``==``; :func:`dataclass_to_dict` is both together.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from typing import Any, TypeVar
+
+from geocond.errors import InputError
+
+T = TypeVar("T")
+
+
+def dataclass_from_dict(cls: type[T], values: dict[str, Any] | None, where: str) -> T:
+    """Build ``cls`` from ``values``; nested dataclass fields accept dicts. Unknown keys and
+    values the dataclass rejects raise InputError naming ``where`` and the key."""
+    values = dict(values or {})
+    if not isinstance(values, dict):
+        raise InputError(f"{where}: expected an object, got {type(values).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise InputError(f"{where}: unknown key(s) {unknown}; expected a subset of {sorted(fields)}")
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for name, value in values.items():
+        hint = hints.get(name)
+        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            value = dataclass_from_dict(hint, value, f"{where}.{name}")
+        elif typing.get_origin(hint) is tuple and isinstance(value, list):
+            value = tuple(value)
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except InputError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{where}: {err}") from None
+
+
+def json_value(value):
+    """``value`` as a JSON file stores it (tuples become lists), so settings compare with ``==``."""
+    return json.loads(json.dumps(value))
+
+
+def dataclass_to_dict(obj) -> dict[str, Any]:
+    """The fields of a dataclass instance as a JSON-able dict (nested dataclasses as dicts)."""
+    return json_value(dataclasses.asdict(obj))
