@@ -8,12 +8,15 @@ min_version("9.0")
 configfile: "config/config.yaml"
 
 
+report: "workflow/report/workflow.rst"
+
+
 include: "workflow/rules/common.smk"
 
 
 # Snakemake hands nested --config values over as strings ("5", "null"): read them as YAML, as a
 # config file is read, so `--config train='{steps: 5}'` sets an integer.
-update_config(config, command_line_config(workflow.config_settings.config_args or []))
+update_config(config, command_line_config(workflow_internal("config_settings.config_args") or []))
 validate(config, "workflow/schemas/config.schema.yaml")
 # What the schema cannot say (geocond.workflow_config): stops here, before any job is planned.
 stop_on_config_problems()
@@ -26,9 +29,9 @@ include: "workflow/rules/analysis.smk"
 
 
 rule all:
+    default_target: True
     input:
         all_targets(),
-    default_target: True
 
 
 # Before the first job of a real run (not a dry-run): a CUDA device must exist where jobs run here,

@@ -42,20 +42,21 @@ REFERENCE = "full meshes"  # what --image-diff compares with
 
 
 def _config(size: int, fields: dict):
-    from geocond.sim.env import SimConfig
+    from geocond.sim.configuration import SimConfig
 
     return SimConfig(camera_size=size, **fields)
 
 
 def _is_default(cfg) -> bool:
-    from geocond.sim.env import SimConfig
+    from geocond.sim.configuration import SimConfig
 
     return dataclasses.replace(cfg, camera_size=SimConfig().camera_size) == SimConfig()
 
 
 def time_settings(task: int, sizes, rounds: int, block: int, warmup: int) -> list[dict]:
     """One group of interleaved settings per image size, each with its own physics-only baseline."""
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     actions = np.random.default_rng(0).uniform(-0.3, 0.3, (warmup + rounds * block, 7))
     rows = []
@@ -89,7 +90,8 @@ def time_settings(task: int, sizes, rounds: int, block: int, warmup: int) -> lis
 
 def image_differences(task: int, sizes) -> list[dict]:
     from geocond.data.expert import run_expert
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     with LiberoTaskEnv(task, SimConfig(cameras=())) as env:
         states = [s for ep in (0, 1) for s in run_expert(env, ep, seed=ep).states[::6]]

@@ -21,7 +21,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from geocond.data.expert import run_expert
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     print(f"{'task':>4} {'success':>9} {'mean steps':>11} {'max steps':>10} {'wall s':>7}")
     for task in args.tasks:

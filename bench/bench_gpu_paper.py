@@ -4,7 +4,7 @@ For each condition (default c0 and f0: the plain host and the decay-gate hooks) 
 mode it reports
 
 * ``train_step_s``: wall time of one training step as the trainer takes it
-  (:func:`geocond.train.trainer.optimization_step` on a batch drawn by the trainer's own
+  (:func:`geocond.train.loop.optimization_step` on a batch drawn by the trainer's own
   ``EpisodeBatcher`` and moved to the device: forward, event-weighted L1, backward, clipping,
   AdamW), median over ``--steps`` after ``--warmup``; batch ``train.batch_size`` of
   ``config/paper.yaml`` (32) whole episodes of ``--min-len``..``--max-len`` control steps (150-220:
@@ -17,7 +17,8 @@ mode it reports
   ``nn.Linear`` call counted by a forward hook (2 x tokens x in x out; backward adds the input
   gradient where the input needs one and the weight gradient where the weight trains), the gate
   adapter's projection, and the weightless cores (causal attention; the gated delta rule in its
-  recurrent form, 6 d_k d_v per token and head), backward = 2 x forward for those;
+  recurrent form, 6 d_k d_v per token and head), backward = 2 x forward for those; counted on the
+  first warm-up batch (``counted_batch``: its sequences, instruction tokens and control steps);
 * ``flop_bound_s`` = total FLOPs / the GPU's peak dense bf16 rate (:data:`PEAK_BF16_TFLOPS`, or
   ``--peak-tflops``), ``step_over_bound`` = measured step / bound (>= 1; 1 = at peak), ``mfu`` = its
   inverse.
@@ -31,6 +32,7 @@ the model): ``torch``: transformers' reference PyTorch gated delta rule and caus
     python bench/bench_gpu_paper.py --peak-tflops 989.4 --json out.json
     python bench/bench_gpu_paper.py --device cpu --arch tiny --batch 2 --min-len 6 --max-len 10 \\
         --steps 2 --warmup 1 --stream-t 8 --stream-steps 2            # the test's CPU run
+    python bench/bench_gpu_paper.py --peak-tflops-of "NVIDIA H100 PCIe"  # the rate it would assume
 
 ``--arch`` is any backbone source: a shipped architecture (random weights; instructions are
 ``--instruction-tokens`` random ids, about what Qwen's tokenizer gives for a LIBERO-Spatial
@@ -223,13 +225,17 @@ def peak_memory_gib(device) -> float:
 def bench_condition(condition: str, args, profile: dict, device) -> dict:
     import torch
 
-    from geocond.model.backbone import BackboneConfig, load_backbone
-    from geocond.model.policy import GeocondPolicy, PolicyConfig
+    from geocond.model.backbone import load_backbone
+    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_geocond import GeocondConfig
+    from geocond.model.modeling_geocond import GeocondPolicy
     from geocond.model.tokenizer import InstructionTokenizer, load_tokenizer
-    from geocond.train.trainer import EpisodeBatcher, TrainConfig, make_optimizer, optimization_step
+    from geocond.train.batching import EpisodeBatcher
+    from geocond.train.configuration import TrainConfig
+    from geocond.train.loop import make_optimizer, optimization_step
 
     backbone = load_backbone(BackboneConfig(source=args.arch, dtype=args.dtype, seed=0))
-    policy = GeocondPolicy(PolicyConfig(condition=condition, **(profile.get("policy") or {})), backbone)
+    policy = GeocondPolicy(GeocondConfig(condition=condition, **(profile.get("policy") or {})), backbone)
     if policy.gate is not None:
         with torch.no_grad():
             policy.gate.scale.fill_(0.1)  # a live gate, as after training
@@ -254,13 +260,15 @@ def bench_condition(condition: str, args, profile: dict, device) -> dict:
         batch = batcher.sample().to(device)
         if flops is None:
             B, T = batch.inputs.vision.shape[:2]
-            N = batch.inputs.instruction_ids.shape[1] + T
+            L = batch.inputs.instruction_ids.shape[1]
+            N = L + T
             flops = count_linear_flops(policy, lambda: optimization_step(policy, batch, params, optimizer, scheduler, cfg))
             g = gate_flops(policy, B, N)
             flops.add("trainable", g, g)  # the weights' gradient; the features need none
             c = core_flops(backbone.text_config, B, N)
             flops.add("core", c, 2 * c)
             flop_tokens = B * N
+            counted = {"sequences": int(B), "instruction_tokens": int(L), "steps": int(T)}  # of that batch
         else:
             optimization_step(policy, batch, params, optimizer, scheduler, cfg)
     synchronize(device)
@@ -290,7 +298,8 @@ def bench_condition(condition: str, args, profile: dict, device) -> dict:
         "kernels": args.kernels, "condition": condition, "device": device_name(device), "batch": args.batch,
         "tokens_per_step": int(statistics.median(tokens)), "train_step_s": step_s, "train_step_s_all": times,
         "peak_mem_gib": peak, "stream_step_s": stream,
-        "flops": {**flops.as_dict(), "counted_tokens": flop_tokens, "per_token": per_token, "per_step": total},
+        "flops": {**flops.as_dict(), "counted_tokens": flop_tokens, "counted_batch": counted, "per_token": per_token,
+                  "per_step": total},
         "flop_bound_s": bound, "step_over_bound": None if bound is None else step_s / bound,
         "mfu": None if bound is None else bound / step_s, "peak_tflops": peak_tflops,
         "kernel_packages": {p: installed(p) for p in KERNEL_PACKAGES}, "versions": versions(),
@@ -409,20 +418,24 @@ def main(argv=None) -> int:
     ap.add_argument("--instruction-tokens", type=int, default=18)
     ap.add_argument("--peak-tflops", type=float, default=None,
                     help="the device's peak bf16 TFLOP/s (default: looked up by GPU name; none on CPU)")
+    ap.add_argument("--peak-tflops-of", nargs="+", default=None, metavar="GPU_NAME",
+                    help="print the peak bf16 TFLOP/s looked up for each GPU name (JSON; null: not in the table), and exit")
     ap.add_argument("--kernels", choices=("both", *KERNEL_MODES), default="both",
                     help="both: one process per mode (fla only where installed)")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     ap.add_argument("--json", default=None, help="also write the results here")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)  # one mode for "both": JSON only
     args = ap.parse_args(argv)
+    if args.peak_tflops_of:
+        print(json.dumps({name: peak_tflops_for(name) for name in args.peak_tflops_of}))
+        return 0
     if args.min_len < 1 or args.max_len < args.min_len or args.batch < 1 or args.steps < 1 or args.stream_t < 1:
         ap.error("need 1 <= --min-len <= --max-len, --batch >= 1, --steps >= 1, --stream-t >= 1")
-    if args.threads is not None:
-        import torch
-
-        torch.set_num_threads(args.threads)
-
     if args.kernels != "both":  # one mode, in this process (what "both" runs per mode)
+        if args.threads is not None:
+            import torch
+
+            torch.set_num_threads(args.threads)
         results, notes = run_mode(args), []
     else:
         results, notes = [], []

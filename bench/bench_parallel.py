@@ -27,17 +27,8 @@ from pathlib import Path
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
-WORKFLOW_PATHS = ("Snakefile", "workflow/", "config/", "profiles/", "requirements")
-
-
-def copy_workflow(dest: Path) -> Path:
-    """The tracked workflow files, copied under ``dest`` (no earlier results/ changes the plan)."""
-    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
-    for rel in files:
-        if rel.startswith(WORKFLOW_PATHS):
-            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(ROOT / rel, dest / rel)
-    return dest
+sys.path.insert(0, str(ROOT / "tests"))
+from fixtures.workflow_copy import copy_workflow  # noqa: E402  (the tests' fresh workflow copy)
 
 
 def default_targets(seed: int = 0) -> list[str]:

@@ -47,12 +47,13 @@ class ResetTimer:
 
 def build_runner(open_loop_steps: int):
     from geocond.evaluate.rollout import PolicyRunner
-    from geocond.model.backbone import BackboneConfig
+    from geocond.model.configuration import BackboneConfig
+    from geocond.model.factory import create_policy
     from geocond.model.vision import VisionEncoder
-    from geocond.policies import build_policy, get_policy
+    from geocond.policies import get_policy
 
-    loaded = build_policy(get_policy("c0"), BackboneConfig("tiny"), 0, {"open_loop_steps": open_loop_steps},
-                          {"proprio_dim": 8})
+    loaded = create_policy(get_policy("c0"), BackboneConfig("tiny"), 0, {"open_loop_steps": open_loop_steps},
+                           {"proprio_dim": 8})
     return PolicyRunner(loaded, VisionEncoder(loaded.backbone))
 
 
@@ -69,7 +70,8 @@ def main(argv=None) -> int:
     import torch
 
     from geocond.evaluate.rollout import EpisodeSpec, run_episode
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     torch.set_num_threads(1)
     sim = SimConfig(camera_size=args.camera_size, max_steps=args.steps)

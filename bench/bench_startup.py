@@ -15,19 +15,23 @@ the jobs that are start-up and little else:
   ``videos``: until the first episode starts (``run_expert``, ``replay_demo``, ``run_episode``,
   ``render_video``), i.e. imports plus building the scene and loading the policy.
 
-A marker ``module:function`` is patched in as its module is imported (the import itself is not
-moved); the process exits when it is first called. A job whose marker never fires (renamed in the
-revision) is timed to its end and marked ``end*``. Each process also reports which of
+Each run is a process of ``bench/startup_probe.py`` (the probe), which runs the command and patches
+in the job's markers (``module:function``) as their modules are imported (the import itself is not
+moved); the process exits when the first one is called. A job whose markers never fire (renamed in
+the revision) is timed to its end and marked ``end*``. Each process also reports which of
 :data:`HEAVY_MODULES` it had imported by then.
 
 The "before" revision (``--before``, default ``dafab0e``) is checked out with ``git worktree add``
-into a temporary folder and run with ``PYTHONPATH`` at its ``src``; this tree with ``PYTHONPATH``
-at ``src``. Both run on the same inputs (built with this tree), interleaved run by run, and every
-cell is the median of ``--repeats`` runs. ``before/after`` > 1: this tree starts faster.
+into a temporary folder and run with ``PYTHONPATH`` at its ``src`` (``--before-src DIR``: a source
+folder instead; ``--before none``: this tree only); this tree with ``PYTHONPATH`` at ``src``. Both
+run on the same inputs (built with this tree), interleaved run by run, and every cell is the median
+of ``--repeats`` runs. ``before/after`` > 1: this tree starts faster.
 
     python bench/bench_startup.py                     # every job (builds sim inputs: ~1-2 min)
     python bench/bench_startup.py --jobs light        # only the jobs without simulator and host
+    python bench/bench_startup.py --jobs "manifest verify" --before none --inputs /tmp/startup
     python bench/bench_startup.py --before HEAD~3 --repeats 5 --json startup.json
+    python bench/bench_startup.py --list              # the jobs, their kinds and commands
 
 Wall times depend on what else runs on the machine: note ``uptime`` with the numbers.
 """
@@ -43,60 +47,29 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from startup_probe import REPORT_PREFIX
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))  # the inputs are written with this tree's geocond
+PROBE = Path(__file__).resolve().parent / "startup_probe.py"
 HEAVY_MODULES = ("torch", "transformers", "peft", "libero", "robosuite", "mujoco", "statsmodels", "scipy.stats",
                  "matplotlib", "h5py")
-REPORT_PREFIX = "GEOCOND-STARTUP "
-
-# Runs one geocond command in this process: argv[1] the modules to report, argv[2] the marker
-# ("" for none), the rest the command's arguments. Prints one REPORT_PREFIX line on stderr.
-PROBE = r'''
-import json, os, sys
-heavy, marker, argv = json.loads(sys.argv[1]), sys.argv[2], sys.argv[3:]
-def report(reached):
-    sys.stdout.flush()
-    seen = sorted(m for m in heavy if m in sys.modules)
-    sys.stderr.write("\n" + PREFIX + json.dumps({"marker_reached": reached, "imported": seen}) + "\n")
-    sys.stderr.flush()
-if marker:
-    import importlib.abc, importlib.util
-    module_name, function_name = marker.split(":")
-    class MarkerFinder(importlib.abc.MetaPathFinder):
-        def find_spec(self, name, path=None, target=None):
-            if name != module_name:
-                return None
-            sys.meta_path.remove(self)
-            spec = importlib.util.find_spec(name)
-            execute = spec.loader.exec_module
-            def exec_module(module):
-                execute(module)
-                def reached(*args, **kwargs):
-                    report(True)
-                    os._exit(0)
-                setattr(module, function_name, reached)
-            spec.loader.exec_module = exec_module
-            return spec
-    sys.meta_path.insert(0, MarkerFinder())
-from geocond.cli import main
-rc = main(argv)
-report(False)
-sys.exit(rc)
-'''.replace("PREFIX", repr(REPORT_PREFIX))
-
 TRAIN_STEPS = {"steps": 2, "batch_size": 2, "log_every": 1, "checkpoint_every": 2, "warmup_steps": 1}
 TINY = {"source": "tiny"}
 SIM = {"camera_size": 32, "max_steps": 20}
+# The training loop's entry, before and after issue 19 moved it out of geocond.train.trainer.
+TRAIN_MARKERS = ("geocond.train.loop:train_policy", "geocond.train.trainer:train_policy")
 
 
 @dataclass(frozen=True)
 class Job:
     name: str
     argv: tuple[str, ...]  # geocond arguments, relative to the inputs folder; "{out}": a fresh folder
-    marker: str | None = None  # "module:function" whose first call ends the start-up
+    markers: tuple[str, ...] = ()  # "module:function"s; the first one called ends the start-up
     kind: str = "light"  # light | torch | sim: which inputs it needs
 
 
@@ -112,28 +85,28 @@ JOBS: tuple[Job, ...] = (
     Job("trajectories", ("trajectories", "light/cells/eval", "--out", "{out}")),
     Job("train state-abs-mlp", ("train", "--policy", "state-abs-mlp", "--seed", "0", "--manifest", "sim/manifest.json",
                                 "--cache", "sim/cache_task0.h5", "--settings", _settings(train=TRAIN_STEPS),
-                                "--out", "{out}"), "geocond.train.trainer:train_policy", "torch"),
+                                "--out", "{out}"), TRAIN_MARKERS, "torch"),
     Job("train c0 (tiny host)", ("train", "--policy", "c0", "--seed", "0", "--manifest", "sim/manifest.json",
                                  "--cache", "sim/cache_task0.h5", "--vision", "sim/vision_task0.h5",
                                  "--settings", _settings(backbone=TINY, train=TRAIN_STEPS), "--out", "{out}"),
-        "geocond.train.trainer:train_policy", "torch"),
+        TRAIN_MARKERS, "torch"),
     Job("vision-features (tiny host)", ("vision-features", "--cache", "sim/cache_task0.h5",
                                         "--settings", _settings(backbone=TINY), "--out", "{out}/vision.h5"),
-        "geocond.model.vision:write_vision_features", "torch"),
+        ("geocond.model.vision:write_vision_features",), "torch"),
     Job("demos", ("demos", "--task", "0", "--n", "1", "--camera-size", str(SIM["camera_size"]),
-                  "--out", "{out}/task0.hdf5"), "geocond.data.expert:run_expert", "sim"),
+                  "--out", "{out}/task0.hdf5"), ("geocond.data.expert:run_expert",), "sim"),
     Job("cache", ("cache", "--manifest", "sim/manifest.json", "--task", "0", "--settings", _settings(sim=SIM),
-                  "--out", "{out}/cache.h5"), "geocond.data.cache:replay_demo", "sim"),
+                  "--out", "{out}/cache.h5"), ("geocond.data.cache:replay_demo",), "sim"),
     Job("evaluate frame state-abs-mlp", ("evaluate", "--experiment", "frame", "--policy", "sim/train_mlp/policy",
                                          "--manifest", "sim/manifest.json", "--task", "0", "--seed", "0",
                                          "--variants", "0", "--episodes", "1", "--settings", _settings(sim=SIM),
-                                         "--out", "{out}/task0.jsonl"), "geocond.evaluate.rollout:run_episode", "sim"),
+                                         "--out", "{out}/task0.jsonl"), ("geocond.evaluate.rollout:run_episode",), "sim"),
     Job("evaluate main c0 (tiny host)", ("evaluate", "--experiment", "main", "--policy", "sim/train_c0/policy",
                                          "--manifest", "sim/manifest.json", "--task", "0", "--seed", "0",
                                          "--settings", _settings(backbone=TINY, sim=SIM), "--out", "{out}/task0.jsonl"),
-        "geocond.evaluate.rollout:run_episode", "sim"),
+        ("geocond.evaluate.rollout:run_episode",), "sim"),
     Job("videos", ("videos", "sim/eval/frame/state-abs-mlp/seed0/task0.jsonl", "--out", "{out}"),
-        "geocond.evaluate.videos:render_video", "sim"),
+        ("geocond.evaluate.videos:render_video",), "sim"),
 )
 KINDS = ("light", "torch", "sim")
 
@@ -255,7 +228,8 @@ def time_job(job: Job, src: Path, cwd: Path) -> dict:
     """One fresh process of ``job`` with the geocond under ``src``: {"seconds", "marker_reached", "imported"}."""
     out = Path(tempfile.mkdtemp(prefix="out-", dir=cwd))
     argv = [a.replace("{out}", str(out)) for a in job.argv]
-    cmd = [sys.executable, "-c", PROBE, json.dumps(HEAVY_MODULES), job.marker or "", *argv]
+    markers = [arg for marker in job.markers for arg in ("--marker", marker)]
+    cmd = [sys.executable, str(PROBE), *markers, "--heavy", *HEAVY_MODULES, "--", *argv]
     start = time.perf_counter()
     proc = subprocess.run(cmd, cwd=cwd, env=_env(src), capture_output=True, text=True)
     seconds = time.perf_counter() - start
@@ -275,7 +249,7 @@ def measure(jobs, trees: dict[str, Path], cwd: Path, repeats: int, log=print) ->
         for _ in range(repeats):
             for label, src in trees.items():
                 runs[label].append(time_job(job, src, cwd))
-        row = {"job": job.name, "until": "first work" if job.marker else "end", "command": "geocond " + " ".join(job.argv)}
+        row = {"job": job.name, "until": "first work" if job.markers else "end", "command": "geocond " + " ".join(job.argv)}
         for label, results in runs.items():
             row[label] = {"median_s": statistics.median(r["seconds"] for r in results),
                           "runs_s": [r["seconds"] for r in results],
@@ -297,63 +271,84 @@ def _until(row: dict, labels: list[str]) -> str:
     return "first work" if all(row[label]["marker_reached"] for label in labels) else "end*"
 
 
-def _imported(row: dict, before: str, after: str) -> str:
-    """The heavy modules ``after`` imported, then those only ``before`` imported, as ``-name``."""
-    now, then = row[after]["imported"], row[before]["imported"]
+def _imported(row: dict, labels: list[str]) -> str:
+    """The heavy modules the last tree imported, then those only the first imported, as ``-name``."""
+    now, then = row[labels[-1]]["imported"], row[labels[0]]["imported"]
     return " ".join([",".join(now) or "-"] + [f"-{m}" for m in then if m not in now])
 
 
-HEADER = f"{'job':<30} {'until':<10} {'before s':>9} {'after s':>8} {'before/after':>12}  imported by the job (after; -: only before)"
+def format_header(labels: list[str]) -> str:
+    """The table's header for one tree (``after``) or two (``before``, ``after``: with their ratio)."""
+    cells = [f"{'job':<30} {'until':<10}", *(f"{label + ' s':>9}" for label in labels)]
+    if len(labels) == 2:
+        cells.append(f"{'/'.join(labels):>12}")
+    whose = f"{labels[-1]}; -: only {labels[0]}" if len(labels) == 2 else labels[0]
+    return " ".join(cells) + f"  imported by the job ({whose})"
 
 
 def format_row(row: dict, labels: list[str]) -> str:
-    before, after = labels
-    return (f"{row['job']:<30} {_until(row, labels):<10} {row[before]['median_s']:>9.2f} {row[after]['median_s']:>8.2f} "
-            f"{speedup(row, before, after):>12.2f}  {_imported(row, before, after)}")
-
-
-def format_table(rows: list[dict], labels: list[str]) -> str:
-    return "\n".join([HEADER, *(format_row(r, labels) for r in rows)])
+    cells = [f"{row['job']:<30} {_until(row, labels):<10}", *(f"{row[label]['median_s']:>9.2f}" for label in labels)]
+    if len(labels) == 2:
+        cells.append(f"{speedup(row, *labels):>12.2f}")
+    return " ".join(cells) + "  " + _imported(row, labels)
 
 
 # ---------------------------------------------------------------------------------------------
-def checkout(rev: str, parent: Path) -> Path:
-    """``rev`` as a detached git worktree under ``parent``; returns its folder."""
-    dest = parent / "before"
-    subprocess.run(["git", "worktree", "add", "--detach", "--quiet", str(dest), rev], cwd=ROOT, check=True)
-    return dest
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+
+@contextmanager
+def before_tree(before: str, before_src: Path | None, parent: Path):
+    """The "before" tree's src folder (None: time this tree only) and what it is: ``before_src`` as
+    given, or revision ``before`` as a detached git worktree under ``parent``, removed afterwards."""
+    if before_src is not None:
+        yield before_src.resolve(), str(before_src)
+    elif before == "none":
+        yield None, "none"
+    else:
+        dest = parent / "before"
+        subprocess.run(["git", "worktree", "add", "--detach", "--quiet", str(dest), before], cwd=ROOT, check=True)
+        try:
+            yield dest / "src", f"{before} ({_git('rev-parse', '--short', before)})"
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(dest)], cwd=ROOT, check=False)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--before", default="dafab0e", help="git revision to compare with (default dafab0e)")
+    ap.add_argument("--before", default="dafab0e",
+                    help="git revision to compare with (default dafab0e); none: time this tree only")
+    ap.add_argument("--before-src", type=Path, default=None,
+                    help="compare with the geocond of this source folder (a tree's src/) instead of --before")
     ap.add_argument("--repeats", type=int, default=3, help="fresh processes per job and tree (median)")
-    ap.add_argument("--jobs", nargs="+", choices=KINDS, default=list(KINDS), help="which kinds of job")
+    ap.add_argument("--jobs", nargs="+", choices=[*KINDS, *(j.name for j in JOBS)], default=list(KINDS),
+                    metavar="KIND_OR_JOB", help=f"kinds of job ({', '.join(KINDS)}) or job names (see --list)")
+    ap.add_argument("--inputs", type=Path, default=None, help="build the inputs in this folder and keep them")
+    ap.add_argument("--list", action="store_true", help="print every job's kind, name and command, and exit")
     ap.add_argument("--json", default=None, help="also write the rows (every run's time) to this file")
     args = ap.parse_args(argv)
-    jobs = [j for j in JOBS if j.kind in args.jobs]
+    if args.list:
+        for job in JOBS:
+            print(f"{job.kind:<6} {job.name:<30} geocond {' '.join(job.argv)}")
+        return 0
+    jobs = [j for j in JOBS if j.kind in args.jobs or j.name in args.jobs]
     with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
         tmp = Path(tmp)
-        before = checkout(args.before, tmp)
-        try:
-            inputs = tmp / "inputs"
-            inputs.mkdir()
-            build_light_inputs(inputs)
-            if any(j.kind != "light" for j in jobs):
-                build_sim_inputs(inputs)
-            rev = subprocess.run(["git", "rev-parse", "--short", args.before], cwd=ROOT, capture_output=True,
-                                 text=True).stdout.strip()
-            head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                                  text=True).stdout.strip()
-            print(f"before: {args.before} ({rev}); after: this tree (HEAD {head}); median of {args.repeats} runs; "
-                  f"load average {os.getloadavg()[0]:.2f} at start")
-            print(HEADER)
-            rows = measure(jobs, {"before": before / "src", "after": ROOT / "src"}, inputs, args.repeats)
+        inputs = args.inputs or tmp / "inputs"
+        inputs.mkdir(parents=True, exist_ok=True)
+        build_light_inputs(inputs)
+        if any(j.kind != "light" for j in jobs):
+            build_sim_inputs(inputs)
+        with before_tree(args.before, args.before_src, tmp) as (before_src, before):
+            trees = {"after": ROOT / "src"} if before_src is None else {"before": before_src, "after": ROOT / "src"}
+            print(f"before: {before}; after: this tree (HEAD {_git('rev-parse', '--short', 'HEAD')}); "
+                  f"median of {args.repeats} runs; load average {os.getloadavg()[0]:.2f} at start")
+            print(format_header(list(trees)))
+            rows = measure(jobs, trees, inputs, args.repeats)
             print(f"load average {os.getloadavg()[0]:.2f} at the end")
-        finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(before)], cwd=ROOT, check=False)
     if args.json:
-        Path(args.json).write_text(json.dumps({"before": args.before, "repeats": args.repeats, "rows": rows}, indent=1))
+        Path(args.json).write_text(json.dumps({"before": before, "repeats": args.repeats, "rows": rows}, indent=1))
     return 0
 
 

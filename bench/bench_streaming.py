@@ -25,10 +25,11 @@ import time
 
 import torch
 
-from geocond.features import FEATURE_DIMS
-from geocond.model.backbone import BackboneConfig
 from geocond.contracts import PolicyInputs
-from geocond.model.policy import PolicyConfig, build_policy
+from geocond.features import FEATURE_DIMS
+from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_geocond import GeocondConfig
+from geocond.model.factory import build_policy
 
 
 def make_inputs(policy, B, T, L, seed=0):
@@ -96,7 +97,7 @@ def main(argv=None) -> int:
     results = []
     print(f"{'host':<14} {'threads':>7} {'t':>5} {'stream ms':>10} {'recompute ms':>13} {'ratio':>7}")
     for host in hosts:
-        policy = build_policy(PolicyConfig(condition=args.condition), BackboneConfig(source=host))
+        policy = build_policy(GeocondConfig(condition=args.condition), BackboneConfig(source=host))
         policy.eval()
         if policy.gate is not None:
             with torch.no_grad():

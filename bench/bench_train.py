@@ -1,6 +1,6 @@
 """Training cost per step of the tiny host on CPU, and where it goes.
 
-For each batch size it times the trainer's own step (:func:`geocond.train.trainer.optimization_step`
+For each batch size it times the trainer's own step (:func:`geocond.train.loop.optimization_step`
 on batches from its ``EpisodeBatcher``) in three parts: forward (with the event-weighted L1),
 backward, and clipping + AdamW; and, inside the forward, the share of transformers' chunked gated
 delta rule (the GDN layers' core). Each is measured twice in the same process, alternating, with
@@ -58,7 +58,7 @@ def timed_step(policy, batch, params, optimizer, scheduler, cfg, timer) -> dict:
     """The parts of optimization_step, timed one by one (same operations, same order)."""
     import torch
 
-    from geocond.train.trainer import l1_losses
+    from geocond.train.loop import l1_losses
 
     timer.seconds = 0.0
     t0 = time.perf_counter()
@@ -80,13 +80,17 @@ def bench(condition: str, batch_size: int, args) -> dict:
     import torch
 
     from bench_gpu_paper import FixedLengthInstructions, random_episodes
-    from geocond.model.backbone import BackboneConfig, load_backbone
-    from geocond.model.policy import GeocondPolicy, PolicyConfig
+    from geocond.model.backbone import load_backbone
+    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_geocond import GeocondConfig
+    from geocond.model.modeling_geocond import GeocondPolicy
     from geocond.model.tokenizer import InstructionTokenizer
-    from geocond.train.trainer import EpisodeBatcher, TrainConfig, make_optimizer
+    from geocond.train.batching import EpisodeBatcher
+    from geocond.train.configuration import TrainConfig
+    from geocond.train.loop import make_optimizer
 
     backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
-    policy = GeocondPolicy(PolicyConfig(condition=condition), backbone).train()
+    policy = GeocondPolicy(GeocondConfig(condition=condition), backbone).train()
     pc = policy.config
     tokenizer = InstructionTokenizer(FixedLengthInstructions(backbone.text_config.vocab_size, 18))
     cfg = TrainConfig(batch_size=batch_size, steps=10_000, warmup_steps=1)
@@ -117,13 +121,17 @@ def token_layouts(args) -> list[dict]:
     import torch
 
     from bench_gpu_paper import FixedLengthInstructions, random_episodes
-    from geocond.model.backbone import BackboneConfig, load_backbone
-    from geocond.model.policy import GeocondPolicy, PolicyConfig
+    from geocond.model.backbone import load_backbone
+    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_geocond import GeocondConfig
+    from geocond.model.modeling_geocond import GeocondPolicy
     from geocond.model.tokenizer import InstructionTokenizer
-    from geocond.train.trainer import EpisodeBatcher, TrainConfig, make_optimizer, optimization_step
+    from geocond.train.batching import EpisodeBatcher
+    from geocond.train.configuration import TrainConfig
+    from geocond.train.loop import make_optimizer, optimization_step
 
     backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
-    policy = GeocondPolicy(PolicyConfig(condition="c0"), backbone).train()
+    policy = GeocondPolicy(GeocondConfig(condition="c0"), backbone).train()
     pc = policy.config
     cfg = TrainConfig(batch_size=args.layout_batch, steps=10_000, warmup_steps=1)
     episodes = random_episodes(16, args.min_len, args.max_len, pc.num_cameras * pc.vision_dim, pc.proprio_dim)

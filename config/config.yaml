@@ -31,7 +31,7 @@ backbone:
   seed: 0
   dtype: float32
 
-policy:                   # geocond.model.policy.PolicyConfig fields shared by every condition
+policy:                   # geocond.model.configuration_geocond.GeocondConfig fields shared by every condition
   open_loop_steps: 8      # the whole K=8 chunk executed per query, as openvla-oft on LIBERO
 
 train:
@@ -81,7 +81,7 @@ knockout:
   modes: [zero, shuffle]
 
 # Rollout videos for the report: replays of a fixed selection of recorded episodes
-# (geocond.evaluate.videos.VIDEO_CELLS): main, the first study seed's first held-out episode per
+# (geocond.workflow_config.VIDEO_SELECTIONS): main, the first study seed's first held-out episode per
 # (condition, task); layout, one episode per shift (first layout condition and task); frame, one
 # episode per (state policy, angle). Trajectory figures are always drawn.
 videos:

@@ -1,17 +1,15 @@
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
+from fixtures.workflow_copy import copy_workflow as copy_tracked_workflow
 
-from bench_parallel import copy_workflow as _copy_tracked_workflow  # noqa: E402  (one copy of the rule)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def copy_workflow(parent: Path) -> Path:
     """A copy of the tracked workflow files under ``parent``, so no earlier results/ changes the plan."""
-    return _copy_tracked_workflow(parent / "wf")
+    return copy_tracked_workflow(parent / "wf")
 
 
 @pytest.fixture

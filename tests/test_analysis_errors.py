@@ -304,3 +304,17 @@ def test_declared_failed_run_must_name_a_condition_and_seed_of_the_records(tmp_p
     assert cli_main(["analyze", str(f), "--out", str(out), "--failed-run", "f0"]) == 2
     assert "expected CONDITION:SEED, e.g. b1:0" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_identity_pair_key_and_key_text_are_parts_of_the_records_key():
+    from geocond.records import describe_key, identity_key, key_text, parse_record
+
+    rec = parse_record(good(experiment="layout", seed=2, task=4, episode=7, shift_cm=2.5), "r.jsonl:1")
+    assert rec.key_fields == {"experiment": "layout", "condition": "c0", "seed": 2, "task": 4, "episode": 7,
+                              "shift_cm": 2.5}
+    assert rec.key == ("layout", "c0", 2, 4, 7, None, 2.5, None)
+    # the within-cell identity keys the trajectory files: the record's line gives the same one
+    assert rec.identity == identity_key(rec.to_json()) == ("layout", 2, 7, None, 2.5, None)
+    assert rec.pair_key == (2, 4, 7)
+    assert key_text(rec) == "experiment=layout,condition=c0,seed=2,task=4,episode=7,shift_cm=2.5"
+    assert describe_key(rec) == "(experiment=layout, condition=c0, seed=2, task=4, episode=7, shift_cm=2.5)"

@@ -216,13 +216,13 @@ APPENDIX_B = {  # condition: mean +- sd as printed (b1: its seeds)
 
 
 def test_appendix_b_training_fit_per_condition_and_seed(trained_run):
-    from geocond.analysis.tables import fmean_sd
+    from geocond.analysis.tables import format_mean_sd
 
     training = load_summary(trained_run)["training"]
     assert list(training) == ["c0", "c1", "c2", "f0", "f0-shuffled", "b1"]  # registry order
     for cond, printed_mean_sd in APPENDIX_B.items():
         t = training[cond]
-        assert fmean_sd(t["mean_l1"], t["sd_l1"]) == printed_mean_sd
+        assert format_mean_sd(t["mean_l1"], t["sd_l1"]) == printed_mean_sd
         assert (t["n"], t["n_converged"]) == (3, 3)
     b1 = training["b1"]
     assert [b1["seeds"][s]["final_l1"] for s in ("0", "1", "2")] == list(TRAINING_L1["b1"])

@@ -2,20 +2,21 @@
 every token layout timed."""
 
 import json
+import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_train_bench_times_each_part_under_both_delta_rule_chunk_sizes(tmp_path):
-    import bench_train
-
     out = tmp_path / "train.json"
-    assert bench_train.main(["--conditions", "c2", "--batches", "2", "--steps", "1", "--warmup", "1",
-                             "--min-len", "20", "--max-len", "24", "--layout-batch", "2", "--json", str(out)]) == 0
+    proc = subprocess.run([sys.executable, str(ROOT / "bench/bench_train.py"), "--conditions", "c2", "--batches", "2",
+                           "--steps", "1", "--warmup", "1", "--min-len", "20", "--max-len", "24", "--layout-batch", "2",
+                           "--json", str(out)], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())
     (row,) = result["chunks"]
     layouts = {(r["instruction_tokens"], r["open_loop_steps"]) for r in result["token_layouts"]}

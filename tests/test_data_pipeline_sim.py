@@ -29,7 +29,7 @@ def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
                  "--out", "cache/task0.h5", "--settings", '{"sim": {"camera_size": 16}}']) == 0
     assert "demo_0 (1/1)" in capsys.readouterr().err
     from geocond.data.cache import cache_rendering
-    from geocond.sim.env import SimConfig
+    from geocond.sim.configuration import SimConfig
 
     assert cache_rendering("cache/task0.h5") == SimConfig(camera_size=16).rendering()
     (ep,) = load_cache("cache/task0.h5")
@@ -51,7 +51,8 @@ def test_replay_from_model_file_like_official_demos(tmp_path):
 
     from geocond.data.cache import replay_demo
     from geocond.data.expert import rollout_to_demo, run_expert
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     env = LiberoTaskEnv(8, SimConfig(cameras=()))
     try:

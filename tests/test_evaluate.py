@@ -17,7 +17,8 @@ from geocond.model.policy import GeocondPolicy, PolicyConfig
 from geocond.model.tokenizer import load_tokenizer
 from geocond.model.vision import VisionEncoder
 from geocond.policies import LoadedPolicy, get_policy
-from geocond.sim.env import LiberoTaskEnv, SimConfig
+from geocond.sim.configuration import SimConfig
+from geocond.sim.env import LiberoTaskEnv
 
 pytestmark = pytest.mark.sim
 torch.set_num_threads(1)

@@ -16,7 +16,7 @@ from geocond.evaluate.partial import CellOutput
 from geocond.evaluate.rollout import sim_settings
 from geocond.evaluate.trajectory import Trajectory, read_trajectories, trajectory_path, write_chunk
 from geocond.records import EpisodeRecord, identity_key
-from geocond.sim.env import SimConfig
+from geocond.sim.configuration import SimConfig
 
 
 def provenance(max_steps=10, sha="abc"):

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from geocond.actions import gripper_events, rotate_action
-from geocond.conditions import CONDITIONS
+from geocond.conditions import CONDITIONS, get_condition
+from geocond.errors import InputError
 from geocond.features import (
     FEATURE_DIMS,
     FEATURE_FAMILIES,
@@ -105,6 +106,11 @@ def test_conditions_and_cache_take_the_families_widths():
     assert FEATURE_DIMS == {"g": 6, "rel14": 14, "clock": 6}
     for cond in CONDITIONS.values():
         assert set(cond.feature_families) <= set(FEATURE_FAMILIES)
+
+
+def test_an_unknown_condition_is_an_input_error_naming_the_known_ones():
+    with pytest.raises(InputError, match="unknown condition 'c9'; known: c0, c1, c2, f0, f0-shuffled, b1"):
+        get_condition("c9")
 
 
 def test_pose_layout_names_every_slice():

@@ -4,8 +4,11 @@ import pytest
 import torch
 
 from geocond.errors import InputError
-from geocond.model.backbone import BackboneConfig, architecture_config, load_backbone
-from geocond.model.policy import GeocondPolicy, PolicyConfig, build_policy
+from geocond.model.backbone import architecture_config, load_backbone
+from geocond.model.configuration import BackboneConfig
+from geocond.model.modeling_geocond import GeocondPolicy
+from geocond.model.configuration_geocond import GeocondConfig
+from geocond.model.factory import build_policy
 
 torch.set_num_threads(1)
 
@@ -80,25 +83,25 @@ def test_checkpoint_folder_without_a_tokenizer_is_named(tiny_checkpoint):
 
 
 @pytest.mark.parametrize("damage, message", [
-    (lambda d: (d / "policy.safetensors").unlink(), "missing policy weights"),
+    (lambda d: (d / "model.safetensors").unlink(), "missing policy weights"),
     (lambda d: (d / "lora" / "adapter_model.safetensors").write_bytes(b"xx"), "LoRA weights unreadable"),
 ])
 def test_incomplete_saved_policy_folder_is_named(tmp_path, damage, message):
-    build_policy(PolicyConfig(), BackboneConfig("tiny")).save_pretrained(tmp_path / "p")
+    build_policy(GeocondConfig(), BackboneConfig("tiny")).save_pretrained(tmp_path / "p", policy="c0")
     folder = broken_copy(tmp_path / "p", tmp_path / "broken", damage)
     with pytest.raises(InputError, match=message):
-        GeocondPolicy.from_pretrained(folder, BackboneConfig("tiny"))
+        GeocondPolicy.from_pretrained(folder, backbone_cfg=BackboneConfig("tiny"))
 
 
 def test_a_backbone_wraps_one_policy_only_and_can_be_reused_for_loading(tmp_path):
     bb = load_backbone(BackboneConfig("tiny"))
-    policy = GeocondPolicy(PolicyConfig(), bb)
+    policy = GeocondPolicy(GeocondConfig(), bb)
     with pytest.raises(InputError, match="fresh backbone"):
-        GeocondPolicy(PolicyConfig(), bb)
-    policy.save_pretrained(tmp_path / "p")
+        GeocondPolicy(GeocondConfig(), bb)
+    policy.save_pretrained(tmp_path / "p", policy="c0")
     bb2 = load_backbone(BackboneConfig("tiny"))
-    again = GeocondPolicy.from_pretrained(tmp_path / "p", BackboneConfig("tiny"), backbone=bb2)
-    assert again.trainable_parameters() == build_policy(PolicyConfig(), BackboneConfig("tiny")).trainable_parameters()
+    again = GeocondPolicy.from_pretrained(tmp_path / "p", backbone=bb2)
+    assert again.trainable_parameters() == build_policy(GeocondConfig(), BackboneConfig("tiny")).trainable_parameters()
 
 
 def test_cpu_delta_rule_chunks_give_the_default_chunks_outputs_and_gradients():

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from geocond.cli import main as cli_main
-from geocond.model.backbone import BackboneConfig, architecture_dict, load_backbone
+from geocond.model.backbone import architecture_dict, load_backbone
+from geocond.model.configuration import BackboneConfig
 from geocond.model.tokenizer import HFTokenizer, load_tokenizer
 
 torch.set_num_threads(1)
@@ -57,7 +58,7 @@ def test_checkpoint_command_refuses_an_existing_folder(checkpoint, capsys):
 
 def test_tokenizer_vocabulary_stays_within_the_limit():
     from geocond.errors import InputError
-    from geocond.model.checkpoint import train_tokenizer
+    from geocond.model.tokenizer import train_tokenizer
 
     tok = train_tokenizer(["pick up the black bowl and place it on the plate"] * 3, 270)
     assert len(tok) <= 270

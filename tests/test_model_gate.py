@@ -2,10 +2,12 @@
 
 import torch
 
-from geocond.model.backbone import BackboneConfig, gdn_layers, load_backbone
+from geocond.model.backbone import gdn_layers, load_backbone
+from geocond.model.configuration import BackboneConfig
 from geocond.model.gate import DecayGateAdapter
 from geocond.contracts import PolicyInputs
-from geocond.model.policy import PolicyConfig, build_policy
+from geocond.model.configuration_geocond import GeocondConfig
+from geocond.model.factory import build_policy
 
 torch.set_num_threads(1)
 
@@ -26,7 +28,7 @@ def test_parameter_count_per_layer():
 
 def test_exact_noop_at_init_bit_identical():
     for condition in ("f0", "b1"):
-        policy = build_policy(PolicyConfig(condition=condition), BackboneConfig("tiny"))
+        policy = build_policy(GeocondConfig(condition=condition), BackboneConfig("tiny"))
         inp = _inputs()
         with torch.no_grad():
             with_gate = policy(inp)

@@ -7,9 +7,11 @@ import torch
 
 from geocond.cli import main
 from geocond.conditions import CONDITIONS
-from geocond.model.backbone import BackboneConfig, architecture_config, load_backbone
+from geocond.model.backbone import architecture_config, load_backbone
+from geocond.model.configuration import BackboneConfig
 from geocond.model.params import PAPER_COUNTS, parameter_counts
-from geocond.model.policy import PolicyConfig, build_policy
+from geocond.model.configuration_geocond import GeocondConfig
+from geocond.model.factory import build_policy
 
 torch.set_num_threads(1)
 
@@ -52,7 +54,7 @@ def test_meta_backbone_has_the_real_shapes_and_no_weights():
     ],
 )
 def test_lora_counts_per_target_list(targets, lora):
-    got = parameter_counts("qwen3.5-0.8b", PolicyConfig(lora_targets=targets), ["c0"], breakdown=True)["c0"]
+    got = parameter_counts("qwen3.5-0.8b", GeocondConfig(lora_targets=targets), ["c0"], breakdown=True)["c0"]
     assert got["lora"] == lora
     assert got["head"] == 1024 * 512 + 512 + 512 * 56 + 56 == 553_528
 
@@ -73,7 +75,7 @@ def test_params_command_prints_counts_with_the_papers_differences(capsys):
 
 
 def test_an_input_width_of_1593_without_bias_reproduces_table_1_exactly():
-    cfg = PolicyConfig(prev_action_steps=7, input_proj_bias=False)  # 1536 + 8 + 49 columns
+    cfg = GeocondConfig(prev_action_steps=7, input_proj_bias=False)  # 1536 + 8 + 49 columns
     assert parameter_counts("qwen3.5-0.8b", cfg) == PAPER_COUNTS
 
 
@@ -82,7 +84,7 @@ def test_paper_profile_policy_settings_give_table_1s_counts():
     from pathlib import Path
 
     paper = yaml.safe_load((Path(__file__).resolve().parents[1] / "config/paper.yaml").read_text())
-    assert parameter_counts("qwen3.5-0.8b", PolicyConfig(**paper["policy"])) == PAPER_COUNTS
+    assert parameter_counts("qwen3.5-0.8b", GeocondConfig(**paper["policy"])) == PAPER_COUNTS
 
 
 def test_decay_projections_are_refused_as_lora_targets():
@@ -90,13 +92,13 @@ def test_decay_projections_are_refused_as_lora_targets():
 
     for bad in ("in_proj_a", "in_proj_b", "A_log", "dt_bias"):
         with pytest.raises(InputError, match="decay"):
-            PolicyConfig(lora_targets=ATTN + (bad,))
+            GeocondConfig(lora_targets=ATTN + (bad,))
 
 
 def test_meta_policy_has_lora_only_on_the_targets():
-    p = build_policy(PolicyConfig(condition="f0"), BackboneConfig("qwen3.5-0.8b"), meta=True)
+    p = build_policy(GeocondConfig(condition="f0"), BackboneConfig("qwen3.5-0.8b"), meta=True)
     adapted = {n.split(".lora_A")[0].rsplit(".", 1)[-1] for n, _ in p.text.named_parameters() if ".lora_A" in n}
-    assert adapted == set(PolicyConfig().lora_targets)
+    assert adapted == set(GeocondConfig().lora_targets)
     n_attn = sum(1 for n, _ in p.text.named_parameters() if "self_attn.q_proj.lora_A" in n)
     n_gdn = sum(1 for n, _ in p.text.named_parameters() if "linear_attn.in_proj_qkv.lora_A" in n)
     assert (n_attn, n_gdn) == (6, 18)

@@ -6,8 +6,11 @@ import torch
 from geocond.conditions import CONDITIONS
 from geocond.features import FEATURE_DIMS
 from geocond.errors import InputError
-from geocond.model.backbone import BackboneConfig, load_backbone
-from geocond.model.policy import FORBIDDEN_LORA_TARGETS, GeocondPolicy, PolicyConfig, build_policy
+from geocond.model.backbone import load_backbone
+from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_geocond import FORBIDDEN_LORA_TARGETS, GeocondConfig
+from geocond.model.modeling_geocond import GeocondPolicy
+from geocond.model.factory import build_policy
 from geocond.contracts import PolicyInputs
 from geocond.model.tokenizer import load_tokenizer
 
@@ -49,14 +52,14 @@ def perturb(policy, seed=1):
 
 @pytest.mark.parametrize("condition", list(CONDITIONS))
 def test_forward_shape_for_every_condition(condition):
-    policy = build_policy(PolicyConfig(condition=condition), TINY)
+    policy = build_policy(GeocondConfig(condition=condition), TINY)
     out = policy(make_inputs())
     assert out.shape == (2, 6, 8, 7)
     assert torch.isfinite(out).all()
 
 
 def test_missing_feature_family_is_a_clear_error():
-    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    policy = build_policy(GeocondConfig(condition="f0"), TINY)
     inp = make_inputs()
     inp.features.pop("g")
     with pytest.raises(InputError, match="'f0' needs feature family 'g'"):
@@ -69,7 +72,7 @@ def test_missing_feature_family_is_a_clear_error():
 
 def test_condition_registry_drives_the_modules():
     for name, cond in CONDITIONS.items():
-        p = build_policy(PolicyConfig(condition=name), TINY)
+        p = build_policy(GeocondConfig(condition=name), TINY)
         assert (p.gate is not None) == cond.uses_gate
         assert (p.token_embed is not None) == (cond.token_embed_dim is not None)
         extra = 0 if cond.token_features is None else (cond.token_embed_dim or FEATURE_DIMS[cond.token_features])
@@ -77,7 +80,7 @@ def test_condition_registry_drives_the_modules():
 
 
 def test_lora_never_touches_decay_projections_or_vision():
-    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    policy = build_policy(GeocondConfig(condition="f0"), TINY)
     lora_names = [n for n, p in policy.named_parameters() if "lora_" in n]
     assert lora_names
     for n in lora_names:
@@ -94,7 +97,7 @@ def test_lora_never_touches_decay_projections_or_vision():
 
 
 def test_training_steps_change_no_base_parameter():
-    policy = build_policy(PolicyConfig(condition="c1"), TINY)
+    policy = build_policy(GeocondConfig(condition="c1"), TINY)
     frozen = {n: p.detach().clone() for n, p in policy.named_parameters() if not p.requires_grad}
     trainable = {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
     assert len(frozen) > 20 and all("lora_" in n or n.split(".")[0] in policy.own_modules() for n in trainable)
@@ -115,7 +118,7 @@ def test_training_steps_change_no_base_parameter():
 
 
 def test_outputs_are_causal_over_steps():
-    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    policy = build_policy(GeocondConfig(condition="f0"), TINY)
     perturb(policy)
     a = make_inputs(seed=0)
     b = make_inputs(seed=0)
@@ -129,7 +132,7 @@ def test_outputs_are_causal_over_steps():
 
 @pytest.mark.parametrize("condition, prev_steps", [("f0", 1), ("c1", 1), ("f0", 7)])
 def test_streaming_equals_full_sequence(condition, prev_steps):
-    policy = build_policy(PolicyConfig(condition=condition, prev_action_steps=prev_steps), TINY)
+    policy = build_policy(GeocondConfig(condition=condition, prev_action_steps=prev_steps), TINY)
     perturb(policy)
     policy.eval()
     if policy.gate is not None:
@@ -141,12 +144,11 @@ def test_streaming_equals_full_sequence(condition, prev_steps):
         state = policy.start_episode(inp.instruction_ids)
         chunks = torch.stack([policy.step(state, slice_step(inp, 0, t)) for t in range(T)])
     assert chunks.shape == (T, 8, 7)
-    assert state.steps == T
     assert (chunks - full).abs().max() <= 1e-4
 
 
 def test_gate_changes_streamed_actions_once_trained():
-    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    policy = build_policy(GeocondConfig(condition="f0"), TINY)
     inp = make_inputs(B=1, T=4)
     with torch.no_grad():
         before = policy(inp)
@@ -156,7 +158,7 @@ def test_gate_changes_streamed_actions_once_trained():
 
 
 def test_left_padded_batch_matches_unpadded_rows():
-    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    policy = build_policy(GeocondConfig(condition="f0"), TINY)
     perturb(policy)
     tok = load_tokenizer(load_backbone(TINY))
     ids, mask = tok.encode(["put the bowl on the plate", "pick up the black bowl next to the ramekin"])
@@ -179,15 +181,15 @@ def test_left_padded_batch_matches_unpadded_rows():
 
 
 def test_save_and_reload_give_identical_actions(tmp_path):
-    cfg = PolicyConfig(condition="c1", seed=3)
+    cfg = GeocondConfig(condition="c1", seed=3)
     policy = build_policy(cfg, TINY)
     perturb(policy)
     inp = make_inputs()
     with torch.no_grad():
         want = policy(inp)
-    policy.save_pretrained(tmp_path / "pol")
+    policy.save_pretrained(tmp_path / "pol", policy="c1")
     assert (tmp_path / "pol" / "lora" / "adapter_model.safetensors").is_file()
-    again = GeocondPolicy.from_pretrained(tmp_path / "pol", TINY)
+    again = GeocondPolicy.from_pretrained(tmp_path / "pol", backbone_cfg=TINY)
     assert again.config == policy.config
     assert again.trainable_parameters() == policy.trainable_parameters()
     with torch.no_grad():
@@ -195,30 +197,30 @@ def test_save_and_reload_give_identical_actions(tmp_path):
 
 
 def test_from_pretrained_reports_a_missing_folder(tmp_path):
-    with pytest.raises(InputError, match="policy_config.json"):
-        GeocondPolicy.from_pretrained(tmp_path, TINY)
+    with pytest.raises(InputError, match="config.json: missing"):
+        GeocondPolicy.from_pretrained(tmp_path, backbone_cfg=TINY)
 
 
 def test_tiny_host_is_deterministic_and_seeded():
-    a = build_policy(PolicyConfig(), TINY)
-    b = build_policy(PolicyConfig(), TINY)
+    a = build_policy(GeocondConfig(), TINY)
+    b = build_policy(GeocondConfig(), TINY)
     inp = make_inputs()
     with torch.no_grad():
         assert torch.equal(a(inp), b(inp))
-    c = build_policy(PolicyConfig(), BackboneConfig("tiny", seed=1))
+    c = build_policy(GeocondConfig(), BackboneConfig("tiny", seed=1))
     with torch.no_grad():
         assert not torch.equal(a(inp), c(inp))
 
 
 def test_prev_action_steps_sets_the_prev_action_width():
-    policy = build_policy(PolicyConfig(prev_action_steps=8), TINY)
+    policy = build_policy(GeocondConfig(prev_action_steps=8), TINY)
     assert policy(make_inputs(prev_steps=8)).shape == (2, 6, 8, 7)
     with pytest.raises(InputError, match="prev_action"):
         policy(make_inputs(prev_steps=1))
 
 
 def test_state_only_policy_without_cameras():
-    policy = build_policy(PolicyConfig(condition="c2", num_cameras=0), TINY)
+    policy = build_policy(GeocondConfig(condition="c2", num_cameras=0), TINY)
     inp = make_inputs(B=1, T=4)
     inp.vision = inp.vision[..., :0]
     assert policy.input_proj.in_features == 8 + 7 + 14
@@ -230,7 +232,7 @@ def test_state_only_policy_without_cameras():
 
 
 def test_bfloat16_host_runs():
-    policy = build_policy(PolicyConfig(condition="f0"), BackboneConfig("tiny", dtype="bfloat16"))
+    policy = build_policy(GeocondConfig(condition="f0"), BackboneConfig("tiny", dtype="bfloat16"))
     assert policy.embed_tokens.weight.dtype == torch.bfloat16
     assert policy.input_proj.weight.dtype == torch.float32
     out = policy(make_inputs())
@@ -238,7 +240,7 @@ def test_bfloat16_host_runs():
 
 
 def test_padded_batch_gradients_are_finite():
-    policy = build_policy(PolicyConfig(condition="f0"), TINY)
+    policy = build_policy(GeocondConfig(condition="f0"), TINY)
     ids, mask = load_tokenizer(load_backbone(TINY)).encode(["a", "pick up the black bowl"])
     inp = make_inputs(B=2, T=4)
     inp.instruction_ids, inp.instruction_mask = ids, mask
@@ -249,7 +251,7 @@ def test_padded_batch_gradients_are_finite():
 
 def test_same_seed_conditions_start_from_the_same_shared_weights():
     def weights(condition, seed=3):
-        policy = build_policy(PolicyConfig(condition=condition, seed=seed), TINY)
+        policy = build_policy(GeocondConfig(condition=condition, seed=seed), TINY)
         return {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
 
     c0, f0, c1, c2 = weights("c0"), weights("f0"), weights("c1"), weights("c2")
@@ -268,10 +270,10 @@ def test_same_seed_conditions_start_from_the_same_shared_weights():
 
 
 def test_a_policy_cannot_execute_more_actions_per_query_than_its_chunk():
-    from geocond.model.state_mlp import StateMLPConfig
+    from geocond.model.configuration_state_mlp import StateMLPConfig
 
-    assert PolicyConfig(open_loop_steps=8).open_loop_steps == 8
-    for make in (PolicyConfig, StateMLPConfig):
+    assert GeocondConfig(open_loop_steps=8).open_loop_steps == 8
+    for make in (GeocondConfig, StateMLPConfig):
         for n in (0, 9):
             with pytest.raises(InputError, match=r"field 'open_loop_steps': .*expected 1..chunk \(8\)"):
                 make(open_loop_steps=n)

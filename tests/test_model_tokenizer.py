@@ -3,7 +3,8 @@ import json
 import pytest
 import torch
 
-from geocond.model.backbone import BackboneConfig, load_backbone
+from geocond.model.backbone import load_backbone
+from geocond.model.configuration import BackboneConfig
 from geocond.model.tokenizer import ByteTokenizer, InstructionTokenizer, load_tokenizer
 
 torch.set_num_threads(1)
@@ -35,9 +36,10 @@ def test_tiny_host_tokenizer_encodes_an_instruction_in_few_ids_below_the_vision_
 def test_shipped_tiny_tokenizer_is_the_one_trained_on_the_libero_instructions(tmp_path):
     from importlib import resources
 
-    from geocond.model.checkpoint import TINY_TOKENIZER_DIR, write_tiny_tokenizer
+    from geocond.model.configuration import HOSTS_DIR
+    from geocond.model.tokenizer import TINY_TOKENIZER_DIR, write_tiny_tokenizer
 
-    shipped = resources.files("geocond").joinpath("configs", TINY_TOKENIZER_DIR)
+    shipped = resources.files("geocond").joinpath(*HOSTS_DIR, TINY_TOKENIZER_DIR)
     written = write_tiny_tokenizer(tmp_path / "tok")
     for name in ("tokenizer.json", "tokenizer_config.json"):
         assert json.loads((written / name).read_text()) == json.loads(shipped.joinpath(name).read_text()), name

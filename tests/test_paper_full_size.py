@@ -94,13 +94,14 @@ def records(folder: Path) -> list[dict]:
 @pytest.mark.sim
 def test_every_experiment_ran_every_cell_on_the_bf16_checkpoint(full_size_run):
     from geocond.experiments import EXPERIMENTS
+    from geocond.workflow_config import experiment_cells, experiment_n_states, experiment_variants
 
     workdir, config = full_size_run
-    for name, exp in EXPERIMENTS.items():
+    for name in EXPERIMENTS:
         got = records(workdir / "results/eval" / name)
-        n_states = exp.n_states(config) or config["data"]["n_heldout"]
-        cells = exp.cells(config)
-        assert len(got) == len(cells) * max(1, len(exp.variants(config))) * n_states, name
+        n_states = experiment_n_states(config, name) or config["data"]["n_heldout"]
+        cells = experiment_cells(config, name)
+        assert len(got) == len(cells) * max(1, len(experiment_variants(config, name))) * n_states, name
         assert {(r["condition"], r["seed"], r["task"]) for r in got} == set(cells), name
     main = records(workdir / "results/eval/main")
     assert {r["condition"] for r in main} == set(config["study"]["conditions"])

@@ -14,8 +14,9 @@ from geocond.errors import InputError
 from geocond.evaluate.rollout import PolicyRunner
 from geocond.geometry import PROPRIO, QuatSigns, axisangle_to_quat, mat_to_quat, quat_mul, rot_z
 from geocond.inputs import INPUTS, training_episodes
-from geocond.model.backbone import BackboneConfig
-from geocond.policies import POLICIES, STATE_POLICIES, build_policy, get_policy, load_policy, save_policy
+from geocond.model.configuration import BackboneConfig
+from geocond.policies import POLICIES, STATE_POLICIES, get_policy
+from geocond.model.factory import create_policy, load_policy, save_policy
 from geocond.sim.env import Observation
 from geocond.sim.frame import FrameRelabel
 
@@ -49,7 +50,7 @@ def _randomize(loaded, seed=0):
 
 
 def _build(name, seed=0, **values):
-    return build_policy(get_policy(name), TINY, seed, {"chunk": 2, **values}, {})
+    return create_policy(get_policy(name), TINY, seed, {"chunk": 2, "open_loop_steps": 1, **values}, {})
 
 
 def test_registry_holds_the_conditions_and_the_three_state_policies():
@@ -155,7 +156,8 @@ def test_mlp_saves_and_loads_with_identical_actions(tmp_path):
             run.executed(out[-1])
         return np.stack(out)
 
-    from geocond.train.trainer import TrainConfig, train_policy
+    from geocond.train.configuration import TrainConfig
+    from geocond.train.loop import train_policy
 
     ep = EpisodeFeatures.from_observations(observations, rng.uniform(-1, 1, (3, 7)), "pick up the black bowl")
     cfg = TrainConfig(steps=2, batch_size=1, warmup_steps=1, log_every=1, checkpoint_every=2)
@@ -167,7 +169,7 @@ def test_mlp_saves_and_loads_with_identical_actions(tmp_path):
     loaded = load_policy(tmp_path / "policy", TINY)
     assert type(loaded.model) is type(policy.model) and loaded.spec.name == "state-abs-mlp"
     np.testing.assert_array_equal(actions(loaded), before)
-    with pytest.raises(InputError, match="state_policy.json"):
+    with pytest.raises(InputError, match="config.json: missing"):
         load_policy(tmp_path, TINY)
 
 
@@ -197,7 +199,8 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     from geocond.cli import main
     from geocond.data.expert import run_expert
     from geocond.records import parse_record
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=30)) as env:
         episodes = []
@@ -218,7 +221,9 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["policy"] == "state-rel" and summary["steps"] == 4 and summary["episodes"] == 2
     assert (out / "curve.tsv").read_text().startswith("step\tl1\n")
-    assert (out / "policy" / "state_policy.json").is_file()
+    saved = json.loads((out / "policy" / "config.json").read_text())
+    assert (saved["type"], saved["policy"], saved["rendering"]) == ("geocond", "state-rel", None)
+    assert saved["backbone"]["source"] == "tiny" and saved["config"]["seed"] == 1
 
     records_path = tmp_path / "frame.jsonl"
     eval_settings = json.dumps({"backbone": {"source": "tiny"}, "sim": {"max_steps": 20}})

@@ -49,8 +49,10 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
     from geocond.model.backbone import BackboneConfig
     from geocond.model.vision import VisionEncoder, load_vision_features
     from geocond.policies import build_policy, get_policy
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
-    from geocond.train.trainer import EpisodeBatcher, TrainConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
+    from geocond.train.batching import EpisodeBatcher
+    from geocond.train.configuration import TrainConfig
 
     demos, cache, vision = demonstration
     spec = get_policy(name)
@@ -120,7 +122,8 @@ def test_policy_trained_to_convergence_on_one_demonstration_reproduces_it_closed
     from geocond.model.backbone import BackboneConfig
     from geocond.model.vision import VisionEncoder
     from geocond.policies import load_policy
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     demos, cache, vision = demonstration
     manifest = cache.parent.parent / "manifest.json"

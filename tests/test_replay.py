@@ -19,7 +19,8 @@ from geocond.evaluate.replay import (find_episode, final_object_deviation, load_
 from geocond.evaluate.rollout import EpisodeSpec, evaluate_cell
 from geocond.evaluate.trajectory import read_trajectories, trajectory_path
 from geocond.records import identity_key, load_records
-from geocond.sim.env import LiberoTaskEnv, SimConfig
+from geocond.sim.configuration import SimConfig
+from geocond.sim.env import LiberoTaskEnv
 
 pytestmark = pytest.mark.sim
 torch.set_num_threads(1)

@@ -10,7 +10,8 @@ from geocond.features import compute_features, prev_gripper_commands  # noqa: E4
 
 @pytest.fixture(scope="module")
 def env0():
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     env = LiberoTaskEnv(0, SimConfig(camera_size=32))
     yield env
@@ -56,7 +57,7 @@ def test_determinism_same_actions_same_poses(env0):
 
 
 def test_expert_solves_task0_and_stages(env0, expert_rollout0):
-    from geocond.sim.stages import StageTracker
+    from geocond.stages import StageTracker
 
     r = expert_rollout0
     assert r.success and r.steps < 200
@@ -72,7 +73,7 @@ def test_expert_solves_task0_and_stages(env0, expert_rollout0):
 
 
 def test_stage_monotonicity_on_idle_episode(env0):
-    from geocond.sim.stages import StageTracker
+    from geocond.stages import StageTracker
 
     tr = StageTracker()
     tr.update(env0.reset(0, 0))
@@ -171,7 +172,8 @@ def test_displacement_all_directions_blocked(env0):
 @pytest.mark.parametrize("task", [4, 8])
 def test_open_other_tasks(task):
     from geocond.data.expert import run_expert
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     env = LiberoTaskEnv(task, SimConfig(cameras=()))
     try:
@@ -187,7 +189,8 @@ def test_open_other_tasks(task):
 
 
 def test_decimated_rendering_changes_images_a_little_and_physics_not_at_all(env0):
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     full = LiberoTaskEnv(0, SimConfig(camera_size=32, render_max_faces=None))
     try:
@@ -234,7 +237,8 @@ def test_collision_geoms_are_not_drawn_as_robosuite_cameras_do_not(env0):
 
 
 def test_view_culling_skips_geoms_outside_the_view_with_identical_images_and_physics(env0):
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     plain = LiberoTaskEnv(0, SimConfig(camera_size=32, view_cull=False))
     try:
@@ -258,7 +262,8 @@ def test_view_culling_skips_geoms_outside_the_view_with_identical_images_and_phy
 
 
 def test_view_culling_stands_aside_when_reflections_could_show_geoms_outside_the_view():
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     with LiberoTaskEnv(0, SimConfig(camera_size=16, reflections=True)) as env:
         env.reset(0, 0)
@@ -276,7 +281,8 @@ def test_consecutive_demos_of_one_scene_compile_it_once_and_replay_identically(m
 
     from geocond.data.cache import replay_demo
     from geocond.data.expert import rollout_to_demo, run_expert
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
+    from geocond.sim.configuration import SimConfig
+    from geocond.sim.env import LiberoTaskEnv
 
     compiled = []
     real = mujoco.MjModel.from_xml_string
@@ -304,7 +310,7 @@ def test_default_render_model_draws_under_a_quarter_of_the_visual_faces(env0):
     """A frame on llvmpipe costs what its vertices cost: the default budget keeps ~64k of 293k."""
     import mujoco
 
-    from geocond.sim.env import SimConfig
+    from geocond.sim.configuration import SimConfig
     from geocond.sim.render_meshes import render_model
 
     model = env0.sim.model._model

@@ -10,17 +10,13 @@ import torch
 
 from geocond.features import FEATURE_DIMS
 from geocond.model.backbone import BackboneConfig, load_backbone
-from geocond.model.policy import GeocondPolicy, PolicyConfig
+from geocond.model.configuration_geocond import GeocondConfig
+from geocond.model.modeling_geocond import GeocondPolicy
 from geocond.model.tokenizer import load_tokenizer
-from geocond.train.trainer import (
-    EpisodeBatcher,
-    TrainConfig,
-    TrainingEpisode,
-    chunk_targets,
-    event_weights,
-    train_policy,
-    write_summary,
-)
+from geocond.contracts import TrainingEpisode
+from geocond.train.batching import EpisodeBatcher, chunk_targets, event_weights
+from geocond.train.configuration import TrainConfig
+from geocond.train.loop import train_policy, write_summary
 
 torch.set_num_threads(1)
 
@@ -45,7 +41,7 @@ def synthetic_episodes(n=3, T=12, vision_width=64):
 
 def make(condition, seed=0):
     backbone = load_backbone(BackboneConfig(source="tiny"))
-    policy = GeocondPolicy(PolicyConfig(condition=condition, seed=seed, vision_dim=backbone.vision_dim), backbone)
+    policy = GeocondPolicy(GeocondConfig(condition=condition, seed=seed, vision_dim=backbone.vision_dim), backbone)
     return policy, load_tokenizer(backbone)
 
 
@@ -59,8 +55,8 @@ def trainable_state(policy):
 def run(tmp_path, condition="f0", seed=0, stop_after=None, workdir="w", log=lambda s: None, policy_args=None,
         episodes=None, **train_args):
     backbone = load_backbone(BackboneConfig(source="tiny"))
-    policy = GeocondPolicy(PolicyConfig(condition=condition, seed=seed, vision_dim=backbone.vision_dim,
-                                        **(policy_args or {})), backbone)
+    policy = GeocondPolicy(GeocondConfig(condition=condition, seed=seed, vision_dim=backbone.vision_dim,
+                                         **(policy_args or {})), backbone)
     eps = episodes or synthetic_episodes(vision_width=2 * policy.config.vision_dim)
     result = train_policy(policy, eps, load_tokenizer(backbone), TrainConfig(**{**CFG, **train_args}), seed,
                           tmp_path / workdir, log=log, stop_after=stop_after)
@@ -203,7 +199,7 @@ def test_checkpoint_every_that_is_not_a_multiple_of_log_every_is_rejected_at_onc
 
 def test_outputs_hold_policy_summary_and_curve(tmp_path):
     policy, result = run(tmp_path, condition="c1")
-    policy.save_pretrained(tmp_path / "policy")
+    policy.save_pretrained(tmp_path / "policy", policy="c1")
     write_summary(result, tmp_path / "summary.json", tmp_path / "curve.tsv")
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["steps"] == 6 and summary["trainable_parameters"] == policy.trainable_parameters()
@@ -219,8 +215,10 @@ def test_saved_policy_folder_is_the_same_bytes_in_every_run(tmp_path):
     import sys
 
     script = ("import sys, torch; torch.set_num_threads(1); from geocond.model.backbone import BackboneConfig; "
-              "from geocond.model.policy import PolicyConfig, build_policy; "
-              "build_policy(PolicyConfig(condition='c0'), BackboneConfig('tiny')).save_pretrained(sys.argv[1])")
+              "from geocond.model.configuration_geocond import GeocondConfig; "
+              "from geocond.model.factory import build_policy; "
+              "build_policy(GeocondConfig(condition='c0'), BackboneConfig('tiny')).save_pretrained(sys.argv[1], "
+              "policy='c0')")
     for seed in ("1", "2"):
         subprocess.run([sys.executable, "-c", script, str(tmp_path / seed)], check=True,
                        env={**__import__("os").environ, "PYTHONHASHSEED": seed})

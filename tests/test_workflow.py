@@ -236,11 +236,11 @@ def test_smoke_dag_renders_with_graphviz(tmp_path, workdir):
         ({"data": {"n_train": 7}}, "config data.n_train: 7 training demos per task"),
         ({"data": {"demos_per_task": 45, "n_train": 45, "n_heldout": 10}}, "config data.n_train + data.n_heldout"),
         ({"frame": {"n_states": 5}}, "config frame.n_states: 5 initial states per cell"),
-        ({"train": {"log_every": 30}}, "config train.checkpoint_every: 400 is not a multiple of train.log_every"),
+        ({"train": {"log_every": 30}}, "config train.checkpoint_every: 400 must be a multiple of train.log_every (30)"),
         ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
          "config condition_overrides.f0.train.checkpoint_every: 15"),
         ({"videos": {"experiments": ["main", "knockout"]}},
-         "config videos.experiments: ['knockout'] is not in geocond.evaluate.videos.VIDEO_CELLS"),
+         "config videos.experiments: ['knockout'] is not in geocond.workflow_config.VIDEO_SELECTIONS"),
         ({"videos": {"size": 255}}, "size"),  # H.264 needs even sizes
     ],
 )
@@ -251,10 +251,54 @@ def test_invalid_config_stops_the_run_naming_the_key(tmp_path, workdir, section,
     assert "Job stats" not in proc.stdout + proc.stderr  # stopped before any job was planned
 
 
-def test_workflow_is_lint_clean():
+# Snakemake lints every shell rule that declares no conda environment or container; the workflow's
+# one environment is the .venv scripts/install.sh makes (README, "Quick start"), so that lint is
+# expected and every other one is a failure.
+SOFTWARE_LINT = "Specify a conda environment or container for each rule."
+
+
+def test_workflow_has_no_lint_but_the_venv_it_runs_in():
     proc = snakemake("--lint", check=False)
+    output = proc.stdout + proc.stderr
+    lints = [line.strip()[2:].rstrip(":") for line in output.splitlines() if line.startswith("    * ")]
+    linted = [line for line in output.splitlines() if line.startswith("Lints for ")]
+    assert lints and set(lints) == {SOFTWARE_LINT}, output
+    assert all(line.startswith("Lints for rule ") for line in linted), output  # no Snakefile lints
+    assert len(linted) == len(lints)  # one lint per rule
+
+
+def test_workflow_files_are_snakefmt_formatted():
+    """snakefmt (pinned in requirements.txt, settings in pyproject.toml) leaves every file unchanged."""
+    snakefmt = Path(sys.executable).parent / "snakefmt"
+    files = ["Snakefile", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "workflow/rules").glob("*.smk"))]
+    proc = subprocess.run([str(snakefmt), "--check", "--diff", *files], cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "Congratulations, your workflow is in a good condition" in proc.stdout + proc.stderr
+
+
+def render_report_text(config: dict) -> str:
+    """workflow/report/workflow.rst as Snakemake renders the `report:` text: Jinja, then reStructuredText."""
+    from docutils.core import publish_parts
+    from jinja2 import Environment
+
+    text = (ROOT / "workflow/report/workflow.rst").read_text()
+    jinja = Environment(trim_blocks=True, lstrip_blocks=True)  # as snakemake.report sets it up
+    rst = jinja.from_string(text).render(snakemake=type("Snakemake", (), {"config": config}))
+    return publish_parts(rst, writer="html", settings_overrides={"report_level": 2})["html_body"]
+
+
+@pytest.mark.parametrize("records_dir", [None, "supplied"])
+def test_report_opens_on_a_description_of_the_study_and_its_categories(records_dir):
+    from snakemake.utils import update_config
+
+    assert 'report: "workflow/report/workflow.rst"' in (ROOT / "Snakefile").read_text()
+    config = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+    update_config(config, {"analysis": {"records_dir": records_dir}})
+    html = render_report_text(config)
+    assert "system-message" not in html, html  # no reStructuredText warning or error
+    for category in ("Analysis", "Tables", "Figures", "Training", "Videos", "Trajectories"):
+        assert f"<strong>{category}</strong>" in html, category
+    this_run = "conditions c0, c1, c2, f0, f0-shuffled, b1; seeds" if records_dir is None else "supplied records"
+    assert this_run in " ".join(html.split())
 
 
 # ---- --config on the command line -------------------------------------------------------------

@@ -10,7 +10,18 @@ import yaml
 from snakemake.utils import update_config
 
 from geocond.errors import InputError
-from geocond.workflow_config import check_config, check_device, command_line_config, config_problems
+from geocond.workflow_config import (
+    SNAKEMAKE_INTERNALS,
+    check_config,
+    check_device,
+    command_line_config,
+    condition_settings,
+    config_problems,
+    experiment_cells,
+    snakemake_internal,
+    state_policy_settings,
+    video_cells,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = yaml.safe_load((ROOT / "config/config.yaml").read_text())
@@ -67,6 +78,11 @@ def test_shipped_configs_have_no_problems(profile):
         ({"policy": {"open_loop_steps": 9}}, "config policy.open_loop_steps: 9", "expected 1..chunk (8)"),
         ({"condition_overrides": {"c2": {"policy": {"chunk": 4}}}},
          "config condition_overrides.c2.policy.open_loop_steps: 8", "expected 1..chunk (4)"),
+        # the policy's own configuration rules, as a training job builds it
+        ({"policy": {"lora_targets": ["q_proj", "in_proj_a"]}}, "config policy.lora_targets:",
+         "GDN decay projections ['in_proj_a']"),
+        ({"condition_overrides": {"c1": {"policy": {"lora_targets": ["A_log"]}}}},
+         "config condition_overrides.c1.policy.lora_targets:", "never adapted"),
         # names that must be registry entries
         ({"condition_overrides": {"c7": {"train": {"lr": 0.1}}}}, "config condition_overrides: ['c7']",
          "in geocond.conditions.CONDITIONS"),
@@ -126,3 +142,73 @@ def test_a_cuda_device_this_machine_lacks_names_the_key():
     if torch.cuda.is_available():
         check_device("cuda")
         check_device(f"cuda:{torch.cuda.device_count() - 1}")
+
+
+# ---- what the rules read through this module ----------------------------------------------------
+def test_videos_film_the_first_seed_of_main_the_first_layout_cell_and_every_frame_policy():
+    s, layout = DEFAULT["study"], DEFAULT["layout"]
+    assert video_cells(DEFAULT, "main") == [(c, s["seeds"][0], t) for c in s["conditions"] for t in s["tasks"]]
+    assert video_cells(DEFAULT, "layout") == [(layout["conditions"][0], layout["seed"], layout["tasks"][0])]
+    assert video_cells(DEFAULT, "frame") == experiment_cells(DEFAULT, "frame")
+    assert video_cells(merged({"layout": {"conditions": []}}), "layout") == []
+
+
+def test_a_condition_gets_the_shared_settings_with_its_overrides_and_no_threads():
+    config = merged({"condition_overrides": {"c1": {"train": {"lr": 0.1}, "policy": {"chunk": 8}}}})
+    c1, c0 = condition_settings(config, "c1"), condition_settings(config, "c0")
+    assert c1["train"] == {**{k: v for k, v in DEFAULT["train"].items() if k != "threads"}, "lr": 0.1}
+    assert c1["policy"] == {**DEFAULT["policy"], "chunk": 8} and c1["backbone"] == DEFAULT["backbone"]
+    assert c0["train"]["lr"] == DEFAULT["train"]["lr"] and c0["policy"] == DEFAULT["policy"]
+    assert "threads" not in state_policy_settings(config)["train"]
+
+
+# ---- Snakemake internals ------------------------------------------------------------------------
+def declared_type(cls, name: str):
+    """How ``cls`` declares ``name``: a dataclass field's annotated type, else the class attribute
+    (a property); AttributeError where this Snakemake has neither."""
+    import dataclasses
+    import inspect
+    import typing
+
+    if dataclasses.is_dataclass(cls) and name in {f.name for f in dataclasses.fields(cls)}:
+        return typing.get_type_hints(cls)[name]
+    return inspect.getattr_static(cls, name)
+
+
+@pytest.mark.parametrize("name", list(SNAKEMAKE_INTERNALS))
+def test_the_snakemake_internals_the_workflow_reads_exist_in_the_installed_snakemake(name):
+    """Fails on a Snakemake release that renames or moves one: upgrade the Snakefile with the pin."""
+    import importlib
+
+    importlib.import_module("snakemake.api")  # snakemake.workflow can only be imported after it
+    from snakemake.workflow import Workflow
+
+    owner = Workflow
+    for part in name.split("."):
+        owner = declared_type(owner, part)
+    if name == "exec_mode":
+        from snakemake_interface_executor_plugins.settings import ExecMode
+
+        assert ExecMode.DEFAULT  # what the demonstration check compares it with
+
+
+def test_a_missing_snakemake_internal_names_the_snakemake_version_and_the_attribute():
+    from types import SimpleNamespace
+
+    import snakemake
+    from snakemake.exceptions import WorkflowError
+
+    workflow = SimpleNamespace(config_settings=SimpleNamespace(), local_exec=False)
+    assert snakemake_internal(workflow, "local_exec") is False
+    with pytest.raises(WorkflowError, match=rf"Snakemake {snakemake.__version__} has no "
+                                            r"workflow\.config_settings\.config_args"):
+        snakemake_internal(workflow, "config_settings.config_args")
+    with pytest.raises(WorkflowError, match=r"no workflow\.exec_mode"):
+        snakemake_internal(workflow, "exec_mode")
+
+
+def test_the_workflow_reads_snakemake_internals_only_through_the_helper():
+    text = "\n".join(p.read_text() for p in [ROOT / "Snakefile", *sorted((ROOT / "workflow/rules").glob("*.smk"))])
+    for name in SNAKEMAKE_INTERNALS:
+        assert f"workflow.{name.split('.')[0]}" not in text, name
+        assert f'workflow_internal("{name}")' in text, name

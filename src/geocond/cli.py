@@ -1,5 +1,5 @@
-"""The ``geocond`` command. Each command family lives beside its library module and
-registers itself here through ``register(subparsers)``."""
+"""The ``geocond`` command. Each command family (:mod:`geocond.commands`) registers itself here
+through ``register(subparsers)``."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ from geocond.errors import GeocondError
 # Modules that define ``register(subparsers)``; imported lazily so ``geocond analyze`` does not
 # import torch or MuJoCo.
 COMMAND_MODULES = [
-    "geocond.analysis.commands",
-    "geocond.model.commands",
-    "geocond.data.commands",
-    "geocond.train.commands",
-    "geocond.evaluate.commands",
+    "geocond.commands.analysis",
+    "geocond.commands.model",
+    "geocond.commands.data",
+    "geocond.commands.train",
+    "geocond.commands.evaluate",
 ]
 
 

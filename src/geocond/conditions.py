@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from geocond.errors import InputError
 from geocond.features import FEATURE_DIMS  # the feature families' widths (geocond.features)
 
 Pathway = Literal["none", "tokens", "decay_gate"]
@@ -76,8 +77,7 @@ def get_condition(name: str) -> Condition:
     try:
         return CONDITIONS[name]
     except KeyError:
-        raise KeyError(f"unknown condition {name!r}; known: {', '.join(CONDITIONS)}") from None
-
+        raise InputError(f"unknown condition {name!r}; known: {', '.join(CONDITIONS)}") from None
 
 
 # The paired contrasts Sec. 3 reports beyond "every condition vs the baseline", as (a, b) with

@@ -8,10 +8,10 @@ task's initial states, once per *variant*. An entry says
 * what varies per episode (``variant_field``, the record field, and :class:`EpisodeVariant`, how a
   value changes the rollout): nothing (main), the world frame the policy reads (frame), the
   object's position (layout, Sec. 3.4) or the gate's input (knockout, beyond the paper);
-* which cells and variants a workflow config asks for (``cells``, ``variants``), the config key
-  of its tasks (``tasks_key``: one evaluation job rolls a policy out on every one of them, so the
-  simulator's and the host's start-up is paid once per policy, not once per task), and the config
-  key that limits the initial states per cell (``n_states_key``; None: all the source has).
+* which workflow config keys list its policies, seeds, tasks and variants, and limit its initial
+  states per cell (``*_key``; :mod:`geocond.workflow_config` reads them: the one module that knows
+  the config's shape). One evaluation job rolls a policy out on every task at ``tasks_key``, so the
+  simulator's and the host's start-up is paid once per policy, not once per task.
 
 The evaluation command, the rules and the analysis all read this registry; adding an experiment
 is one entry here (and its mechanism in :func:`geocond.evaluate.rollout.run_episode`).
@@ -21,6 +21,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any, Callable, Literal
+
+from geocond.errors import InputError
 
 Number = int | float
 Cell = tuple[str, int, int]  # (policy name, seed, task)
@@ -53,20 +55,13 @@ class Experiment:
     variant_field: str | None
     variant_kind: Literal["number", "string"] | None
     episode_variant: Callable[[Any], EpisodeVariant]
-    cells: Callable[[dict], list[Cell]]
-    variants: Callable[[dict], list]
-    n_states_key: str | None  # dotted workflow config key, e.g. "frame.n_states"
-    tasks_key: str = "study.tasks"  # dotted workflow config key of its tasks (a list, or one task)
-
-    def n_states(self, config: dict) -> int | None:
-        """Initial states per cell that ``config`` asks for (None: all of the source's)."""
-        if self.n_states_key is None:
-            return None
-        return int(config_value(config, self.n_states_key))
-
-    def tasks(self, config: dict) -> list[int]:
-        """The tasks of its cells (``tasks_key``), in config order."""
-        return config_tasks(config, self.tasks_key)
+    # Dotted workflow config keys of its cells: the grid policies x seeds x tasks, in config order.
+    # A seeds or tasks key may hold one value instead of a list (frame.seed, frame.task).
+    policies_key: str
+    seeds_key: str
+    tasks_key: str
+    variants_key: str | None = None  # None: one rollout per initial state, unchanged
+    n_states_key: str | None = None  # initial states per cell; None: all of the source's
 
     def parse_variant(self, text: str):
         """A command-line variant value as the record stores it."""
@@ -75,65 +70,44 @@ class Experiment:
         return text
 
 
-def config_value(config: dict, key: str):
-    """The value of a dotted key (``"layout.tasks"``) in a workflow config."""
-    value = config
-    for part in key.split("."):
-        value = value[part]
-    return value
-
-
-def config_tasks(config: dict, key: str) -> list[int]:
-    """The task list at a dotted key; a single task (``frame.task``) is a list of one."""
-    value = config_value(config, key)
-    return [int(t) for t in (value if isinstance(value, (list, tuple)) else [value])]
-
-
-def _grid(names, seeds, tasks) -> list[Cell]:
-    return [(str(n), int(s), int(t)) for n in names for s in seeds for t in tasks]
-
-
 EXPERIMENTS: dict[str, Experiment] = {
     e.name: e
     for e in (
         Experiment(
             "main", "every condition x seed x task on the held-out initial states (Sec. 2, Protocol)",
             "heldout", None, None, lambda v: EpisodeVariant(),
-            cells=lambda c: _grid(c["study"]["conditions"], c["study"]["seeds"], c["study"]["tasks"]),
-            variants=lambda c: [], n_states_key=None,
+            policies_key="study.conditions", seeds_key="study.seeds", tasks_key="study.tasks",
         ),
         Experiment(
             "fit", "every condition x seed x task on a few of its own training initial states: a policy "
             "that fails these cannot fit, whatever its held-out rate (beyond the paper)",
             "train", None, None, lambda v: EpisodeVariant(),
-            cells=lambda c: _grid(c["study"]["conditions"], c["study"]["seeds"], c["study"]["tasks"]),
-            variants=lambda c: [], n_states_key="fit.n_states",
+            policies_key="study.conditions", seeds_key="study.seeds", tasks_key="study.tasks",
+            n_states_key="fit.n_states",
         ),
         Experiment(
             "frame", "state-only policies on their training states, world frame rotated (Sec. 3.3)",
             "train", "angle_deg", "number", lambda v: EpisodeVariant(relabel_deg=v),
-            cells=lambda c: _grid(c["frame"]["policies"], [c["frame"]["seed"]], config_tasks(c, "frame.task")),
-            variants=lambda c: list(c["frame"]["angles"]), n_states_key="frame.n_states", tasks_key="frame.task",
+            policies_key="frame.policies", seeds_key="frame.seed", tasks_key="frame.task",
+            variants_key="frame.angles", n_states_key="frame.n_states",
         ),
         Experiment(
             "layout", "the manipulated object displaced after settling (Sec. 3.4)",
             "heldout", "shift_cm", "number", lambda v: EpisodeVariant(shift_cm=v),
-            cells=lambda c: _grid(c["layout"]["conditions"], [c["layout"]["seed"]], config_tasks(c, "layout.tasks")),
-            variants=lambda c: list(c["layout"]["shifts_cm"]), n_states_key=None, tasks_key="layout.tasks",
+            policies_key="layout.conditions", seeds_key="layout.seed", tasks_key="layout.tasks",
+            variants_key="layout.shifts_cm",
         ),
         Experiment(
             "knockout", "gate conditions with the gate's input knocked out at test time (beyond the paper)",
             "heldout", "knockout", "string", lambda v: EpisodeVariant(knockout=v),
-            cells=lambda c: _grid(c["knockout"]["conditions"], c["knockout"]["seeds"], c["study"]["tasks"]),
-            variants=lambda c: list(c["knockout"]["modes"]), n_states_key=None,
+            policies_key="knockout.conditions", seeds_key="knockout.seeds", tasks_key="study.tasks",
+            variants_key="knockout.modes",
         ),
     )
 }
 
 
 def get_experiment(name: str) -> Experiment:
-    from geocond.errors import InputError
-
     try:
         return EXPERIMENTS[name]
     except KeyError:

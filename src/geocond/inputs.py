@@ -34,6 +34,7 @@ import numpy as np
 from geocond.actions import ACTION_FRAMES
 from geocond.contracts import PolicyInputs, TrainingEpisode
 from geocond.errors import InputError
+from geocond.experiments import KNOCKOUT_MODES
 from geocond.features import OnlineFeatures, relative_geometry_of
 from geocond.geometry import POSE, POSE_DIM, PROPRIO, QuatSigns, quat_normalize, quat_to_axisangle
 
@@ -150,8 +151,6 @@ class SceneInputEncoder:
         self._gate_history: list[np.ndarray] = []
 
     def start(self, knockout: str | None, rng: np.random.Generator | None) -> None:
-        from geocond.experiments import KNOCKOUT_MODES
-
         if knockout is not None and knockout not in KNOCKOUT_MODES:
             raise InputError(f"knockout: {knockout!r}; expected one of {KNOCKOUT_MODES}")
         if knockout is not None and not self.condition.uses_gate:

@@ -2,10 +2,10 @@
 
 One JSON object per line (``.jsonl``). :class:`EpisodeRecord` owns the fields:
 
-* identity -- ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`), ``condition`` (the policy's
+* key -- ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`), ``condition`` (the policy's
   registry name: a condition, or a state policy of the frame diagnostic), ``seed``, ``task``,
   ``episode`` (the initial-state id) and the experiment's variant field (``angle_deg``,
-  ``shift_cm`` or ``knockout``), the *level*;
+  ``shift_cm`` or ``knockout``), the *level* (:data:`KEY_FIELDS`);
 * outcome -- ``success``, the stages :data:`STAGES`, ``min_ee_obj_dist`` (m), ``steps``, ``error``
   (the episode's exception text, or null) and ``wall_s``;
 * provenance and details -- ``checkpoint_sha256``, ``init_states_from``, ``eval_settings`` (the
@@ -15,16 +15,22 @@ One JSON object per line (``.jsonl``). :class:`EpisodeRecord` owns the fields:
 The outcome's contract (what the rollouts guarantee, and reading rejects as impossible):
 
 * ``place`` is the task's success predicate, so ``place == success``; stages are cumulative
-  (place => transport => grasp => reach, :mod:`geocond.sim.stages`); a success has no ``error``;
+  (place => transport => grasp => reach, :mod:`geocond.stages`); a success has no ``error``;
 * ``min_ee_obj_dist`` is >= 0, or null when the episode ended before its first observation
   (the simulator failed at reset): such an episode has an ``error`` and reached no stage. The
   analysis counts it as a failure and leaves it out of the mean distances.
 
+The key (:data:`KEY_FIELDS`, :attr:`EpisodeRecord.key_fields`) is the one notion every other
+derives from: a cell (one policy on one task) fixes :data:`CELL_FIELDS`, and within it a rollout is
+named by the rest, its identity (:data:`IDENTITY_FIELDS`: what a rerun reuses, and what a cell's
+stored trajectories are keyed by); rollouts are paired across conditions (and a knockout
+rollout with its main one) by :data:`PAIR_FIELDS`; :func:`key_text` writes the key as
+``FIELD=VALUE`` pairs.
+
 Reading validates every field; blank lines are skipped; extra fields are kept in ``extra``. Every
 problem raises :class:`geocond.errors.InputError` naming the file and line (or both lines for a
-duplicate key). Condition names and knockout modes are checked against the registries
-(:data:`geocond.policies.POLICIES`, :data:`geocond.experiments.KNOCKOUT_MODES`) by
-:func:`check_names`.
+duplicate key). Whether condition names and knockout modes are registered is the analysis's
+check (:mod:`geocond.analysis.names`): reading accepts any.
 """
 
 from __future__ import annotations
@@ -33,18 +39,20 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping
 
 from geocond.errors import InputError
-from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES, normalize_number
+from geocond.experiments import EXPERIMENTS, normalize_number
+from geocond.stages import STAGES
 
-STAGES = ("reach", "grasp", "transport", "place")
 BOOL_FIELDS = ("success",) + STAGES
 INT_FIELDS = ("seed", "task", "episode")
-# What identifies a rollout within a cell: the experiment, seed, episode and the variant fields.
-IDENTITY_FIELDS = ("experiment", "seed", "episode") + tuple(
-    e.variant_field for e in EXPERIMENTS.values() if e.variant_field is not None
-)
+VARIANT_FIELDS = tuple(e.variant_field for e in EXPERIMENTS.values() if e.variant_field is not None)
+# The record's key; a record has only its own experiment's variant field (the others are None).
+KEY_FIELDS = ("experiment", "condition", "seed", "task", "episode") + VARIANT_FIELDS
+CELL_FIELDS = ("condition", "task")  # what one cell (a policy on a task) fixes
+IDENTITY_FIELDS = tuple(f for f in KEY_FIELDS if f not in CELL_FIELDS)  # a rollout within its cell
+PAIR_FIELDS = ("seed", "task", "episode")  # a rollout paired across conditions
 
 # Written first on a line, in this order, when known.
 PROVENANCE_FIELDS = ("checkpoint_sha256", "init_states_from", "eval_settings")
@@ -83,14 +91,28 @@ class EpisodeRecord:
         return self.error is not None and self.error is not False and self.error != ""
 
     @property
-    def pair_key(self) -> tuple[int, int, int]:
-        """(seed, task, episode): the key paired across conditions."""
-        return (self.seed, self.task, self.episode)
+    def key_fields(self) -> dict[str, Any]:
+        """The record's key as field -> value, in :data:`KEY_FIELDS` order (its variant field only)."""
+        fields: dict[str, Any] = {"experiment": self.experiment, "condition": self.condition, "seed": self.seed,
+                                  "task": self.task, "episode": self.episode}
+        if self.variant_field is not None:
+            fields[self.variant_field] = self.level
+        return fields
 
     @property
     def key(self) -> tuple:
-        """The record's unique key within its experiment."""
-        return (self.experiment, self.condition, self.seed, self.task, self.episode, self.level)
+        """The record's unique key (:data:`KEY_FIELDS`)."""
+        return key_values(self.key_fields)
+
+    @property
+    def identity(self) -> tuple:
+        """Its key within its cell (:data:`IDENTITY_FIELDS`)."""
+        return identity_key(self.key_fields)
+
+    @property
+    def pair_key(self) -> tuple[int, int, int]:
+        """(seed, task, episode): the key paired across conditions (:data:`PAIR_FIELDS`)."""
+        return key_values(self.key_fields, PAIR_FIELDS)
 
     def stage(self, name: str) -> bool:
         return bool(getattr(self, name))
@@ -112,9 +134,14 @@ class EpisodeRecord:
         return json.dumps(self.to_json()) + "\n"
 
 
-def identity_key(fields: dict) -> tuple:
-    """The within-cell identity of a record's or an episode's fields (unset ones are None)."""
-    return tuple(fields.get(f) for f in IDENTITY_FIELDS)
+def key_values(fields: Mapping[str, Any], names: tuple[str, ...] = KEY_FIELDS) -> tuple:
+    """The values of the key fields ``names`` in a record's or an episode's fields (unset ones are None)."""
+    return tuple(fields.get(f) for f in names)
+
+
+def identity_key(fields: Mapping[str, Any]) -> tuple:
+    """The within-cell identity (:data:`IDENTITY_FIELDS`) of a record's or an episode's fields."""
+    return key_values(fields, IDENTITY_FIELDS)
 
 
 def key_str(value: Number | str) -> str:
@@ -213,7 +240,7 @@ def _check_outcome(bools: dict[str, bool], dist: float | None, errored: bool, wh
         if bools[later] and not bools[earlier]:
             raise InputError(
                 f"{where}: field '{earlier}' is false but '{later}' is true; expected cumulative stages "
-                f"({' <= '.join(STAGES)}: a later stage implies the earlier ones, geocond.sim.stages)"
+                f"({' <= '.join(STAGES)}: a later stage implies the earlier ones, geocond.stages)"
             )
     if bools["success"] and errored:
         raise InputError(f"{where}: field 'error' is set but 'success' is true; expected an episode "
@@ -278,44 +305,11 @@ def load_records(paths: Iterable[str | Path]) -> list[EpisodeRecord]:
     return records
 
 
+def key_text(rec: EpisodeRecord, separator: str = ",") -> str:
+    """The record's key as ``FIELD=VALUE`` pairs ("experiment=main,condition=c0,seed=0,task=4,episode=12")."""
+    return separator.join(f"{name}={key_str(value)}" for name, value in rec.key_fields.items())
+
+
 def describe_key(rec: EpisodeRecord) -> str:
-    parts = [f"experiment={rec.experiment}", f"condition={rec.condition}", f"seed={rec.seed}",
-             f"task={rec.task}", f"episode={rec.episode}"]
-    if rec.variant_field is not None:
-        parts.append(f"{rec.variant_field}={key_str(rec.level)}")
-    return "(" + ", ".join(parts) + ")"
-
-
-def registered_names(field_name: str) -> tuple[str, ...]:
-    """The names a record's ``condition`` or ``knockout`` may take (the library's registries)."""
-    if field_name == "condition":
-        from geocond.policies import POLICIES
-
-        return tuple(POLICIES)
-    return KNOCKOUT_MODES
-
-
-def check_names(records: Iterable[EpisodeRecord], allow_unknown: bool = False) -> list[str]:
-    """Condition names and knockout modes outside the registries (a typo such as 'C1' would become
-    an extra condition). Raises InputError naming the first record with one; with
-    ``allow_unknown``, returns one warning per unknown name instead."""
-    registry = {f: registered_names(f) for f in ("condition", "knockout")}
-    first: dict[tuple[str, str], list] = {}
-    for rec in records:
-        named = [("condition", rec.condition)]
-        if rec.variant_field == "knockout":
-            named.append(("knockout", rec.level))
-        for field_name, name in named:
-            if name not in registry[field_name]:
-                first.setdefault((field_name, name), [rec.source, 0])[1] += 1
-    warnings = []
-    for (field_name, name), (where, count) in first.items():
-        expected = ", ".join(registry[field_name])
-        if not allow_unknown:
-            raise InputError(
-                f"{where}: field '{field_name}' is {name!r}, not a registered name (expected one of "
-                f"{expected}); pass --allow-unknown-names to analyse it as a name of its own"
-            )
-        warnings.append(f"{field_name} {name!r} is not a registered name ({count} record(s), first at "
-                        f"{where}); analysed as a name of its own")
-    return warnings
+    """The key in a message: "(experiment=main, condition=c0, ...)"."""
+    return "(" + key_text(rec, ", ") + ")"

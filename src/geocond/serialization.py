@@ -20,9 +20,9 @@ T = TypeVar("T")
 def dataclass_from_dict(cls: type[T], values: dict[str, Any] | None, where: str) -> T:
     """Build ``cls`` from ``values``; nested dataclass fields accept dicts. Unknown keys and
     values the dataclass rejects raise InputError naming ``where`` and the key."""
-    values = dict(values or {})
-    if not isinstance(values, dict):
+    if values is not None and not isinstance(values, dict):
         raise InputError(f"{where}: expected an object, got {type(values).__name__}")
+    values = dict(values or {})
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - set(fields))
     if unknown:

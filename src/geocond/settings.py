@@ -13,7 +13,10 @@ import json
 from typing import Any
 
 from geocond.errors import InputError
+from geocond.model.configuration import BackboneConfig
 from geocond.serialization import dataclass_from_dict
+from geocond.sim.configuration import SimConfig
+from geocond.train.configuration import TrainConfig
 
 
 def parse_settings(text: str, allowed: set[str]) -> dict[str, Any]:
@@ -53,19 +56,13 @@ class RunSettings:
     def __init__(self, sections: dict[str, Any]):
         self.sections = sections
 
-    def backbone(self):
-        from geocond.model.backbone import BackboneConfig
-
+    def backbone(self) -> BackboneConfig:
         return dataclass_from_dict(BackboneConfig, self.sections.get("backbone"), "settings.backbone")
 
-    def train(self):
-        from geocond.train.trainer import TrainConfig
-
+    def train(self) -> TrainConfig:
         return dataclass_from_dict(TrainConfig, self.sections.get("train"), "settings.train")
 
-    def sim(self, **overrides):
-        from geocond.sim.env import SimConfig
-
+    def sim(self, **overrides) -> SimConfig:
         return dataclass_from_dict(SimConfig, {**(self.sections.get("sim") or {}), **overrides}, "settings.sim")
 
     def policy(self) -> dict[str, Any]:

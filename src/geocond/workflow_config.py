@@ -1,28 +1,40 @@
-"""What the workflow checks in its config before any job runs, and how it reads ``--config``.
+"""The workflow config: the one module that knows its shape, its checks, and ``--config`` read as YAML.
+
+The rules read their cells, variants and settings through the functions here (:func:`experiment_cells`,
+:func:`video_cells`, :func:`condition_settings`, ...): the library's registries hold only names and
+the config keys they come from (:mod:`geocond.experiments`).
 
 The schema (workflow/schemas/config.schema.yaml) checks keys and types. :func:`check_config` checks
 what a schema cannot say: names that must be registry entries, keys that must agree with each other
 (a diagnostic's tasks, conditions and seeds are the study's), sizes the data can give, and the
-trainer's interval rule. It reports every problem at once, each naming its config key and what was
-expected. :func:`check_device` checks ``device`` against the machine the jobs run on (it imports
+settings' own rules. It reports every problem at once, each naming its config key and what was
+expected. Every train and policy section a training run gets is built into the trainer's and the
+policy's configuration dataclasses (:class:`geocond.train.configuration.TrainConfig`, the policy's
+via :func:`geocond.model.saved_policy.policy_config`), so their own rules decide, as in the job.
+:func:`check_device` checks ``device`` against the machine the jobs run on (it imports
 torch, so only for a CUDA device).
 
 :func:`command_line_config` reads ``snakemake --config KEY=VALUE`` the way a config file is read:
 Snakemake types a top-level value itself but hands nested values over as strings, so
 ``--config train='{steps: 5}'`` would be ``{"steps": "5"}`` and ``records_dir: null`` the string
-``"null"``. No torch, no simulator: the Snakefile imports this module on every start.
+``"null"``. :func:`snakemake_internal` is the one way the Snakefile reads Snakemake internals that
+are not its public API. No torch, no simulator: the Snakefile imports this module on every start.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, fields
 
 from geocond.conditions import CONDITIONS
 from geocond.data.hdf5 import LIBERO_SPATIAL_N_INIT_STATES
 from geocond.errors import InputError
-from geocond.evaluate.videos import VIDEO_CELLS
-from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES
-from geocond.policies import STATE_POLICIES
+from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES, Cell
+from geocond.model.saved_policy import MODEL_CONFIGS, policy_config
+from geocond.policies import STATE_POLICIES, get_policy
+from geocond.serialization import dataclass_from_dict
+from geocond.train.configuration import TrainConfig
 
 
 def command_line_config(entries: Iterable[str]) -> dict:
@@ -42,6 +54,139 @@ def command_line_config(entries: Iterable[str]) -> dict:
         except yaml.YAMLError:
             continue
     return config
+
+
+# ---- Snakemake internals ------------------------------------------------------------------------
+# What the Snakefile reads of Snakemake beyond its public API (a release may rename or move any of
+# these): ``workflow.<name>`` and why.
+SNAKEMAKE_INTERNALS: dict[str, str] = {
+    "config_settings.config_args": "the --config entries as given, read as YAML by command_line_config",
+    "exec_mode": "which process reads the Snakefile: the demonstrations are checked in the main one only",
+    "local_exec": "whether the jobs run on this machine: the CUDA device is checked only then",
+}
+
+
+def snakemake_internal(workflow, name: str):
+    """``workflow.<name>`` for a name of :data:`SNAKEMAKE_INTERNALS`; where this Snakemake lacks it, a
+    WorkflowError naming the Snakemake version and the attribute."""
+    import snakemake
+    from snakemake.exceptions import WorkflowError
+
+    if name not in SNAKEMAKE_INTERNALS:
+        raise ValueError(f"workflow.{name} is not in SNAKEMAKE_INTERNALS (the internals the tests check)")
+    value = workflow
+    for part in name.split("."):
+        try:
+            value = getattr(value, part)
+        except AttributeError:
+            raise WorkflowError(
+                f"Snakemake {snakemake.__version__} has no workflow.{name} ({SNAKEMAKE_INTERNALS[name]}); the "
+                "workflow reads it from the Snakemake pinned in requirements.txt: run it from the environment "
+                "scripts/install.sh makes"
+            ) from None
+    return value
+
+
+# ---- the config's shape: cells, variants, states, videos ---------------------------------------
+def config_value(config: dict, key: str):
+    """The value of a dotted key (``"layout.tasks"``)."""
+    value = config
+    for part in key.split("."):
+        value = value[part]
+    return value
+
+
+def _as_list(value) -> list:
+    return list(value) if isinstance(value, (list, tuple)) else [value]
+
+
+def config_tasks(config: dict, key: str) -> list[int]:
+    """The task list at a dotted key; a single task (``frame.task``) is a list of one."""
+    return [int(t) for t in _as_list(config_value(config, key))]
+
+
+def _grid(names, seeds, tasks) -> list[Cell]:
+    return [(str(n), int(s), int(t)) for n in names for s in seeds for t in tasks]
+
+
+def experiment_tasks(config: dict, experiment: str) -> list[int]:
+    """The tasks of an experiment's cells (its entry's ``tasks_key``), in config order."""
+    return config_tasks(config, EXPERIMENTS[experiment].tasks_key)
+
+
+def experiment_cells(config: dict, experiment: str) -> list[Cell]:
+    """(policy, seed, task) of every cell of an experiment: its policies x seeds x tasks, in config order."""
+    exp = EXPERIMENTS[experiment]
+    return _grid(_as_list(config_value(config, exp.policies_key)), _as_list(config_value(config, exp.seeds_key)),
+                 experiment_tasks(config, experiment))
+
+
+def experiment_variants(config: dict, experiment: str) -> list:
+    """An experiment's variant values (empty: one unchanged rollout per initial state)."""
+    key = EXPERIMENTS[experiment].variants_key
+    return [] if key is None else list(config_value(config, key))
+
+
+def experiment_n_states(config: dict, experiment: str) -> int | None:
+    """Initial states per cell that the config asks for (None: all of the source's)."""
+    key = EXPERIMENTS[experiment].n_states_key
+    return None if key is None else int(config_value(config, key))
+
+
+@dataclass(frozen=True)
+class VideoSelection:
+    """Which of an experiment's cells the videos film: the first ``policies``, ``seeds`` and ``tasks``
+    of its cells (config order; None: every one). In each cell :mod:`geocond.evaluate.videos` films
+    the first episode of every variant."""
+
+    policies: int | None = None
+    seeds: int | None = None
+    tasks: int | None = None
+
+
+VIDEO_SELECTIONS: dict[str, VideoSelection] = {
+    # the first study seed's policy (seed 0 in every shipped profile), every condition and task
+    "main": VideoSelection(seeds=1),
+    # the first layout condition on the first layout task (one seed): one episode per shift
+    "layout": VideoSelection(policies=1, tasks=1),
+    # every state policy: one episode per angle
+    "frame": VideoSelection(),
+}
+
+
+def video_cells(config: dict, experiment: str) -> list[Cell]:
+    """The cells the videos of ``experiment`` film (:data:`VIDEO_SELECTIONS`), in config order."""
+    exp, chosen = EXPERIMENTS[experiment], VIDEO_SELECTIONS[experiment]
+    return _grid(_as_list(config_value(config, exp.policies_key))[:chosen.policies],
+                 _as_list(config_value(config, exp.seeds_key))[:chosen.seeds],
+                 experiment_tasks(config, experiment)[:chosen.tasks])
+
+
+def filmed_cells(config: dict) -> set[tuple[str, str, int]]:
+    """(experiment, policy, seed) of every cell the configured videos film."""
+    return {(e, name, seed) for e in config["videos"]["experiments"] for name, seed, _ in video_cells(config, e)}
+
+
+# ---- the settings a training run gets -----------------------------------------------------------
+def _without_threads(train: dict) -> dict:
+    """A train section as settings: its threads are the job's (--threads), not a result setting."""
+    return {k: v for k, v in train.items() if k != "threads"}
+
+
+def condition_settings(config: dict, condition: str) -> dict:
+    """The backbone/policy/train settings of one condition's runs: the shared sections with that
+    condition's ``condition_overrides`` (threads left out of train)."""
+    overrides = config["condition_overrides"].get(condition, {})
+    return {
+        "backbone": config["backbone"],
+        "policy": {**config["policy"], **overrides.get("policy", {})},
+        "train": _without_threads({**config["train"], **overrides.get("train", {})}),
+    }
+
+
+def state_policy_settings(config: dict) -> dict:
+    """The backbone/train settings of the frame diagnostic's state policies (``frame.train``)."""
+    return {"backbone": config["backbone"], "train": _without_threads(config["frame"]["train"])}
 
 
 # ---- checks -----------------------------------------------------------------------------------
@@ -71,8 +216,8 @@ def _vocabulary(config: dict) -> list[str]:
         *_not_in("frame.policies", config["frame"]["policies"], STATE_POLICIES, "in geocond.policies.STATE_POLICIES"),
         *_not_in("knockout.modes", config["knockout"]["modes"], KNOCKOUT_MODES,
                  "in geocond.experiments.KNOCKOUT_MODES"),
-        *_not_in("videos.experiments", config["videos"]["experiments"], list(VIDEO_CELLS),
-                 "in geocond.evaluate.videos.VIDEO_CELLS"),
+        *_not_in("videos.experiments", config["videos"]["experiments"], list(VIDEO_SELECTIONS),
+                 "in geocond.workflow_config.VIDEO_SELECTIONS"),
     ]
 
 
@@ -149,7 +294,7 @@ def _experiment_states(config: dict) -> list[str]:
         return []  # the data's own sizes are wrong: that problem, not its consequences
     data, problems = config["data"], []
     for exp in EXPERIMENTS.values():
-        n = exp.n_states(config)
+        n = experiment_n_states(config, exp.name)
         if n is None:
             continue
         if exp.init_states == "heldout":
@@ -167,41 +312,67 @@ def _experiment_states(config: dict) -> list[str]:
     return problems
 
 
-def _train_intervals(config: dict) -> list[str]:
-    """Checkpoints sit on log boundaries (geocond.train.trainer): checkpoint_every must be a
-    multiple of log_every in every train section a run gets, per-condition overrides included."""
-    sections = {"train": config["train"], "frame.train": config["frame"]["train"]}
-    for condition, override in config["condition_overrides"].items():
-        if "train" in override:
-            sections[f"condition_overrides.{condition}.train"] = {**config["train"], **override["train"]}
+_FIELD_PROBLEM = re.compile(r"^[^:]*: field '(?P<field>\w+)'(?P<why>.*)$", re.S)
+
+
+def _section_problem(key: str, cls: type, err: InputError) -> str:
+    """A configuration dataclass's InputError about the config section at ``key``, naming the key.
+
+    ``<what> config: field 'F' (V) ...`` becomes ``config KEY.F: V ...``, and each other field it
+    names, ``'G'``, becomes ``KEY.G``; any other message is prefixed with ``config KEY``."""
+    message = str(err)
+    found = _FIELD_PROBLEM.match(message)
+    if found is None:
+        return message if message.startswith(f"config {key}") else f"config {key}: {message}"
+    why = found["why"].removeprefix(":").strip()
+    why = re.sub(r"^\(([^()]*)\) ", r"\1 ", why)  # the field's value, given in parentheses
+    names = {f.name for f in fields(cls)}
+    why = re.sub(r"'(\w+)'", lambda m: f"{key}.{m[1]}" if m[1] in names else m[0], why)
+    return f"config {key}.{found['field']}: {why}"
+
+
+def _overridden(config: dict, section: str) -> dict[str, dict]:
+    """Each condition whose ``condition_overrides`` change ``section``: its settings (condition_settings)."""
+    return {c: condition_settings(config, c) for c, override in config["condition_overrides"].items()
+            if section in override}
+
+
+def _train_sections(config: dict) -> list[str]:
+    """Every train section a run gets builds the trainer's TrainConfig (its rules, e.g. checkpoints
+    on log steps): the shared one, the frame diagnostic's and each per-condition override's."""
+    sections = {"train": _without_threads(config["train"]), "frame.train": state_policy_settings(config)["train"]}
+    for condition, settings in _overridden(config, "train").items():
+        sections[f"condition_overrides.{condition}.train"] = settings["train"]
     problems = []
     for key, train in sections.items():
-        log_every, checkpoint_every = train["log_every"], train["checkpoint_every"]
-        if checkpoint_every % log_every:
-            problems.append(f"config {key}.checkpoint_every: {checkpoint_every} is not a multiple of "
-                            f"{key}.log_every ({log_every}); expected a multiple (checkpoints sit on log steps)")
+        try:
+            dataclass_from_dict(TrainConfig, train, f"config {key}")
+        except InputError as err:
+            problems.append(_section_problem(key, TrainConfig, err))
     return problems
 
 
-def _chunk_execution(config: dict) -> list[str]:
-    """A policy executes at most the chunk it predicts: open_loop_steps <= chunk in the policy
-    section every condition gets, per-condition overrides included (as PolicyConfig checks it)."""
-    from geocond.actions import CHUNK, open_loop_problem
-
-    sections = {"policy": config["policy"]}
-    for condition, override in config["condition_overrides"].items():
-        if "policy" in override:
-            sections[f"condition_overrides.{condition}.policy"] = {**config["policy"], **override["policy"]}
+def _policy_sections(config: dict) -> list[str]:
+    """Every condition's policy section builds its policy configuration as a training job does
+    (geocond.model.saved_policy.policy_config: condition and seed filled in, e.g. open_loop_steps
+    <= chunk); a problem of the shared section is reported once, under ``policy``."""
+    overridden = _overridden(config, "policy")
+    conditions = [c for c in dict.fromkeys([*config["study"]["conditions"], *overridden]) if c in CONDITIONS]
     problems = []
-    for key, policy in sections.items():
-        why = open_loop_problem(policy.get("chunk", CHUNK), policy.get("open_loop_steps", 1))
-        if why is not None:
-            problems.append(f"config {key}.open_loop_steps: {why}")
+    for condition in conditions:
+        key = f"condition_overrides.{condition}.policy" if condition in overridden else "policy"
+        spec = get_policy(condition)
+        try:
+            policy_config(spec, 0, condition_settings(config, condition)["policy"], {})
+        except InputError as err:
+            problem = _section_problem(key, MODEL_CONFIGS[spec.model], err)
+            if problem not in problems:
+                problems.append(problem)
     return problems
 
 
-CHECKS = (_vocabulary, _diagnostics_use_the_study, _analysis, _data_sizes, _experiment_states, _train_intervals,
-          _chunk_execution)
+CHECKS = (_vocabulary, _diagnostics_use_the_study, _analysis, _data_sizes, _experiment_states, _train_sections,
+          _policy_sections)
 
 
 def config_problems(config: dict) -> list[str]:

@@ -14,28 +14,26 @@ rule analyze:
         ),
         tables=report(
             directory(f"{RESULTS}/analysis/tables"),
-            patterns=["{name}.html"],
+            patterns=["{table}.html"],
             caption="../report/tables.rst",
             category="Tables",
         ),
         figures=report(
             directory(f"{RESULTS}/analysis/figures"),
-            patterns=["{name}.png"],
+            patterns=["{figure}.png"],
             caption="../report/figures.rst",
             category="Figures",
         ),
+    log:
+        f"{RESULTS}/logs/analysis/analyze.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/analysis/analyze.tsv"
     params:
         baseline=config["analysis"]["baseline"],
         contrasts=contrast_args(),
         failed_runs=failed_run_args(),
         training=lambda wildcards, input: shell_words("--training", *input.training) if input.training else "",
         out=lambda wildcards, output: Path(output.summary).parent,
-    log:
-        f"{RESULTS}/logs/analysis/analyze.log",
-    benchmark:
-        f"{RESULTS}/benchmarks/analysis/analyze.tsv"
-    conda:
-        "../envs/geocond.yaml"
     shell:
         "geocond analyze {input.records:q} --out {params.out:q} --baseline {params.baseline:q} "
         "{params.contrasts} {params.failed_runs} {params.training} > {log:q} 2>&1"
@@ -56,14 +54,12 @@ rule trajectory_figures:
             category="Trajectories",
             subcategory="{experiment}",
         ),
-    wildcard_constraints:
-        experiment=_alternatives(TRAJECTORY_FIGURES),
     log:
         f"{RESULTS}/logs/trajectories/{{experiment}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/trajectories/{{experiment}}.tsv"
-    conda:
-        "../envs/geocond.yaml"
+    wildcard_constraints:
+        experiment=_alternatives(TRAJECTORY_FIGURES),
     shell:
         "geocond trajectories {input.records:q} --out {output:q} > {log:q} 2>&1"
 
@@ -80,7 +76,5 @@ rule keep_last_good_analysis:
     log:
         f"{RESULTS}/logs/analysis/keep_last_good.log",
     localrule: True
-    conda:
-        "../envs/geocond.yaml"
     shell:
         "(mkdir -p {output:q} && cp -R {input.summary:q} {input.tables:q} {input.figures:q} {output:q}/) > {log:q} 2>&1"

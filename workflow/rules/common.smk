@@ -1,6 +1,7 @@
 # Helpers shared by the rules: paths, wildcard constraints and config lookups. No study logic:
-# every rule calls one geocond command, and the study's vocabulary (conditions, state policies,
-# experiments, knockout modes) comes from the library's registries.
+# every rule calls one geocond command, the study's vocabulary (conditions, state policies,
+# experiments, knockout modes) comes from the library's registries, and what the config asks for
+# (cells, variants, settings, videos) from geocond.workflow_config, the one reader of its shape.
 import json
 import shlex
 from pathlib import Path
@@ -12,10 +13,24 @@ try:
     from geocond.conditions import CONDITIONS
     from geocond.errors import InputError
     from geocond.evaluate.trajectory import trajectory_path
-    from geocond.evaluate.videos import VIDEO_CELLS
-    from geocond.experiments import EXPERIMENTS, config_tasks
+    from geocond.experiments import EXPERIMENTS
     from geocond.policies import POLICIES, STATE_POLICIES
-    from geocond.workflow_config import check_config, check_device, command_line_config
+    from geocond.workflow_config import (
+        VIDEO_SELECTIONS,
+        check_config,
+        check_device,
+        command_line_config,
+        condition_settings,
+        config_tasks,
+        experiment_cells,
+        experiment_n_states,
+        experiment_tasks,
+        experiment_variants,
+        filmed_cells,
+        snakemake_internal,
+        state_policy_settings,
+        video_cells,
+    )
 except ImportError as err:
     raise ImportError(
         f"the workflow reads its conditions, policies and experiments from the geocond library ({err}); "
@@ -29,13 +44,21 @@ def _alternatives(names):
     return "|".join(n.replace("-", r"\-") for n in names)
 
 
+# {condition}: a study condition (its training runs); {state_policy}: a state-only policy of the
+# frame diagnostic (its training runs); {policy}: any registered policy (evaluations, videos).
 wildcard_constraints:
     condition=_alternatives(CONDITIONS),
-    policy=_alternatives(STATE_POLICIES),
-    name=_alternatives(POLICIES),
+    state_policy=_alternatives(STATE_POLICIES),
+    policy=_alternatives(POLICIES),
     experiment=_alternatives(EXPERIMENTS),
     seed=r"\d+",
     task=r"\d+",
+
+
+def workflow_internal(name):
+    """workflow.<name>, one of the Snakemake internals geocond.workflow_config.SNAKEMAKE_INTERNALS
+    lists (not public API): a WorkflowError naming the Snakemake version where one is missing."""
+    return snakemake_internal(workflow, name)
 
 
 def stop_on_config_problems():
@@ -49,7 +72,7 @@ def stop_on_config_problems():
 def stop_on_missing_device():
     """A CUDA device must exist on this machine when the jobs run here; on a cluster the jobs'
     machines decide (the login node may have no GPU)."""
-    if not workflow.local_exec:
+    if not workflow_internal("local_exec"):
         return
     try:
         check_device(config["device"])
@@ -74,7 +97,9 @@ def as_json(value):
 def official_demo_files():
     folder = config["data"]["official_dir"]
     if folder is None:
-        raise ValueError("config data.official_dir: null, but data.source is 'official' (expected a folder of LIBERO-Spatial *.hdf5 files)")
+        raise ValueError(
+            "config data.official_dir: null, but data.source is 'official' (expected a folder of LIBERO-Spatial *.hdf5 files)"
+        )
     files = sorted(str(p) for p in Path(folder).glob("*.hdf5"))
     if not files:
         raise ValueError(f"config data.official_dir: no .hdf5 files in {folder!r}")
@@ -102,12 +127,13 @@ def check_demos_at_start():
 
     from geocond.data.manifest import check_demos_before_work
 
-    if analysis_only() or workflow.exec_mode != ExecMode.DEFAULT:
+    if analysis_only() or workflow_internal("exec_mode") != ExecMode.DEFAULT:
         return
     official = config["data"]["source"] == "official"
     try:
-        checked = check_demos_before_work(MANIFEST, official_demo_files() if official else None,
-                                          config["data"]["official_lock"] if official else None)
+        checked = check_demos_before_work(
+            MANIFEST, official_demo_files() if official else None, config["data"]["official_lock"] if official else None
+        )
     except InputError as err:
         raise WorkflowError(f"demonstrations: {err}") from None
     for line in checked:
@@ -140,46 +166,22 @@ def vision_file(task):
     return f"{RESULTS}/data/vision/task{task}.h5"
 
 
-# ---- training ---------------------------------------------------------------------------------
-def without_threads(train):
-    """A train section as settings: its threads are the job's (--threads), not a result setting."""
-    return {k: v for k, v in train.items() if k != "threads"}
-
-
-def train_settings(condition):
-    """The backbone/policy/train settings of one condition: shared sections + its overrides."""
-    overrides = config["condition_overrides"].get(condition, {})
-    return {
-        "backbone": config["backbone"],
-        "policy": {**config["policy"], **overrides.get("policy", {})},
-        "train": without_threads({**config["train"], **overrides.get("train", {})}),
-    }
-
-
-def state_policy_settings():
-    return {"backbone": config["backbone"], "train": without_threads(config["frame"]["train"])}
-
-
 # ---- scheduling -------------------------------------------------------------------------------
-# The videos wait for a few cells (VIDEO_CELLS) and are long jobs: their policies' training and
-# their cells go first (priority 1) and the videos as soon as they can (2), so that they run beside
-# the other evaluations instead of alone at the end of a run.
-def filmed_cells():
-    """(experiment, policy, seed) of every cell the configured videos film."""
-    return {(exp, n, int(s)) for exp in config["videos"]["experiments"] for n, s, _ in VIDEO_CELLS[exp](config)}
-
-
+# The videos wait for a few cells (geocond.workflow_config.video_cells) and are long jobs: their
+# policies' training and their cells go first (priority 1) and the videos as soon as they can (2),
+# so that they run beside the other evaluations instead of alone at the end of a run.
 def filmed_training_first(wildcards):
-    name = getattr(wildcards, "condition", None) or wildcards.policy
-    return int(any((n, s) == (name, int(wildcards.seed)) for _, n, s in filmed_cells()))
+    """train: {condition}; train_state_policy: {state_policy}."""
+    policy = getattr(wildcards, "condition", None) or wildcards.state_policy
+    return int(any((p, s) == (policy, int(wildcards.seed)) for _, p, s in filmed_cells(config)))
 
 
 def filmed_cells_first(wildcards):
-    return int((wildcards.experiment, wildcards.name, int(wildcards.seed)) in filmed_cells())
+    return int((wildcards.experiment, wildcards.policy, int(wildcards.seed)) in filmed_cells(config))
 
 
-def train_dir(name, seed):
-    return f"{RESULTS}/train/{name}/seed{seed}"
+def train_dir(policy, seed):
+    return f"{RESULTS}/train/{policy}/seed{seed}"
 
 
 # ---- evaluation -------------------------------------------------------------------------------
@@ -188,10 +190,9 @@ def eval_settings():
 
 
 def experiment_args(wildcards):
-    """The experiment's variants and number of initial states, from its registry entry."""
-    exp = EXPERIMENTS[wildcards.experiment]
-    args = [str(v) for v in exp.variants(config)]
-    n = exp.n_states(config)
+    """The experiment's variants and number of initial states, at its registry entry's keys."""
+    args = [str(v) for v in experiment_variants(config, wildcards.experiment)]
+    n = experiment_n_states(config, wildcards.experiment)
     return (f"--variants {' '.join(args)}" if args else "") + (f" --episodes {n}" if n is not None else "")
 
 
@@ -201,21 +202,23 @@ def experiments_on_tasks(tasks_key):
 
 
 def eval_job_outputs(tasks_key, suffix):
-    """One evaluation job's files: a cell per task at ``tasks_key``, for any experiment/name/seed."""
-    return [f"{RESULTS}/eval/{{experiment}}/{{name}}/seed{{seed}}/task{t}{suffix}"
-            for t in config_tasks(config, tasks_key)]
+    """One evaluation job's files: a cell per task at ``tasks_key``, for any experiment/policy/seed."""
+    return [
+        f"{RESULTS}/eval/{{experiment}}/{{policy}}/seed{{seed}}/task{t}{suffix}"
+        for t in config_tasks(config, tasks_key)
+    ]
 
 
 def eval_job_tasks(wildcards):
-    return " ".join(str(t) for t in EXPERIMENTS[wildcards.experiment].tasks(config))
+    return " ".join(str(t) for t in experiment_tasks(config, wildcards.experiment))
 
 
-def eval_record_file(experiment, name, seed, task):
-    return f"{RESULTS}/eval/{experiment}/{name}/seed{seed}/task{task}.jsonl"
+def eval_record_file(experiment, policy, seed, task):
+    return f"{RESULTS}/eval/{experiment}/{policy}/seed{seed}/task{task}.jsonl"
 
 
 def eval_records(experiment):
-    return [eval_record_file(experiment, n, s, t) for n, s, t in EXPERIMENTS[experiment].cells(config)]
+    return [eval_record_file(experiment, p, s, t) for p, s, t in experiment_cells(config, experiment)]
 
 
 def trajectory_files(record_files):
@@ -225,8 +228,8 @@ def trajectory_files(record_files):
 
 # ---- videos and trajectory figures ------------------------------------------------------------
 def video_records(experiment):
-    """The cells the videos of ``experiment`` film (geocond.evaluate.videos.VIDEO_CELLS)."""
-    return [eval_record_file(experiment, n, s, t) for n, s, t in VIDEO_CELLS[experiment](config)]
+    """The cells the videos of ``experiment`` film (geocond.workflow_config.video_cells)."""
+    return [eval_record_file(experiment, p, s, t) for p, s, t in video_cells(config, experiment)]
 
 
 def video_targets():
@@ -266,7 +269,9 @@ def training_summaries():
     if analysis_only():
         return []
     s = config["study"]
-    return expand(f"{RESULTS}/train/{{condition}}/seed{{seed}}/summary.json", condition=s["conditions"], seed=s["seeds"])
+    return expand(
+        f"{RESULTS}/train/{{condition}}/seed{{seed}}/summary.json", condition=s["conditions"], seed=s["seeds"]
+    )
 
 
 def contrast_args():

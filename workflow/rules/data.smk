@@ -4,16 +4,14 @@
 rule demos:
     output:
         f"{RESULTS}/data/demos/task{{task}}.hdf5",
-    params:
-        n=config["data"]["demos_per_task"],
-        camera_size=config["sim"]["camera_size"],
     log:
         f"{RESULTS}/logs/data/demos_task{{task}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/data/demos_task{{task}}.tsv"
     threads: 1
-    conda:
-        "../envs/geocond.yaml"
+    params:
+        n=config["data"]["demos_per_task"],
+        camera_size=config["sim"]["camera_size"],
     shell:
         "geocond demos --task {wildcards.task} --n {params.n} --camera-size {params.camera_size} "
         "--out {output:q} > {log:q} 2>&1"
@@ -24,15 +22,13 @@ rule manifest:
         demo_files(),
     output:
         MANIFEST,
+    log:
+        f"{RESULTS}/logs/data/manifest.log",
     params:
         n_train=config["data"]["n_train"],
         n_heldout=config["data"]["n_heldout"],
         seed=config["data"]["split_seed"],
         lock=official_lock_args(),
-    log:
-        f"{RESULTS}/logs/data/manifest.log",
-    conda:
-        "../envs/geocond.yaml"
     shell:
         "geocond manifest make --demos {input:q} --n-train {params.n_train} --n-heldout {params.n_heldout} "
         "--seed {params.seed} {params.lock} --out {output:q} > {log:q} 2>&1"
@@ -47,8 +43,6 @@ rule verify_manifest:
         touch(VERIFIED),
     log:
         f"{RESULTS}/logs/data/verify_manifest.log",
-    conda:
-        "../envs/geocond.yaml"
     shell:
         "geocond manifest verify {input.manifest:q} > {log:q} 2>&1"
 
@@ -60,15 +54,13 @@ rule cache:
         verified=VERIFIED,
     output:
         cache_file("{task}"),
-    params:
-        settings=as_json({"sim": config["sim"]}),
     log:
         f"{RESULTS}/logs/data/cache_task{{task}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/data/cache_task{{task}}.tsv"
     threads: 1
-    conda:
-        "../envs/geocond.yaml"
+    params:
+        settings=as_json({"sim": config["sim"]}),
     shell:
         "geocond cache --manifest {input.manifest:q} --task {wildcards.task} "
         "--settings {params.settings} --out {output:q} > {log:q} 2>&1"
@@ -80,9 +72,6 @@ rule vision_features:
         cache_file("{task}"),
     output:
         vision_file("{task}"),
-    params:
-        settings=as_json({"backbone": config["backbone"]}),
-        device=config["device"],
     log:
         f"{RESULTS}/logs/data/vision_task{{task}}.log",
     benchmark:
@@ -90,8 +79,9 @@ rule vision_features:
     threads: 1
     resources:
         gpu=config["resources"]["gpu"],
-    conda:
-        "../envs/geocond.yaml"
+    params:
+        settings=as_json({"backbone": config["backbone"]}),
+        device=config["device"],
     shell:
         "geocond vision-features --cache {input:q} --settings {params.settings} "
         "--device {params.device:q} --threads {threads} --out {output:q} > {log:q} 2>&1"

@@ -1,7 +1,7 @@
 # Closed-loop rollouts, one cell per (experiment, policy, seed, task): the main matrix, the closed-loop
 # fit check, the frame relabeling (Sec. 3.3), the layout shift (Sec. 3.4) and the gate knockout.
-# Which cells, variants and initial states each experiment has comes from
-# geocond.experiments.EXPERIMENTS. One job rolls a policy out on every task of its experiment (the
+# Which cells, variants and initial states each experiment has: the config keys of its
+# geocond.experiments.EXPERIMENTS entry, read by geocond.workflow_config. One job rolls a policy out on every task of its experiment (the
 # host and the simulator start once per policy, not once per task); each cell also stores every
 # episode's actions and poses (.traj.npz), from which `videos` replays a selection. The rules differ
 # only in the config key of their experiments' tasks (the entries' tasks_key).
@@ -9,29 +9,27 @@
 
 rule evaluate:
     input:
-        policy=f"{train_dir('{name}', '{seed}')}/policy",
+        policy=f"{train_dir('{policy}', '{seed}')}/policy",
         manifest=MANIFEST,
     output:
         records=eval_job_outputs("study.tasks", ".jsonl"),
         trajectories=eval_job_outputs("study.tasks", ".traj.npz"),
+    log:
+        f"{RESULTS}/logs/eval/{{experiment}}/{{policy}}_seed{{seed}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/eval/{{experiment}}/{{policy}}_seed{{seed}}.tsv"
     wildcard_constraints:
         experiment=_alternatives(experiments_on_tasks("study.tasks")),
+    priority: filmed_cells_first
+    threads: config["evaluate"]["threads"]
+    resources:
+        mem_mb=config["resources"]["evaluate_mem_mb"],
+        gpu=config["resources"]["gpu"],
     params:
         settings=as_json(eval_settings()),
         experiment=experiment_args,
         tasks=eval_job_tasks,
         device=config["device"],
-    log:
-        f"{RESULTS}/logs/eval/{{experiment}}/{{name}}_seed{{seed}}.log",
-    benchmark:
-        f"{RESULTS}/benchmarks/eval/{{experiment}}/{{name}}_seed{{seed}}.tsv"
-    threads: config["evaluate"]["threads"]
-    priority: filmed_cells_first
-    resources:
-        mem_mb=config["resources"]["evaluate_mem_mb"],
-        gpu=config["resources"]["gpu"],
-    conda:
-        "../envs/geocond.yaml"
     shell:
         "geocond evaluate --experiment {wildcards.experiment} --policy {input.policy:q} --manifest {input.manifest:q} "
         "--task {params.tasks} --seed {wildcards.seed} {params.experiment} --settings {params.settings} "
@@ -54,7 +52,7 @@ use rule evaluate as evaluate_frame with:
         experiment=_alternatives(experiments_on_tasks("frame.task")),
 
 
-# Replays of a fixed selection of recorded episodes (geocond.evaluate.videos.VIDEO_CELLS), both
+# Replays of a fixed selection of recorded episodes (geocond.workflow_config.VIDEO_SELECTIONS), both
 # cameras side by side, one job per experiment (one simulator per task); each video also gets an
 # HTML page that embeds it, which the report shows.
 rule videos:
@@ -64,27 +62,31 @@ rule videos:
     output:
         report(
             directory(f"{RESULTS}/videos/{{experiment}}"),
-            patterns=["{name}/seed{seed}/task{task}/{variant}/episode{episode}-{outcome}.html"],
+            patterns=["{policy}/seed{seed}/task{task}/{variant}/episode{episode}-{outcome}.html"],
             caption="../report/videos.rst",
             category="Videos",
             subcategory="{experiment}",
-            labels={"policy": "{name}", "seed": "{seed}", "task": "{task}", "variant": "{variant}",
-                    "episode": "{episode}", "outcome": "{outcome}"},
+            labels={
+                "policy": "{policy}",
+                "seed": "{seed}",
+                "task": "{task}",
+                "variant": "{variant}",
+                "episode": "{episode}",
+                "outcome": "{outcome}",
+            },
         ),
-    wildcard_constraints:
-        experiment=_alternatives(VIDEO_CELLS),
-    priority: 2
-    params:
-        size=config["videos"]["size"],
-        frame_every=config["videos"]["frame_every"],
     log:
         f"{RESULTS}/logs/videos/{{experiment}}.log",
     benchmark:
         f"{RESULTS}/benchmarks/videos/{{experiment}}.tsv"
+    wildcard_constraints:
+        experiment=_alternatives(VIDEO_SELECTIONS),
+    priority: 2
     resources:
         mem_mb=config["resources"]["evaluate_mem_mb"],
-    conda:
-        "../envs/geocond.yaml"
+    params:
+        size=config["videos"]["size"],
+        frame_every=config["videos"]["frame_every"],
     shell:
         "geocond videos {input.records:q} --size {params.size} --frame-every {params.frame_every} "
         "--out {output:q} > {log:q} 2>&1"

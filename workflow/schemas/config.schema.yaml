@@ -8,7 +8,7 @@ definitions:
     description: a condition of geocond.conditions.CONDITIONS (checked against the registry when the workflow starts)
     type: string
   train:
-    description: geocond.train.trainer.TrainConfig fields
+    description: geocond.train.configuration.TrainConfig fields (threads aside)
     type: object
     additionalProperties: false
     properties:
@@ -19,7 +19,7 @@ definitions:
       warmup_steps: {type: integer, minimum: 0}
       grad_clip: {type: number, minimum: 0}
       prev_action_noise_std: {type: number, minimum: 0, description: Gaussian noise on the previous-action input}
-      event_weight: {type: number, minimum: 0, description: gripper-event proximity weight (trainer docstring)}
+      event_weight: {type: number, minimum: 0, description: gripper-event proximity weight (geocond.train.batching.event_weights)}
       event_tau: {type: number, exclusiveMinimum: 0, description: its decay in steps}
       log_every: {type: integer, minimum: 1}
       checkpoint_every: {type: integer, minimum: 1, description: a multiple of log_every}
@@ -27,7 +27,7 @@ definitions:
       shuffle_seed: {type: integer, description: seed of f0-shuffled's training-time permutation}
       threads: {type: integer, minimum: 1, description: torch threads per training job (the job's threads, not a result setting)}
   policy:
-    description: geocond.model.policy.PolicyConfig fields shared by every condition
+    description: geocond.model.configuration_geocond.GeocondConfig fields shared by every condition
     type: object
     additionalProperties: false
     properties:
@@ -154,7 +154,7 @@ properties:
     type: object
     additionalProperties: false
     properties:
-      experiments: {type: array, items: {type: string}, uniqueItems: true, description: selections of geocond.evaluate.videos.VIDEO_CELLS}
+      experiments: {type: array, items: {type: string}, uniqueItems: true, description: selections of geocond.workflow_config.VIDEO_SELECTIONS}
       size: {type: integer, minimum: 32, multipleOf: 2, description: pixels per camera (even, for H.264)}
       frame_every: {type: integer, minimum: 1, description: one frame per N control steps}
     required: [experiments, size, frame_every]

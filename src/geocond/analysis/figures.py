@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from geocond.records import STAGES
+from geocond.stages import STAGES
 
 
 def _pyplot():

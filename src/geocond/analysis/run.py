@@ -13,7 +13,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from geocond.analysis import figures, tables
+from geocond.analysis.names import check_names
+from geocond.analysis.summary import fit_warnings, summarize
+from geocond.analysis.tables import (format_excluded, format_l1, format_mean_sd, format_number, format_p_value,
+                                     format_wins_losses)
+from geocond.analysis.training import load_training_summaries
 from geocond.errors import InputError
+from geocond.records import load_records
 
 OUTPUT_NAMES = ("summary.json", "tables", "figures")
 SKIP_REASONS = {
@@ -57,11 +64,6 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
     Raises geocond.errors.InputError (writing nothing) for any rejected input, including a
     condition or knockout mode outside the registries unless ``allow_unknown_names``.
     """
-    from geocond.analysis import figures, tables
-    from geocond.analysis.training import load_training_summaries
-    from geocond.records import check_names, load_records
-    from geocond.analysis.summary import summarize
-
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder; expected an output folder")
@@ -108,9 +110,6 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
 
 def format_report(result: AnalysisResult) -> str:
     """The short human summary printed to stdout."""
-    from geocond.analysis.summary import fit_warnings
-    from geocond.analysis.tables import fexcluded, fl1, fmean_sd, fnum, fp, fwl
-
     s = result.summary
     lines = [f"warning: {w}" for w in result.warnings]
     counts = s["records"]
@@ -120,10 +119,10 @@ def format_report(result: AnalysisResult) -> str:
     if s["training"]:
         lines.append("training fit (final L1, mean \u00b1 sd over seeds):")
         for name, t in s["training"].items():
-            seeds = ", ".join(f"{seed}: {fl1(g['final_l1'])}{'' if g['converged'] else ' (not converged)'}"
+            seeds = ", ".join(f"{seed}: {format_l1(g['final_l1'])}{'' if g['converged'] else ' (not converged)'}"
                               for seed, g in t["seeds"].items())
             label = "seed" if len(t["seeds"]) == 1 else "seeds"
-            lines.append(f"  {name:<14} {fmean_sd(t['mean_l1'], t['sd_l1']):<15} {label} {seeds}")
+            lines.append(f"  {name:<14} {format_mean_sd(t['mean_l1'], t['sd_l1']):<15} {label} {seeds}")
     if s["failed_runs"]:
         lines.append("failed runs (contrasts also reported with their seed excluded): " + ", ".join(
             f"{f['condition']} seed {f['seed']} ({' and '.join(f['sources'])})" for f in s["failed_runs"]))
@@ -133,19 +132,20 @@ def format_report(result: AnalysisResult) -> str:
         baseline_contrasts = {c["a"]: c for c in main["contrasts"][:len(main["conditions"]) - 1]}
         for name, c in sorted(main["conditions"].items(), key=lambda kv: -kv[1]["rate_pct"]):
             vs = c["vs_baseline"]
-            vs_txt = "baseline" if vs is None else f"vs {main['baseline']} {fwl(vs['wins'], vs['losses'])}, p={fp(vs['p'])}"
+            vs_txt = ("baseline" if vs is None else f"vs {main['baseline']} "
+                      f"{format_wins_losses(vs['wins'], vs['losses'])}, p={format_p_value(vs['p'])}")
             if vs is not None and baseline_contrasts[name]["excluding_failed"]:
-                vs_txt += f" ({fexcluded(baseline_contrasts[name]['excluding_failed'])})"
+                vs_txt += f" ({format_excluded(baseline_contrasts[name]['excluding_failed'])})"
             err = f", {c['errors']} errored" if c["errors"] else ""
-            lines.append(f"  {name:<14} {c['successes']:>4}/{c['n']:<4} {fnum(c['rate_pct']):>5}% "
-                         f"[{fnum(c['wilson_pct'][0])}, {fnum(c['wilson_pct'][1])}]  {vs_txt}{err}")
+            lines.append(f"  {name:<14} {c['successes']:>4}/{c['n']:<4} {format_number(c['rate_pct']):>5}% "
+                         f"[{format_number(c['wilson_pct'][0])}, {format_number(c['wilson_pct'][1])}]  {vs_txt}{err}")
         extra = main["contrasts"][len(main["conditions"]) - 1:]
         if extra:
             lines.append("contrasts:")
             for c in extra:
-                excl = f" ({fexcluded(c['excluding_failed'])})" if c["excluding_failed"] else ""
-                lines.append(f"  {c['a']} - {c['b']}: {fnum(c['diff_pp'])} pp, "
-                             f"{fwl(c['wins'], c['losses'])}, p={fp(c['p'])}{excl}")
+                excl = f" ({format_excluded(c['excluding_failed'])})" if c["excluding_failed"] else ""
+                lines.append(f"  {c['a']} - {c['b']}: {format_number(c['diff_pp'])} pp, "
+                             f"{format_wins_losses(c['wins'], c['losses'])}, p={format_p_value(c['p'])}{excl}")
         for c in main["skipped_contrasts"]:
             lines.append(f"skipped contrast {c['a']} - {c['b']}: {c['reason']}")
     else:
@@ -159,8 +159,9 @@ def format_report(result: AnalysisResult) -> str:
     if s["fit"]:
         lines.append("closed-loop fit (own training states; held-out rate of the main experiment):")
         for name, c in s["fit"]["conditions"].items():
-            held = "no main records" if c["heldout_rate_pct"] is None else f"held-out {fnum(c['heldout_rate_pct'])}%"
-            lines.append(f"  {name:<14} {c['successes']:>4}/{c['n']:<4} {fnum(c['rate_pct']):>5}%  {held}")
+            held = ("no main records" if c["heldout_rate_pct"] is None
+                    else f"held-out {format_number(c['heldout_rate_pct'])}%")
+            lines.append(f"  {name:<14} {c['successes']:>4}/{c['n']:<4} {format_number(c['rate_pct']):>5}%  {held}")
         lines += [f"warning: {w}" for w in fit_warnings(s)]
     if s["knockout"]:
         lines.append("knockout:")
@@ -168,7 +169,8 @@ def format_report(result: AnalysisResult) -> str:
             for mode, g in by.items():
                 vs = g["vs_main"]
                 vs_txt = ("no paired main records" if vs is None else
-                          f"vs main {fwl(vs['wins'], vs['losses'])}, p={fp(vs['p'])} over {g['paired_n']} keys")
+                          f"vs main {format_wins_losses(vs['wins'], vs['losses'])}, p={format_p_value(vs['p'])} "
+                          f"over {g['paired_n']} keys")
                 lines.append(f"  {name:<14} {mode}: {g['successes']}/{g['n']}, {vs_txt}")
     for name in result.skipped_tables:
         lines.append(f"skipped tables/{name}.tex: {SKIP_REASONS.get(name, 'nothing to tabulate')}")

@@ -8,8 +8,10 @@ from typing import Iterable, Sequence
 from geocond.analysis import stats
 from geocond.analysis.training import (FROM_DECLARED, FailedRun, TrainingRun, failed_runs,
                                        summarize_failed, summarize_training)
-from geocond.records import STAGES, EpisodeRecord, key_str
+from geocond.conditions import CONDITIONS, STUDY_CONTRASTS
 from geocond.errors import InputError
+from geocond.records import EpisodeRecord, key_str
+from geocond.stages import STAGES
 
 
 def _ordered(values: Iterable) -> list:
@@ -20,8 +22,6 @@ def _ordered(values: Iterable) -> list:
 def condition_order(names: Iterable[str]) -> list[str]:
     """The study's conditions in registry order (Table 1), then any others in order of first
     appearance: the summary does not depend on the order the record files were read in."""
-    from geocond.conditions import CONDITIONS
-
     names = _ordered(names)
     known = [c for c in CONDITIONS if c in names]
     return known + [c for c in names if c not in CONDITIONS]
@@ -96,8 +96,6 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
     conditions have records, the others listed under ``skipped_contrasts``; a given list must be
     complete. Each contrast involving a failed run's condition also gets ``excluding_failed``:
     the test with the failed seeds left out of both conditions (None when none applies)."""
-    from geocond.conditions import STUDY_CONTRASTS
-
     by_cond: dict[str, dict[tuple, EpisodeRecord]] = {}
     for r in recs:
         by_cond.setdefault(r.condition, {})[r.pair_key] = r

@@ -9,7 +9,7 @@ from __future__ import annotations
 import html
 from dataclasses import dataclass, field
 
-from geocond.records import STAGES
+from geocond.stages import STAGES
 
 MINUS = "\u2212"
 DASH = "\u2013"
@@ -20,21 +20,22 @@ NOT_FINITE = "n/a"
 
 
 # ---------------------------------------------------------------- number formatting
-def fnum(x: float | None, nd: int = 1) -> str:
+def format_number(x: float | None, digits: int = 1) -> str:
+    """``x`` with ``digits`` decimals, U+2212 for minus and never "-0.0"; None as ---."""
     if x is None:  # e.g. a mean distance of episodes that all ended before their first observation
         return NONE
-    s = f"{x:.{nd}f}"
+    s = f"{x:.{digits}f}"
     if s.startswith("-"):
         s = s[1:] if float(s) == 0 else MINUS + s[1:]  # no "-0.0"
     return s
 
 
-def fcompact(x: float) -> str:
+def format_percent(x: float) -> str:
     """Percent with no decimals when integral (70), else one (27.8)."""
-    return fnum(x, 0) if abs(x - round(x)) < 1e-9 else fnum(x, 1)
+    return format_number(x, 0) if abs(x - round(x)) < 1e-9 else format_number(x, 1)
 
 
-def fp(p: float) -> str:
+def format_p_value(p: float) -> str:
     """p at the paper's printed precision: 0.043, 0.541, 0.0075, 1.0."""
     if p >= 0.9995:
         return "1.0"
@@ -46,26 +47,29 @@ def fp(p: float) -> str:
     return f"{mant}e{int(exp)}"
 
 
-def fwl(w: int, l: int) -> str:
-    return f"{w}{DASH}{l}"
+def format_wins_losses(wins: int, losses: int) -> str:
+    """Discordant pairs as the paper prints them: "9–2"."""
+    return f"{wins}{DASH}{losses}"
 
 
-def frate(rate: float, ci: list[float]) -> str:
-    return f"{fnum(rate)} [{fnum(ci[0])}, {fnum(ci[1])}]"
+def format_rate(rate: float, ci: list[float]) -> str:
+    """A rate in percent with its interval: "41.7 [24.5, 61.2]"."""
+    return f"{format_number(rate)} [{format_number(ci[0])}, {format_number(ci[1])}]"
 
 
-def fl1(x: float | None) -> str:
+def format_l1(x: float | None) -> str:
     """A training L1 at App. B's precision (0.882); None (non-finite) as n/a."""
-    return NOT_FINITE if x is None else fnum(x, 3)
+    return NOT_FINITE if x is None else format_number(x, 3)
 
 
-def fmean_sd(mean: float | None, sd: float | None) -> str:
+def format_mean_sd(mean: float | None, sd: float | None) -> str:
+    """Training L1s as "mean ± sd" (only the mean when there is no sd)."""
     if mean is None:
         return NOT_FINITE
-    return fl1(mean) if sd is None else f"{fl1(mean)} {PLUS_MINUS} {fl1(sd)}"
+    return format_l1(mean) if sd is None else f"{format_l1(mean)} {PLUS_MINUS} {format_l1(sd)}"
 
 
-def fseeds(seeds: list[int]) -> str:
+def format_seeds(seeds: list[int]) -> str:
     return ("seed " if len(seeds) == 1 else "seeds ") + ", ".join(map(str, seeds))
 
 
@@ -73,11 +77,12 @@ def _sentence(text: str) -> str:
     return text[:1].upper() + text[1:]
 
 
-def fexcluded(ex: dict) -> str:
+def format_excluded(ex: dict) -> str:
     """A contrast with failed seeds left out of both conditions: "excluding seed 0: 3-8, p=0.227"."""
     if not ex["paired_n"]:
-        return f"excluding {fseeds(ex['seeds'])}: no keys left"
-    return f"excluding {fseeds(ex['seeds'])}: {fwl(ex['wins'], ex['losses'])}, p={fp(ex['p'])}"
+        return f"excluding {format_seeds(ex['seeds'])}: no keys left"
+    return (f"excluding {format_seeds(ex['seeds'])}: {format_wins_losses(ex['wins'], ex['losses'])}, "
+            f"p={format_p_value(ex['p'])}")
 
 
 # ---------------------------------------------------------------- rendering
@@ -190,8 +195,8 @@ def main_table(summary: dict) -> Table | None:
         rows.append([
             name if name != main["baseline"] else f"{name} (baseline)",
             f"{c['successes']}/{c['n']}",
-            frate(c["rate_pct"], c["wilson_pct"]),
-            NONE if vs is None else f"{fwl(vs['wins'], vs['losses'])}, {fp(vs['p'])}"
+            format_rate(c["rate_pct"], c["wilson_pct"]),
+            NONE if vs is None else f"{format_wins_losses(vs['wins'], vs['losses'])}, {format_p_value(vs['p'])}"
                                     + (DAGGER if name in excluded else ""),
         ])
     notes = []
@@ -202,9 +207,10 @@ def main_table(summary: dict) -> Table | None:
         for name, _ in conds:
             if name in excluded:
                 ex = excluded[name]
-                result = (f"is {fwl(ex['wins'], ex['losses'])}, p = {fp(ex['p'])}" if ex["paired_n"]
+                result = (f"is {format_wins_losses(ex['wins'], ex['losses'])}, p = {format_p_value(ex['p'])}"
+                          if ex["paired_n"]
                           else "has no keys left")
-                parts.append(f"excluding {fseeds(ex['seeds'])} from both conditions, "
+                parts.append(f"excluding {format_seeds(ex['seeds'])} from both conditions, "
                              f"{name} vs. {main['baseline']} {result}")
         notes.append(f"{DAGGER}Training did not converge for {failed}. {_sentence('; '.join(parts))}.")
     return Table("main", ["condition", "success", "rate [Wilson interval]",
@@ -227,9 +233,9 @@ def sensitivity_table(summary: dict) -> Table | None:
         rng = c["loso_range_pp"]
         rows.append(
             [label]
-            + [fnum(c["per_seed_pp"][s]) if s in c["per_seed_pp"] else NONE for s in seeds]
-            + [NONE if rng is None else f"[{fnum(rng[0])}, {fnum(rng[1])}]"]
-            + [fnum(c["without_task_pp"][t]) if t in c["without_task_pp"] else NONE for t in tasks]
+            + [format_number(c["per_seed_pp"][s]) if s in c["per_seed_pp"] else NONE for s in seeds]
+            + [NONE if rng is None else f"[{format_number(rng[0])}, {format_number(rng[1])}]"]
+            + [format_number(c["without_task_pp"][t]) if t in c["without_task_pp"] else NONE for t in tasks]
         )
     cols = (["contrast"] + [f"seed {s}" for s in seeds] + ["LOSO range"]
             + [f"without task {t}" for t in tasks])
@@ -266,8 +272,8 @@ def layout_table(summary: dict) -> Table | None:
     for name, by in layout.items():
         succ = [NONE if s not in by else (str(by[s]["successes"]) if common_n
                                           else f"{by[s]['successes']}/{by[s]['n']}") for s in shifts]
-        reach = [fcompact(by[s]["stages_pct"]["reach"]) if s in by else NONE for s in shifts]
-        dist = [fnum(by[s]["mean_min_dist_m"], 3) if s in by else NONE for s in shifts]
+        reach = [format_percent(by[s]["stages_pct"]["reach"]) if s in by else NONE for s in shifts]
+        dist = [format_number(by[s]["mean_min_dist_m"], 3) if s in by else NONE for s in shifts]
         rows.append([name] + succ + reach + dist)
     k = len(shifts)
     cols = ["condition"] + [f"{s} cm" for s in shifts] * 3
@@ -287,8 +293,8 @@ def frame_table(summary: dict) -> Table | None:
         breaks.add(len(rows))
         for i, (angle, g) in enumerate(by.items()):
             rows.append([name if i == 0 else "", angle, f"{g['successes']}/{g['n']}"]
-                        + [fcompact(g["stages_pct"][s]) for s in STAGES]
-                        + [fnum(g["mean_min_dist_m"], 3)])
+                        + [format_percent(g["stages_pct"][s]) for s in STAGES]
+                        + [format_number(g["mean_min_dist_m"], 3)])
     cols = ["condition", "angle (deg)", "success"] + [f"{s} %" for s in STAGES] + ["min EE\u2013obj (m)"]
     return Table("frame", cols, rows, "lrc" + "r" * len(STAGES) + "c", midrules_before=breaks)
 
@@ -305,10 +311,10 @@ def knockout_table(summary: dict) -> Table | None:
             vs = g["vs_main"]
             rows.append([
                 name if i == 0 else "", mode, f"{g['successes']}/{g['n']}",
-                frate(g["rate_pct"], g["wilson_pct"]), fcompact(g["stages_pct"]["reach"]),
-                fnum(g["mean_min_dist_m"], 3),
-                NONE if vs is None else f"{fwl(vs['wins'], vs['losses'])}, {fp(vs['p'])}",
-                NONE if vs is None else fnum(vs["diff_pp"]),
+                format_rate(g["rate_pct"], g["wilson_pct"]), format_percent(g["stages_pct"]["reach"]),
+                format_number(g["mean_min_dist_m"], 3),
+                NONE if vs is None else f"{format_wins_losses(vs['wins'], vs['losses'])}, {format_p_value(vs['p'])}",
+                NONE if vs is None else format_number(vs["diff_pp"]),
                 str(g["paired_n"]),
             ])
     cols = ["condition", "knockout", "success", "rate [Wilson interval]", "reach %",
@@ -332,7 +338,8 @@ def fit_table(summary: dict) -> Table | None:
                 row.append(NONE if cell is None else
                            f"{cell['successes']}/{cell['n']}" + ("" if cell["successes"] else DAGGER))
         held = c["heldout_rate_pct"]
-        rows.append(row + [f"{c['successes']}/{c['n']}", fnum(c["rate_pct"]), NONE if held is None else fnum(held)])
+        rows.append(row + [f"{c['successes']}/{c['n']}", format_number(c["rate_pct"]),
+                           NONE if held is None else format_number(held)])
     cols = ["condition"] + [f"t{t}" for _ in seeds for t in tasks] + ["own states", "fit %", "held-out %"]
     groups = [("", 1)] + [(f"seed {s}", len(tasks)) for s in seeds] + [("", 3)]
     align = "l" + "".join("c" * len(tasks) + "|" for _ in seeds) + "ccc"
@@ -359,10 +366,10 @@ def training_table(summary: dict) -> Table | None:
             if g is None:
                 cells.append(NONE)
                 continue
-            cells.append(fl1(g["final_l1"]) + ("" if g["converged"] else DAGGER))
+            cells.append(format_l1(g["final_l1"]) + ("" if g["converged"] else DAGGER))
             if not g["converged"] and g["converged_max_l1"] is not None:
                 thresholds.add(g["converged_max_l1"])
-        rows.append([name] + cells + [fmean_sd(t["mean_l1"], t["sd_l1"]), f"{t['n_converged']}/{t['n']}"])
+        rows.append([name] + cells + [format_mean_sd(t["mean_l1"], t["sd_l1"]), f"{t['n_converged']}/{t['n']}"])
     notes = ["Final training L1 (plain L1 of the last logging interval); mean \u00b1 sample sd over "
              "seeds. An optimisation diagnostic only: it does not predict closed-loop success."]
     if any(not g["converged"] for t in training.values() for g in t["seeds"].values()):

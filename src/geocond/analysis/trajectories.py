@@ -23,8 +23,9 @@ from typing import Callable
 import numpy as np
 
 from geocond.errors import InputError
+from geocond.evaluate.trajectory import trajectory_of
 from geocond.geometry import POSE
-from geocond.records import key_str
+from geocond.records import key_str, load_records
 
 SUCCESS = {"color": "tab:green", "linestyle": "-", "linewidth": 1.6}
 FAILURE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.2}
@@ -174,9 +175,6 @@ TRAJECTORY_FIGURES: dict[str, Callable[[list, Path], list[Path]]] = {"main": mai
 
 def trajectory_figures(paths, out_dir) -> list[Path]:
     """The figures of every experiment in the records of ``paths`` (.jsonl files or folders)."""
-    from geocond.evaluate.trajectory import trajectory_of
-    from geocond.records import load_records
-
     records = load_records(paths)
     by_experiment = defaultdict(list)
     cache: dict = {}

@@ -35,9 +35,14 @@ from pathlib import Path
 
 import numpy as np
 
+from geocond.data.hdf5 import read_demos
+from geocond.data.manifest import load_manifest, training_split
 from geocond.errors import InputError
-from geocond.features import FEATURE_FAMILIES, compute_features, prev_gripper_commands
+from geocond.features import CLOCK_HORIZON_STEPS, FEATURE_FAMILIES, compute_features, prev_gripper_commands
 from geocond.geometry import POSE
+from geocond.hashing import sha256_file
+from geocond.sim.configuration import SimConfig
+from geocond.sim.env import LiberoTaskEnv
 
 CACHE_VERSION = 1
 
@@ -97,11 +102,6 @@ def build_cache(demos_file, manifest_path, task: int, out, sim=None, log=None) -
 
     import h5py
 
-    from geocond.data.hdf5 import read_demos
-    from geocond.data.manifest import load_manifest, training_split
-    from geocond.hashing import sha256_file
-    from geocond.features import CLOCK_HORIZON_STEPS
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
 
     m = load_manifest(manifest_path)
     split = training_split(m, task)

@@ -29,7 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geocond.data.hdf5 import Demo, DEMO_LAYOUTS, write_demos
+from geocond.errors import InputError
 from geocond.geometry import mat_to_quat, quat_to_axisangle, quat_to_mat, rot_z
+from geocond.sim.configuration import SimConfig
+from geocond.sim.env import LiberoTaskEnv
 
 POS_SCALE_M = 0.05
 ROT_SCALE_RAD = 0.5
@@ -64,8 +68,6 @@ TASK_PARAMS: dict[int, ExpertParams] = {
     4: ExpertParams(offset_dir=(1.0, 0.0), yaw_deg=90.0, grasp_z_m=0.005, hover_m=0.08, speed=0.8,
                     slow_speed=0.4, carry_speed=1.0),
 }
-
-PHASES = ("hover", "descend", "rise", "close", "lift", "carry", "lower", "release", "retreat", "done")
 
 
 class WaypointExpert:
@@ -227,8 +229,6 @@ def run_expert(env, init_state_id: int, seed: int = 0, params: ExpertParams | No
 
 def rollout_to_demo(env, r: Rollout, init_state_id: int, seed: int):
     """A :class:`geocond.data.hdf5.Demo` from an expert rollout."""
-    from geocond.data.hdf5 import Demo
-
     obs = r.observations
     ee_pos = np.stack([o.ee_pos for o in obs])
     ee_ori = quat_to_axisangle(np.stack([o.ee_quat for o in obs]))
@@ -260,9 +260,6 @@ def collect_demos(task_id: int, n: int, out, camera_size: int = 128, seed: int =
     demos are (:data:`geocond.data.hdf5.DEMO_LAYOUTS`): no init-state ids, seeds or poses of ours."""
     import sys
 
-    from geocond.data.hdf5 import DEMO_LAYOUTS, write_demos
-    from geocond.errors import InputError
-    from geocond.sim.env import LiberoTaskEnv, SimConfig
 
     if layout not in DEMO_LAYOUTS:  # before the simulator starts
         raise InputError(f"demos: layout {layout!r}; expected one of {', '.join(DEMO_LAYOUTS)}")

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from geocond.errors import InputError
+from geocond.sim.libero_setup import ensure_libero
 
 LIBERO_SPATIAL_N_INIT_STATES = 50
 OBS_KEYS = ("ee_pos", "ee_ori", "ee_states", "gripper_states", "joint_states")
@@ -86,8 +87,6 @@ def _demo_index(name: str) -> int:
 
 def spatial_task_names() -> list[str]:
     """LIBERO-Spatial task names in benchmark order (task order 0)."""
-    from geocond.sim.libero_setup import ensure_libero
-
     ensure_libero()
     from libero.libero.benchmark.libero_suite_task_map import libero_task_map
 

@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from geocond.records import STAGES
+from geocond.sim.displace import displace_object
+from geocond.stages import STAGES
 
 
 def start_scene(env, episode: int, seed: int, variant) -> tuple:
     """Reset to initial state ``episode`` with ``seed`` and apply ``variant``'s displacement:
     ``(first observation, Displacement or None)``. The rollout and its replay
     (:mod:`geocond.evaluate.replay`) both start here, so they start from the same state."""
-    from geocond.sim.displace import displace_object
-
     obs = env.reset(episode, seed=seed)
     if variant.shift_cm is None:
         return obs, None

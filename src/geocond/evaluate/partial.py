@@ -4,9 +4,10 @@ An evaluation appends each episode record to ``OUT.partial`` as soon as it is ma
 ``OUT`` only when the cell is complete. :class:`CellOutput` holds an exclusive, non-blocking lock
 on the partial file while one evaluation runs, so a second run on the same ``--out`` stops at once
 naming the file. A rerun reuses a partial record only if it was made with exactly the same
-provenance (:func:`provenance_mismatch`: the policy's checkpoint hash, the condition, the task,
-the initial states' source and the sim and backbone settings) for an episode of the same identity
-(experiment, seed, episode, variant); the others are rerun and the log says how many of each.
+provenance (:func:`provenance_mismatch`: the cell's fields, :data:`geocond.records.CELL_FIELDS`
+(the condition and the task), the policy's checkpoint hash, the initial states' source and the sim
+and backbone settings) for an episode of the same identity (:data:`geocond.records.IDENTITY_FIELDS`:
+experiment, seed, episode, variant); the others are rerun and the log says how many of each.
 
 A last line cut off while being written (a kill, a full disk) is dropped with a warning; any other
 unreadable line stops the evaluation naming the file and line (nothing is deleted).
@@ -31,7 +32,7 @@ from typing import Callable
 
 from geocond.errors import GeocondError, InputError
 from geocond.evaluate.trajectory import Trajectory, read_chunk, trajectory_path, write_chunk, write_trajectories
-from geocond.records import PROVENANCE_FIELDS, EpisodeRecord, identity_key, parse_line
+from geocond.records import CELL_FIELDS, PROVENANCE_FIELDS, EpisodeRecord, parse_line
 from geocond.serialization import json_value
 
 
@@ -49,10 +50,10 @@ def provenance_mismatch(rec: EpisodeRecord, provenance: dict) -> str | None:
     """None when ``rec`` was made with ``provenance``; else the first field that differs, with
     both values ("eval_settings.sim.max_steps: 30 in the partial record, 10 now")."""
     absent = object()
-    now = {"condition": provenance.get("condition"), "task": provenance.get("task"),
+    cell = rec.key_fields
+    now = {**{k: provenance.get(k) for k in CELL_FIELDS},
            **{k: json_value(provenance[k]) if k in provenance else absent for k in PROVENANCE_FIELDS}}
-    then = {"condition": rec.condition, "task": rec.task,
-            **{k: rec.extra.get(k, absent) for k in PROVENANCE_FIELDS}}
+    then = {**{k: cell[k] for k in CELL_FIELDS}, **{k: rec.extra.get(k, absent) for k in PROVENANCE_FIELDS}}
 
     def show(value) -> str:
         return "absent" if value is absent else json.dumps(value)
@@ -170,7 +171,7 @@ class CellOutput:
         not_asked = without_trajectory = 0
         for rec in self.partial_records:
             mismatch = provenance_mismatch(rec, provenance)
-            key = identity_key(rec.to_json())
+            key = rec.identity
             if mismatch is not None:
                 other_settings[mismatch] += 1
             elif key not in wanted:
@@ -199,7 +200,7 @@ class CellOutput:
 
     def _chunk_of(self, rec: EpisodeRecord) -> Trajectory | None:
         """The trajectory stored with this very record, or None (no chunk, or one of another run)."""
-        path = self.chunk_path(identity_key(rec.to_json()))
+        path = self.chunk_path(rec.identity)
         if not path.is_file():
             return None
         try:
@@ -213,7 +214,7 @@ class CellOutput:
         """The trajectory's chunk first, then the record: a record in the partial file always has one."""
         try:
             self.chunks.mkdir(exist_ok=True)
-            write_chunk(self.chunk_path(identity_key(rec.to_json())), rec.to_json(), trajectory)
+            write_chunk(self.chunk_path(rec.identity), rec.to_json(), trajectory)
         except OSError as err:
             raise InputError(f"--out {self.out}: cannot write the trajectory chunks in {self.chunks}: "
                              f"{err.strerror or err}") from None
@@ -228,7 +229,7 @@ class CellOutput:
         if len(trajectories) != len(records):
             raise ValueError(f"{len(records)} records but {len(trajectories)} trajectories")
         write_trajectories(self.trajectories_out,
-                           [(identity_key(r.to_json()), t) for r, t in zip(records, trajectories)])
+                           [(r.identity, t) for r, t in zip(records, trajectories)])
         tmp = self.out.with_name(self.out.name + ".tmp")
         tmp.write_text("".join(r.to_line() for r in records))
         os.replace(tmp, self.out)

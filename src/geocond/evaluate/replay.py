@@ -18,8 +18,9 @@ episode its replay reproduces the stored poses bit for bit (the test measures a 
 of the same build. Success and the stages must be equal.
 
 Episode keys (``--episode``): ``FIELD=VALUE`` pairs joined by commas over the record's key fields
-(experiment, condition, seed, task, episode and the variant field), e.g. ``episode=3`` in one cell's
-file or ``condition=f0,task=4,episode=12`` in a folder; a bare number is ``episode=N``.
+(:data:`geocond.records.KEY_FIELDS`: experiment, condition, seed, task, episode and the variant
+field), e.g. ``episode=3`` in one cell's file or ``condition=f0,task=4,episode=12`` in a folder; a
+bare number is ``episode=N``. A record's full key in that form is :func:`geocond.records.key_text`.
 """
 
 from __future__ import annotations
@@ -30,30 +31,30 @@ from typing import Callable
 import numpy as np
 
 from geocond.errors import InputError
+from geocond.evaluate.episode import displacement_failure, episode_outcome, start_scene
 from geocond.evaluate.trajectory import Trajectory, TrajectoryRecorder, trajectory_of
-from geocond.experiments import EXPERIMENTS, get_experiment, normalize_number
+from geocond.experiments import EXPERIMENTS, get_experiment
 from geocond.geometry import POSE
-from geocond.records import STAGES, EpisodeRecord, key_str, load_records
+from geocond.records import INT_FIELDS, KEY_FIELDS, EpisodeRecord, key_text, load_records
+from geocond.serialization import dataclass_from_dict
+from geocond.sim.configuration import SimConfig
+from geocond.stages import STAGES, StageTracker
 
 POSITION_TOLERANCE_M = 1e-5
 DISTANCE_TOLERANCE_M = 1e-5
 REPLAY_CAMERAS = ("agentview", "robot0_eye_in_hand")
-KEY_FIELDS = ("experiment", "condition", "seed", "task", "episode") + tuple(
-    e.variant_field for e in EXPERIMENTS.values() if e.variant_field is not None
-)
+# The experiment whose variant each variant field is: it parses that field's values.
+_VARIANT_OF = {e.variant_field: e for e in EXPERIMENTS.values() if e.variant_field is not None}
 
 
 # ---- episode keys -------------------------------------------------------------------------------
 def episode_key(rec: EpisodeRecord) -> str:
     """The record's full key as ``--episode`` takes it (``experiment=main,condition=c0,...``)."""
-    fields = {"experiment": rec.experiment, "condition": rec.condition, "seed": rec.seed, "task": rec.task,
-              "episode": rec.episode}
-    if rec.variant_field is not None:
-        fields[rec.variant_field] = rec.level
-    return ",".join(f"{k}={key_str(v)}" for k, v in fields.items())
+    return key_text(rec)
 
 
 def parse_episode_key(text: str) -> dict:
+    """The key fields ``--episode`` names, with the values a record holds."""
     text = text.strip()
     if text.isdigit():
         return {"episode": int(text)}
@@ -63,13 +64,13 @@ def parse_episode_key(text: str) -> dict:
         name, value = name.strip(), value.strip()
         if not sep or name not in KEY_FIELDS or not value:
             raise InputError(f"--episode {text!r}: {part!r} is not FIELD=VALUE with FIELD one of {', '.join(KEY_FIELDS)}")
-        if name in ("seed", "task", "episode"):
+        if name in INT_FIELDS:
             if not value.isdigit():
                 raise InputError(f"--episode {text!r}: {name} must be a whole number, got {value!r}")
             fields[name] = int(value)
-        elif name in ("angle_deg", "shift_cm"):
+        elif name in _VARIANT_OF and _VARIANT_OF[name].variant_kind == "number":
             try:
-                fields[name] = normalize_number(float(value))
+                fields[name] = _VARIANT_OF[name].parse_variant(value)
             except ValueError:
                 raise InputError(f"--episode {text!r}: {name} must be a number, got {value!r}") from None
         else:
@@ -80,10 +81,7 @@ def parse_episode_key(text: str) -> dict:
 
 
 def _matches(rec: EpisodeRecord, fields: dict) -> bool:
-    values = {"experiment": rec.experiment, "condition": rec.condition, "seed": rec.seed, "task": rec.task,
-              "episode": rec.episode}
-    if rec.variant_field is not None:
-        values[rec.variant_field] = rec.level
+    values = rec.key_fields
     return all(values.get(k, object()) == v for k, v in fields.items())
 
 
@@ -105,9 +103,6 @@ def find_episode(records: list[EpisodeRecord], key: str, where: str) -> EpisodeR
 # ---- re-simulation ------------------------------------------------------------------------------
 def replay_sim_config(rec: EpisodeRecord, size: int, cameras=REPLAY_CAMERAS):
     """The record's ``eval_settings.sim`` with the replay's cameras and image size."""
-    from geocond.serialization import dataclass_from_dict
-    from geocond.sim.env import SimConfig
-
     sim = (rec.extra.get("eval_settings") or {}).get("sim")
     if not isinstance(sim, dict):
         raise InputError(f"{rec.source}: field 'eval_settings.sim' missing; expected the sim settings the "
@@ -145,9 +140,6 @@ def replay_episode(env, rec: EpisodeRecord, traj: Trajectory, on_frame: Callable
                    frame_every: int = 1) -> ReplayResult:
     """Re-simulate ``rec`` from ``traj``'s actions in ``env`` (built with :func:`replay_sim_config`);
     every ``frame_every``-th observation (and the first and last) goes to ``on_frame``."""
-    from geocond.evaluate.episode import displacement_failure, episode_outcome, start_scene
-    from geocond.sim.stages import StageTracker
-
     if env.task_id != rec.task:
         raise InputError(f"{rec.source}: the episode is of task {rec.task}, the replay env of task {env.task_id}")
     if len(traj.poses) == 0:

@@ -27,12 +27,22 @@ import numpy as np
 import torch
 
 from geocond.actions import ACTION_FRAMES, ActionHistory, executed_action
+from geocond.data.manifest import initial_states, load_manifest
 from geocond.errors import InputError
+from geocond.evaluate.episode import displacement_failure, episode_outcome, start_scene
 from geocond.evaluate.partial import CellOutput
+from geocond.evaluate.trajectory import TrajectoryRecorder, stored_action
 from geocond.experiments import get_experiment
-from geocond.records import EpisodeRecord, identity_key
 from geocond.hashing import sha256_tree
+from geocond.inputs import INPUTS, input_encoder
+from geocond.model.factory import load_policy
+from geocond.model.vision import VisionEncoder
+from geocond.records import EpisodeRecord, identity_key
 from geocond.serialization import dataclass_to_dict
+from geocond.sim.configuration import rendering_differences
+from geocond.sim.env import LiberoTaskEnv
+from geocond.sim.frame import FrameRelabel
+from geocond.stages import StageTracker
 
 
 def checkpoint_sha256(policy_dir: Path) -> str:
@@ -54,14 +64,13 @@ class PolicyRunner:
     :func:`geocond.actions.previous_actions` gives the trainer for a demonstration."""
 
     def __init__(self, loaded, vision_encoder=None):
-        from geocond.inputs import input_encoder
-
         self.loaded = loaded
         self.policy = loaded.model.eval()
         self.tokenizer = loaded.tokenizer
         self.frame = ACTION_FRAMES[loaded.spec.action_frame]
         self.inputs = input_encoder(loaded.spec, self.policy, vision_encoder)
         self.state = None
+        self.started = False
         self.open_loop_steps = int(self.policy.config.open_loop_steps)
         self.history = ActionHistory(self.policy.config.prev_action_steps)
         self._quat: np.ndarray | None = None  # EE orientation of the observation acted on last
@@ -73,6 +82,7 @@ class PolicyRunner:
         ids, mask = (t.to(self.policy.device) for t in self.tokenizer.encode([instruction]))
         with torch.no_grad():
             self.state = self.policy.start_episode(ids, mask)
+        self.started = True
         self.history = ActionHistory(self.policy.config.prev_action_steps)
         self._quat, self._chunk, self._next = None, None, 0
 
@@ -86,7 +96,7 @@ class PolicyRunner:
         """The action to execute now, in the frame of ``obs``: a query's first action, or the next
         action of the chunk being executed (converted with the orientation of ``obs``, as the
         trainer converts each demonstration action with that of its own frame)."""
-        if self.state is None:
+        if not self.started:
             raise InputError("PolicyRunner.act: call start() first")
         quat = np.asarray(obs.ee_quat, dtype=np.float64)
         prev = self.history.next_input()
@@ -131,11 +141,6 @@ class EpisodeSpec:
 def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
     """One rollout; returns the outcome fields of its episode record, its ``details`` and its
     ``trajectory`` (:class:`geocond.evaluate.trajectory.Trajectory`); never raises for the episode."""
-    from geocond.evaluate.episode import displacement_failure, episode_outcome, start_scene
-    from geocond.evaluate.trajectory import TrajectoryRecorder, stored_action
-    from geocond.sim.frame import FrameRelabel
-    from geocond.sim.stages import StageTracker
-
     started = time.perf_counter()
     variant = get_experiment(spec.experiment).episode_variant(spec.variant)
     tracker = StageTracker(env.cfg.stages)
@@ -265,11 +270,6 @@ def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, tasks: lis
 
 def _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_states, settings, device,
                      cells: list[CellOutput], log) -> dict[int, list[EpisodeRecord]]:
-    from geocond.data.manifest import initial_states, load_manifest
-    from geocond.inputs import INPUTS
-    from geocond.model.vision import VisionEncoder
-    from geocond.policies import load_policy
-    from geocond.sim.env import LiberoTaskEnv
 
     experiment = exp.name
     manifest = load_manifest(manifest_path)
@@ -279,7 +279,6 @@ def _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_st
     # State-only policies render nothing: no cameras, no GL context.
     sim_cfg = settings.sim() if needs_vision else settings.sim(cameras=[])
     if loaded.rendering is not None:
-        from geocond.sim.env import rendering_differences
 
         differences = rendering_differences(loaded.rendering, sim_cfg.rendering())
         if differences:

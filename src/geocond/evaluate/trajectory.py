@@ -34,7 +34,6 @@ import numpy as np
 
 from geocond.errors import InputError
 from geocond.geometry import POSE
-from geocond.records import identity_key
 
 FORMAT = "geocond-trajectories/1"
 ARRAYS = ("actions", "poses", "gripper")
@@ -169,7 +168,7 @@ def trajectory_of(rec, cache: dict | None = None) -> Trajectory:
             raise InputError(f"{path}: no trajectories beside {records_file(rec)} (cells evaluated before "
                              "trajectories were stored cannot be replayed; rerun the cell)")
         cache[path] = read_trajectories(path)
-    key = identity_key(rec.to_json())
+    key = rec.identity
     if key not in cache[path]:
         raise InputError(f"{path}: no trajectory for the record at {rec.source}; expected one per record")
     return cache[path][key]

@@ -1,4 +1,4 @@
-"""Videos of recorded episodes, and which episodes the workflow films.
+"""Videos of recorded episodes, and which episodes of a cell the workflow films.
 
 A video is a replay (:mod:`geocond.evaluate.replay`) rendered with both cameras side by side
 (agentview left, wrist right, ``size`` px each) over a caption band that shows the step, the last
@@ -10,8 +10,9 @@ control steps and the video plays at 20 / frame_every fps: real time (control ru
 For the report each video also gets an HTML page that embeds it (Snakemake's report shows HTML,
 not MP4) with the episode's outcome, the replay check and the command that replays it.
 
-The workflow's selection (:data:`VIDEO_CELLS`): per experiment, the cells to film; in each cell
-the first episode of every variant value (the records' order: the first initial state).
+The workflow films, in each cell it selects (:data:`geocond.workflow_config.VIDEO_SELECTIONS`),
+the first episode of every variant value (:func:`first_of_each_variant`; the records' order: the
+first initial state).
 """
 
 from __future__ import annotations
@@ -27,28 +28,12 @@ from typing import Callable
 import numpy as np
 
 from geocond.errors import InputError
-from geocond.experiments import EXPERIMENTS, Cell
 
 CONTROL_HZ = 20
 DEFAULT_SIZE = 256
 
 
-# ---- the workflow's selection -------------------------------------------------------------------
-def _first_seed(config: dict) -> int:
-    return int(config["study"]["seeds"][0])
-
-
-VIDEO_CELLS: dict[str, Callable[[dict], list[Cell]]] = {
-    # the first study seed's policy (seed 0 in every shipped profile), every condition and task
-    "main": lambda c: [(str(n), _first_seed(c), int(t)) for n in c["study"]["conditions"] for t in c["study"]["tasks"]],
-    # the first layout condition on the first layout task: one episode per shift
-    "layout": lambda c: ([(str(c["layout"]["conditions"][0]), int(c["layout"]["seed"]), int(c["layout"]["tasks"][0]))]
-                         if c["layout"]["conditions"] and c["layout"]["tasks"] else []),
-    # every state policy: one episode per angle
-    "frame": lambda c: EXPERIMENTS["frame"].cells(c),
-}
-
-
+# ---- which episodes of a cell ------------------------------------------------------------------
 def variant_label(rec) -> str:
     """``none`` (main), ``angle90``, ``shift5cm``, ``knockout-zero``: a file-name-safe variant."""
     if rec.variant_field is None:
@@ -196,7 +181,7 @@ def render_video(rec, traj, out: Path, size: int = DEFAULT_SIZE, frame_every: in
 # ---- the report's pages -------------------------------------------------------------------------
 def video_page(rec, video: Path, found: dict, records_path: Path) -> str:
     """A self-contained HTML page embedding ``video`` with the episode's outcome and replay check."""
-    from geocond.records import STAGES
+    from geocond.stages import STAGES
 
     data = base64.b64encode(Path(video).read_bytes()).decode()
     reached = [s for s in STAGES if rec.stage(s)]

@@ -3,7 +3,7 @@
 ``BackboneConfig.source`` is one of
 
 * a shipped architecture name (``"tiny"`` = ``"qwen3.5-tiny"``, ``"qwen3.5-0.8b"``): the JSON config
-  under ``geocond/configs/`` instantiated with random weights from ``seed`` (or on the meta device,
+  under ``geocond/model/hosts/`` instantiated with random weights from ``seed`` (or on the meta device,
   without weights, for parameter accounting). ``tiny`` is the embedded profile's host: the same
   transformers classes (gated-deltanet + gated full attention, 3:1) at toy sizes;
 * a local folder holding a Qwen3.5 checkpoint (``config.json`` + safetensors), or
@@ -15,6 +15,7 @@ is frozen (``requires_grad=False``). Nothing here branches on tiny vs real beyon
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 from dataclasses import dataclass
@@ -25,54 +26,19 @@ from typing import Any
 import torch
 
 from geocond.errors import InputError
+from geocond.hashing import sha256_tree
+from geocond.model.configuration import ARCHITECTURES, HOSTS_DIR, BackboneConfig
+from geocond.model.saved_policy import BackboneIdentity
 
-# Shipped architecture names -> JSON file in geocond/configs.
-ARCHITECTURES: dict[str, str] = {
-    "tiny": "qwen3.5-tiny.json",
-    "qwen3.5-tiny": "qwen3.5-tiny.json",
-    "qwen3.5-0.8b": "qwen3.5-0.8b.json",
-}
-
+# BackboneConfig.dtype's names (geocond.model.configuration.DTYPE_NAMES) as torch dtypes
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
-
-
-@dataclass
-class BackboneConfig:
-    """Where the frozen host comes from and how it is instantiated.
-
-    source: shipped architecture name (random init), checkpoint folder, or cached HF repo id.
-    seed: random-init seed for shipped architectures (ignored for checkpoints).
-    dtype: "float32" | "bfloat16" | "float16" for the frozen weights.
-    attn_implementation: "sdpa" | "eager" (full-attention layers).
-    """
-
-    source: str = "tiny"
-    seed: int = 0
-    dtype: str = "float32"
-    attn_implementation: str = "sdpa"
-
-    def __post_init__(self) -> None:
-        if self.dtype not in DTYPES:
-            raise InputError(f"backbone config: field 'dtype' is {self.dtype!r}; expected one of {sorted(DTYPES)}")
-        if self.attn_implementation not in ("sdpa", "eager"):
-            raise InputError(
-                f"backbone config: field 'attn_implementation' is {self.attn_implementation!r}; expected 'sdpa' or 'eager'"
-            )
-
-    @property
-    def is_architecture(self) -> bool:
-        return self.source in ARCHITECTURES
-
-    @property
-    def torch_dtype(self) -> torch.dtype:
-        return DTYPES[self.dtype]
 
 
 def architecture_dict(name: str) -> dict[str, Any]:
     """The shipped JSON config of architecture ``name`` (see ``ARCHITECTURES``)."""
     if name not in ARCHITECTURES:
         raise InputError(f"unknown backbone architecture {name!r}; shipped: {', '.join(ARCHITECTURES)}")
-    text = resources.files("geocond").joinpath("configs", ARCHITECTURES[name]).read_text()
+    text = resources.files("geocond").joinpath(*HOSTS_DIR, ARCHITECTURES[name]).read_text()
     return json.loads(text)
 
 
@@ -91,6 +57,7 @@ class Backbone:
     config: Any  # Qwen3_5Config
     source: str
     folder: Path | None  # checkpoint folder (tokenizer / preprocessor files), None for random init
+    identity: BackboneIdentity  # what a policy trained on it records (geocond.model.saved_policy)
 
     @property
     def text(self):
@@ -219,13 +186,13 @@ def load_backbone(cfg: BackboneConfig, meta: bool = False) -> Backbone:
         if meta:
             with torch.device("meta"):
                 model = Qwen3_5Model._from_config(
-                    config, attn_implementation=cfg.attn_implementation, dtype=cfg.torch_dtype
+                    config, attn_implementation=cfg.attn_implementation, dtype=DTYPES[cfg.dtype]
                 )
         else:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(cfg.seed)
                 model = Qwen3_5Model._from_config(
-                    config, attn_implementation=cfg.attn_implementation, dtype=cfg.torch_dtype
+                    config, attn_implementation=cfg.attn_implementation, dtype=DTYPES[cfg.dtype]
                 )
             if cfg.source not in ("tiny", "qwen3.5-tiny"):
                 print(f"geocond: backbone {cfg.source!r} has random weights (architecture only)", file=sys.stderr)
@@ -238,7 +205,7 @@ def load_backbone(cfg: BackboneConfig, meta: bool = False) -> Backbone:
         folder = _resolve_checkpoint(cfg.source)
         try:
             full = Qwen3_5ForConditionalGeneration.from_pretrained(
-                folder, local_files_only=True, dtype=cfg.torch_dtype, attn_implementation=cfg.attn_implementation
+                folder, local_files_only=True, dtype=DTYPES[cfg.dtype], attn_implementation=cfg.attn_implementation
             )
         except (OSError, ValueError, KeyError, RuntimeError, SafetensorError) as err:  # corrupt weights, wrong type
             raise InputError(f"backbone source {cfg.source}: checkpoint folder {folder} could not be loaded "
@@ -246,7 +213,32 @@ def load_backbone(cfg: BackboneConfig, meta: bool = False) -> Backbone:
         model, config = full.model, full.config  # lm_head is tied to the embeddings: not needed
         del full
     _freeze(model)
-    return Backbone(model=model, config=config, source=cfg.source, folder=folder)
+    return Backbone(model=model, config=config, source=cfg.source, folder=folder,
+                    identity=backbone_identity(cfg, folder))
+
+
+# Which files define a checkpoint folder's host: its config and weights index; without an index
+# (one weights file), that file's safetensors header (names, shapes, dtypes, offsets); and the
+# note geocond checkpoint writes (architecture, seed).
+IDENTITY_FILES = ("config.json", "model.safetensors.index.json", "pytorch_model.bin.index.json",
+                  "geocond_random_checkpoint.json")
+
+
+def backbone_identity(cfg: BackboneConfig, folder: Path | None) -> BackboneIdentity:
+    """The host's identity (:class:`geocond.model.saved_policy.BackboneIdentity`): for a shipped
+    architecture the hash of its JSON config, for a checkpoint folder that of its identity files."""
+    if folder is None:
+        files_sha256 = hashlib.sha256(json.dumps(architecture_dict(cfg.source), sort_keys=True).encode()).hexdigest()
+    else:
+        files = [folder / name for name in IDENTITY_FILES if (folder / name).is_file()]
+        h = hashlib.sha256(sha256_tree(folder, files).encode())
+        if not any(f.name.endswith(".index.json") for f in files):
+            for weights in sorted(folder.glob("*.safetensors")):
+                with open(weights, "rb") as fh:
+                    header = fh.read(8)
+                    h.update(weights.name.encode() + header + fh.read(int.from_bytes(header, "little")))
+        files_sha256 = h.hexdigest()
+    return BackboneIdentity(source=cfg.source, seed=int(cfg.seed), dtype=cfg.dtype, files_sha256=files_sha256)
 
 
 def gdn_layers(text_model) -> list[tuple[int, Any]]:

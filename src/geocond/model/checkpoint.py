@@ -28,77 +28,11 @@ import sys
 from pathlib import Path
 
 from geocond.errors import GeocondError, InputError
+from geocond.model.backbone import DTYPES, architecture_config
+from geocond.model.configuration import ARCHITECTURES
+from geocond.model.tokenizer import LIBERO_SUITES, instruction_corpus, train_tokenizer
 
-# Qwen's chat specials; training gives them the first ids.
-SPECIAL_TOKENS = ("<|endoftext|>", "<|im_start|>", "<|im_end|>")
-LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
 DEFAULT_TOKENIZER_VOCAB = 4096
-
-
-def instruction_corpus() -> list[str]:
-    """Every LIBERO suite's instructions (LIBERO-Spatial's first), each once: the BDDL files'
-    ``language_instruction`` (what the simulator, and so the policy, reads) and the benchmark's
-    task language (worded differently: "pick up the black bowl ..." vs "pick the akita black bowl ...")."""
-    from geocond.sim.libero_setup import ensure_libero
-
-    ensure_libero()
-    import contextlib
-    import io
-
-    from libero.libero import benchmark
-    from libero.libero.envs import bddl_utils
-
-    texts: list[str] = []
-    with contextlib.redirect_stdout(io.StringIO()):  # LIBERO prints its task orders
-        suites = benchmark.get_benchmark_dict()
-        for name in LIBERO_SUITES:
-            bench = suites[name]()
-            for i in range(bench.n_tasks):
-                bddl = bench.get_task_bddl_file_path(i)
-                texts += [bddl_utils.get_problem_info(bddl)["language_instruction"], bench.get_task(i).language]
-    return list(dict.fromkeys(texts))
-
-
-def train_tokenizer(texts: list[str], vocab_size: int):
-    """A byte-level BPE trained on ``texts`` with Qwen3.5's normaliser and pre-tokenizer, as a
-    transformers ``Qwen3_5Tokenizer`` (pad = eos = ``<|endoftext|>``, no BOS, as Qwen's). Its
-    vocabulary has at most ``vocab_size`` entries; training stops earlier when no pair is left."""
-    from tokenizers import Tokenizer, decoders, models, normalizers, pre_tokenizers, trainers
-    from transformers import Qwen3_5Tokenizer
-
-    minimum = len(SPECIAL_TOKENS) + 256
-    if vocab_size < minimum:
-        raise InputError(f"tokenizer: vocab_size {vocab_size} < {minimum} (256 bytes + {len(SPECIAL_TOKENS)} specials)")
-    if not texts:
-        raise InputError("tokenizer: no training text")
-    reference = Qwen3_5Tokenizer()  # its pipeline, so the trained vocabulary tokenizes the same way there
-    tok = Tokenizer(models.BPE(unk_token=None, continuing_subword_prefix="", end_of_word_suffix="",
-                               fuse_unk=False, byte_fallback=False))
-    tok.normalizer = normalizers.NFC()
-    tok.pre_tokenizer = reference.backend_tokenizer.pre_tokenizer
-    tok.decoder = decoders.ByteLevel()
-    trainer = trainers.BpeTrainer(vocab_size=vocab_size, special_tokens=list(SPECIAL_TOKENS),
-                                  initial_alphabet=pre_tokenizers.ByteLevel.alphabet(), show_progress=False)
-    tok.train_from_iterator(texts, trainer=trainer)
-    state = json.loads(tok.to_str())["model"]
-    merges = [tuple(m.split(" ", 1)) if isinstance(m, str) else tuple(m) for m in state["merges"]]
-    return Qwen3_5Tokenizer(vocab=state["vocab"], merges=merges, additional_special_tokens=list(SPECIAL_TOKENS[1:]))
-
-
-# The tiny host's shipped tokenizer (geocond/configs/TINY_TOKENIZER_DIR): the same BPE, trained on
-# the same corpus, below the tiny config's first vision special id (507), so an instruction is
-# 14-19 tokens instead of 64-90 bytes and the policy's sequence is mostly its own step tokens.
-TINY_TOKENIZER_DIR = "qwen3.5-tiny-tokenizer"
-TINY_TOKENIZER_VOCAB = 507
-
-
-def write_tiny_tokenizer(out) -> Path:
-    """Write the tiny host's tokenizer files to ``out`` (how the shipped folder was made:
-    ``python -c "from geocond.model.checkpoint import write_tiny_tokenizer as w; w('src/geocond/configs/qwen3.5-tiny-tokenizer')"``)."""
-    tokenizer = train_tokenizer(instruction_corpus(), TINY_TOKENIZER_VOCAB)
-    tokenizer.save_pretrained(out)
-    return Path(out)
-
 
 def image_processor_config(vision_config) -> dict:
     """Qwen3-VL's image processor settings for this vision tower (what a download carries)."""
@@ -117,8 +51,6 @@ def write_random_checkpoint(architecture: str, out, seed: int = 0, dtype: str = 
     """Write the checkpoint folder described in the module docstring; returns ``out``."""
     import torch
     from transformers import Qwen3_5ForConditionalGeneration
-
-    from geocond.model.backbone import ARCHITECTURES, DTYPES, architecture_config
 
     log = log or sys.stderr
     if architecture not in ARCHITECTURES:

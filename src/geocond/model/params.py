@@ -24,6 +24,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 from geocond.conditions import CONDITIONS
+from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_geocond import GeocondConfig
+from geocond.model.factory import build_policy
 
 PAPER_COUNTS: dict[str, int] = {
     "c0": 6_215_224,
@@ -38,10 +41,7 @@ PAPER_COUNTS: dict[str, int] = {
 def parameter_counts(backbone: str = "qwen3.5-0.8b", policy_cfg=None, conditions=None, breakdown: bool = False):
     """{condition: trainable parameter count} (or {condition: {part: count}} with ``breakdown``),
     for policies on a shipped architecture built on the meta device."""
-    from geocond.model.backbone import BackboneConfig
-    from geocond.model.policy import PolicyConfig, build_policy
-
-    base = policy_cfg if policy_cfg is not None else PolicyConfig()
+    base = policy_cfg if policy_cfg is not None else GeocondConfig()
     out = {}
     for name in conditions or CONDITIONS:
         policy = build_policy(replace(base, condition=name), BackboneConfig(source=backbone), meta=True)

@@ -1,4 +1,5 @@
-"""Instruction tokenizers: the checkpoint's own tokenizer, or a byte-level scheme for the tiny host.
+"""Instruction tokenizers: the checkpoint's own, the tiny host's shipped BPE, or a byte-level scheme,
+and the recipe that trains a BPE on LIBERO's instructions (the tiny host's, and ``geocond checkpoint``'s).
 
 Both return left-padded ``(ids (B, L) long, mask (B, L) bool)`` so that the last prefix position is
 the last instruction token for every row (the step tokens follow it directly).
@@ -6,12 +7,16 @@ the last instruction token for every row (the step tokens follow it directly).
 
 from __future__ import annotations
 
+import json
+from importlib import resources
 from pathlib import Path
 from typing import Sequence
 
 import torch
 
 from geocond.errors import InputError
+from geocond.model.configuration import HOSTS_DIR
+from geocond.sim.libero_setup import ensure_libero
 
 
 class ByteTokenizer:
@@ -85,15 +90,79 @@ class InstructionTokenizer:
         return ids, mask
 
 
+# Qwen's chat specials; training gives them the first ids.
+SPECIAL_TOKENS = ("<|endoftext|>", "<|im_start|>", "<|im_end|>")
+LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
+
+
+def instruction_corpus() -> list[str]:
+    """Every LIBERO suite's instructions (LIBERO-Spatial's first), each once: the BDDL files'
+    ``language_instruction`` (what the simulator, and so the policy, reads) and the benchmark's
+    task language (worded differently: "pick up the black bowl ..." vs "pick the akita black bowl ...")."""
+    ensure_libero()
+    import contextlib
+    import io
+
+    from libero.libero import benchmark
+    from libero.libero.envs import bddl_utils
+
+    texts: list[str] = []
+    with contextlib.redirect_stdout(io.StringIO()):  # LIBERO prints its task orders
+        suites = benchmark.get_benchmark_dict()
+        for name in LIBERO_SUITES:
+            bench = suites[name]()
+            for i in range(bench.n_tasks):
+                bddl = bench.get_task_bddl_file_path(i)
+                texts += [bddl_utils.get_problem_info(bddl)["language_instruction"], bench.get_task(i).language]
+    return list(dict.fromkeys(texts))
+
+
+def train_tokenizer(texts: list[str], vocab_size: int):
+    """A byte-level BPE trained on ``texts`` with Qwen3.5's normaliser and pre-tokenizer, as a
+    transformers ``Qwen3_5Tokenizer`` (pad = eos = ``<|endoftext|>``, no BOS, as Qwen's). Its
+    vocabulary has at most ``vocab_size`` entries; training stops earlier when no pair is left."""
+    from tokenizers import Tokenizer, decoders, models, normalizers, pre_tokenizers, trainers
+    from transformers import Qwen3_5Tokenizer
+
+    minimum = len(SPECIAL_TOKENS) + 256
+    if vocab_size < minimum:
+        raise InputError(f"tokenizer: vocab_size {vocab_size} < {minimum} (256 bytes + {len(SPECIAL_TOKENS)} specials)")
+    if not texts:
+        raise InputError("tokenizer: no training text")
+    reference = Qwen3_5Tokenizer()  # its pipeline, so the trained vocabulary tokenizes the same way there
+    tok = Tokenizer(models.BPE(unk_token=None, continuing_subword_prefix="", end_of_word_suffix="",
+                               fuse_unk=False, byte_fallback=False))
+    tok.normalizer = normalizers.NFC()
+    tok.pre_tokenizer = reference.backend_tokenizer.pre_tokenizer
+    tok.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(vocab_size=vocab_size, special_tokens=list(SPECIAL_TOKENS),
+                                  initial_alphabet=pre_tokenizers.ByteLevel.alphabet(), show_progress=False)
+    tok.train_from_iterator(texts, trainer=trainer)
+    state = json.loads(tok.to_str())["model"]
+    merges = [tuple(m.split(" ", 1)) if isinstance(m, str) else tuple(m) for m in state["merges"]]
+    return Qwen3_5Tokenizer(vocab=state["vocab"], merges=merges, additional_special_tokens=list(SPECIAL_TOKENS[1:]))
+
+
+# The tiny host's shipped tokenizer (geocond/model/hosts/TINY_TOKENIZER_DIR): the same BPE, trained on
+# the same corpus, below the tiny config's first vision special id (507), so an instruction is
+# 14-19 tokens instead of 64-90 bytes and the policy's sequence is mostly its own step tokens.
+TINY_TOKENIZER_DIR = "qwen3.5-tiny-tokenizer"
+TINY_TOKENIZER_VOCAB = 507
+
+
+def write_tiny_tokenizer(out) -> Path:
+    """Write the tiny host's tokenizer files to ``out`` (how the shipped folder was made:
+    ``python -c "from geocond.model.tokenizer import write_tiny_tokenizer as w; w('src/geocond/model/hosts/qwen3.5-tiny-tokenizer')"``)."""
+    tokenizer = train_tokenizer(instruction_corpus(), TINY_TOKENIZER_VOCAB)
+    tokenizer.save_pretrained(out)
+    return Path(out)
+
+
 def load_tokenizer(backbone) -> InstructionTokenizer:
     """The tokenizer that belongs to a loaded ``Backbone``: the checkpoint's; for the tiny host the
-    shipped one (:data:`geocond.model.checkpoint.TINY_TOKENIZER_DIR`); else byte-level."""
+    shipped one (:data:`TINY_TOKENIZER_DIR`); else byte-level."""
     if backbone.folder is not None:
         return InstructionTokenizer(HFTokenizer(backbone.folder))
     if backbone.source in ("tiny", "qwen3.5-tiny"):
-        from importlib import resources
-
-        from geocond.model.checkpoint import TINY_TOKENIZER_DIR
-
-        return InstructionTokenizer(HFTokenizer(resources.files("geocond").joinpath("configs", TINY_TOKENIZER_DIR)))
+        return InstructionTokenizer(HFTokenizer(resources.files("geocond").joinpath(*HOSTS_DIR, TINY_TOKENIZER_DIR)))
     return InstructionTokenizer(ByteTokenizer(int(backbone.text_config.vocab_size)))

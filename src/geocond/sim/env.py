@@ -35,7 +35,7 @@ Choices (documented, tested):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -43,54 +43,9 @@ import numpy as np
 from geocond.actions import NOOP_ACTION
 from geocond.errors import GeocondError, InputError
 from geocond.geometry import POSE, PROPRIO
-from geocond.sim.libero_setup import ensure_libero
-from geocond.sim.stages import StageThresholds
-
-CAMERA_KEYS = {"agentview": "agentview", "robot0_eye_in_hand": "wrist"}
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Simulator settings. ``cameras=()`` disables rendering entirely."""
-
-    suite: str = "libero_spatial"
-    camera_size: int = 64
-    cameras: tuple[str, ...] = ("agentview", "robot0_eye_in_hand")
-    multisample: bool = False
-    reflections: bool = False
-    shadows: bool = True
-    render_max_faces: int | None = 2000  # visual meshes drawn with at most this many faces; None: full meshes
-    view_cull: bool = True  # skip geoms outside each camera's view (identical images, so not in RENDER_FIELDS)
-    settle_steps: int = 10
-    max_steps: int = 220
-    hard_reset: bool = False
-    stages: StageThresholds = field(default_factory=StageThresholds)
-
-    def __post_init__(self) -> None:
-        for cam in self.cameras:
-            if cam not in CAMERA_KEYS:
-                raise InputError(
-                    f"SimConfig.cameras: unknown camera {cam!r}; expected a subset of {tuple(CAMERA_KEYS)}"
-                )
-        if self.camera_size <= 0:
-            raise InputError(f"SimConfig.camera_size: expected a positive int, got {self.camera_size}")
-        if self.render_max_faces is not None and int(self.render_max_faces) < 100:
-            raise InputError(f"SimConfig.render_max_faces: expected null or >= 100, got {self.render_max_faces}")
-
-    def rendering(self) -> dict:
-        """The settings that shape the images (:data:`RENDER_FIELDS`), as JSON values."""
-        return {name: list(v) if isinstance(v := getattr(self, name), tuple) else v for name in RENDER_FIELDS}
-
-
-# What a policy's images depend on: its training frames (the cache) and its rollouts must agree.
-RENDER_FIELDS = ("camera_size", "cameras", "multisample", "reflections", "shadows", "render_max_faces")
-
-
-def rendering_differences(trained: dict, evaluated: dict) -> list[str]:
-    """``sim.<field>: <trained> (training) vs <evaluated> (here)`` for every render setting that differs."""
-    return [f"sim.{k}: {trained.get(k)!r} in training vs {evaluated.get(k)!r} here"
-            for k in RENDER_FIELDS if trained.get(k) != evaluated.get(k)]
-
+from geocond.sim.configuration import CAMERA_KEYS, SimConfig
+from geocond.sim.libero_setup import assets_dir, ensure_libero
+from geocond.sim.render_meshes import HIDDEN_GROUP, ViewCull, render_model
 
 @dataclass
 class Observation:
@@ -143,7 +98,6 @@ def _rewrite_libero_assets(xml: str) -> str:
     """Point mesh/texture files under a foreign ``.../assets/...`` LIBERO folder at ours."""
     import xml.etree.ElementTree as ET
 
-    from geocond.sim.libero_setup import assets_dir
 
     root = ET.fromstring(xml)
     ours = str(assets_dir())
@@ -227,7 +181,6 @@ class LiberoTaskEnv:
 
         import mujoco
 
-        from geocond.sim.render_meshes import HIDDEN_GROUP, ViewCull, render_model
 
         model = self.sim.model._model
         if self._renderer is not None and self._renderer_model is model:

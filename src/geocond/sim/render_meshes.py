@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from geocond.errors import GeocondError
+
 CACHE_DIR = Path(os.environ.get("GEOCOND_CACHE", Path.home() / ".cache" / "geocond")) / "render-meshes"
 
 
@@ -151,7 +153,6 @@ class ViewCull:
     def __init__(self, drawn, enabled: bool = True):
         import mujoco
 
-        from geocond.errors import GeocondError
 
         if enabled and np.any(drawn.geom_group == HIDDEN_GROUP):
             raise GeocondError(f"the scene uses geom group {HIDDEN_GROUP}, which view culling hides; "

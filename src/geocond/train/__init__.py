@@ -1,2 +1,3 @@
-"""Behaviour cloning of any registered policy (:mod:`geocond.policies`): the recipe in ``trainer``,
+"""Behaviour cloning of any registered policy (:mod:`geocond.policies`): the settings in
+``configuration``, the batches in ``batching``, resumption in ``checkpoint``, the loop in ``loop``,
 the workflow's entry point in ``run`` (``geocond train``)."""

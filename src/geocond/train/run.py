@@ -3,9 +3,9 @@
 The policy's entry decides what it is trained on (:func:`geocond.inputs.training_episodes`): the
 study's conditions read every given task's frame cache and vision features; the frame diagnostic's
 state-only policies read one task's cache and no vision. The result is the saved policy
-(``OUT/policy``, :func:`geocond.policies.save_policy`), ``OUT/summary.json`` and ``OUT/curve.tsv``;
+(``OUT/policy``, :func:`geocond.model.factory.save_policy`), ``OUT/summary.json`` and ``OUT/curve.tsv``;
 ``OUT/checkpoint.pt`` makes a killed run resumable: it is reused only by a run with the same
-fingerprint (settings, data, backbone; :func:`geocond.train.trainer.run_fingerprint`) and deleted
+fingerprint (settings, data, backbone; :func:`geocond.train.checkpoint.run_fingerprint`) and deleted
 once the outputs are written.
 """
 
@@ -15,21 +15,23 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+from geocond.data.cache import cache_rendering, load_cache
+from geocond.data.manifest import verify_manifest
+from geocond.errors import InputError
+from geocond.hashing import sha256_file
+from geocond.inputs import INPUTS, training_episodes
+from geocond.model.configuration_geocond import GeocondConfig
+from geocond.model.factory import create_policy, save_policy
+from geocond.model.vision import load_vision_features
+from geocond.policies import get_policy
+from geocond.train.checkpoint import CHECKPOINT_FILE
+from geocond.train.loop import train_policy, write_summary
+
 
 def train_registered_policy(name: str, seed: int, manifest, caches: list[str], visions: list[str] | None,
                             settings, device, out) -> dict:
     """Train policy ``name`` with ``settings`` (:class:`geocond.settings.RunSettings`) on ``device``,
     after verifying the split ``manifest``; returns the training summary."""
-    from geocond.data.cache import cache_rendering, load_cache
-    from geocond.data.manifest import verify_manifest
-    from geocond.errors import InputError
-    from geocond.inputs import INPUTS, training_episodes
-    from geocond.model.policy import PolicyConfig
-    from geocond.model.vision import load_vision_features
-    from geocond.policies import build_policy, get_policy, save_policy
-    from geocond.hashing import sha256_file
-    from geocond.train.trainer import CHECKPOINT_FILE, train_policy, write_summary
-
     spec = get_policy(name)
     verify_manifest(manifest)
     needs_vision = INPUTS[spec.inputs].needs_vision
@@ -47,10 +49,10 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
         vision = load_vision_features(visions[k]) if needs_vision else None
         source = f"{visions[k]} ({cache_path})" if needs_vision else str(cache_path)
         episodes += training_episodes(spec, cached, vision, source=source)
-    num_cameras = values.get("num_cameras", PolicyConfig.num_cameras)
+    num_cameras = values.get("num_cameras", GeocondConfig.num_cameras)
     widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
               "vision_dim": int(episodes[0].vision.shape[1]) // max(num_cameras, 1)}
-    loaded = build_policy(spec, backbone_cfg, seed, values, widths)
+    loaded = create_policy(spec, backbone_cfg, seed, values, widths)
     if needs_vision:
         renderings = {json.dumps(cache_rendering(p), sort_keys=True): p for p in caches}
         if len(renderings) > 1:

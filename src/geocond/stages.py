@@ -1,5 +1,8 @@
 """Per-episode stage decomposition (reach, grasp, transport, place) and min EE-object distance.
 
+:data:`STAGES` names them in order; the episode record (:mod:`geocond.records`) stores one boolean
+field each. The tracker reads plain observations (positions, gripper joints, success), no simulator.
+
 Definitions (thresholds in :class:`StageThresholds`, evaluated on every observation):
 
 * **reach**: the EE (grip site) came within ``reach_dist_m`` (default 5 cm, 3-D) of the
@@ -25,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geocond.records import STAGES
+STAGES = ("reach", "grasp", "transport", "place")
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,8 @@ Linear(6->2)+GELU of g for c1). Decay-gate conditions (f0, f0-shuffled, b1) inst
 through the action head, a 512-unit MLP, to a chunk of K actions: output (B, T, K, action_dim).
 
 Nothing here branches on a condition's name: ``geocond.conditions`` says what each one feeds where.
-The policy implements :class:`geocond.model.interface.PreTrainedPolicy`.
+The policy implements :class:`geocond.model.pretrained.PreTrainedPolicy`; its configuration is
+:class:`geocond.model.configuration_geocond.GeocondConfig`.
 """
 
 from __future__ import annotations
@@ -20,117 +21,24 @@ import contextlib
 import hashlib
 import json
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
-from geocond.actions import CHUNK, open_loop_problem
-from geocond.conditions import Condition, get_condition
-from geocond.features import FEATURE_DIMS
-from geocond.errors import InputError
-from geocond.model.backbone import Backbone, BackboneConfig, gdn_layers, load_backbone
-from geocond.model.gate import DecayGateAdapter
 from geocond.contracts import PolicyInputs
-from geocond.model.interface import PreTrainedPolicy
+from geocond.errors import InputError
+from geocond.features import FEATURE_DIMS
+from geocond.model.backbone import Backbone, gdn_layers, load_backbone
+from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_geocond import FORBIDDEN_LORA_TARGETS, GeocondConfig
+from geocond.model.gate import DecayGateAdapter
+from geocond.model.pretrained import PreTrainedPolicy, load_weights
+from geocond.model.saved_policy import WEIGHTS_FILE, BackboneIdentity
 
-# LoRA targets (module-name suffixes inside the text model). q/k/v/o: the 6 full-attention layers;
-# in_proj_qkv + in_proj_z: the GDN layers' QKV projection (Qwen3-Next's fused ``in_proj_qkvz``,
-# split in Qwen3.5). See ``geocond.model.params`` for why this list reproduces the paper's count.
-DEFAULT_LORA_TARGETS: tuple[str, ...] = ("q_proj", "k_proj", "v_proj", "o_proj", "in_proj_qkv", "in_proj_z")
-
-# GDN decay-path projections/parameters: never adapted, so decay conditioning exists only via Eq. 1.
-FORBIDDEN_LORA_TARGETS: frozenset[str] = frozenset({"in_proj_a", "in_proj_b", "A_log", "dt_bias"})
-
-CONFIG_FILE = "policy_config.json"
-WEIGHTS_FILE = "policy.safetensors"
 LORA_DIR = "lora"
-
-
-@dataclass
-class PolicyConfig:
-    """Everything that defines a policy's trainable part (saved next to its weights).
-
-    condition: a name in ``geocond.conditions.CONDITIONS``.
-    chunk: actions predicted per step (K). action_dim: 7 (OSC_POSE delta + gripper).
-    open_loop_steps: actions of each predicted chunk executed before the policy sees the next
-        observation (1..chunk). 1: receding horizon, a token per control step; ``chunk``: the
-        whole chunk, as openvla-oft executes it on LIBERO. The policy's tokens are the frames it
-        is queried at, in training (every phase of each demonstration) and in rollouts alike.
-    proprio_dim: width P of the proprio input (B, T, P).
-    prev_action_steps: how many previous actions the step token sees; the ``prev_action`` input is
-        (B, T, prev_action_steps * action_dim), most recent last. 1 = the last executed action.
-    vision_dim: pooled width of one camera (None: the host's vision hidden size, 768 for 0.8B).
-    num_cameras: cameras concatenated in the ``vision`` input (agent-view, wrist).
-    vision_scale: factor on the vision features before the input projection (Sec. 2: 0.22).
-    lora_rank / lora_alpha / lora_dropout / lora_targets: peft LoRA on the text model only.
-    head_hidden: units of the action head's hidden layer. input_proj_bias: bias of the input projection.
-    gate_init_std: std of W in Eq. 1. seed: init seed of all trainable modules (LoRA included).
-    """
-
-    condition: str = "c0"
-    chunk: int = CHUNK
-    open_loop_steps: int = 1
-    action_dim: int = 7
-    proprio_dim: int = 8
-    prev_action_steps: int = 1
-    vision_dim: int | None = None
-    num_cameras: int = 2
-    vision_scale: float = 0.22
-    lora_rank: int = 16
-    lora_alpha: float = 32.0
-    lora_dropout: float = 0.0
-    lora_targets: tuple[str, ...] = DEFAULT_LORA_TARGETS
-    head_hidden: int = 512
-    input_proj_bias: bool = True
-    gate_init_std: float = 0.02
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        self.lora_targets = tuple(self.lora_targets)
-        try:
-            get_condition(self.condition)
-        except KeyError as err:
-            raise InputError(f"policy config: field 'condition': {err.args[0]}") from None
-        bad = sorted(set(self.lora_targets) & FORBIDDEN_LORA_TARGETS)
-        if bad:
-            raise InputError(
-                f"policy config: field 'lora_targets' includes GDN decay projections {bad}; these are never "
-                "adapted (decay-gate conditioning must exist only through the gate adapter)"
-            )
-        for name in ("chunk", "action_dim", "lora_rank", "head_hidden"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"policy config: field {name!r} must be >= 1; got {getattr(self, name)}")
-        if (why := open_loop_problem(self.chunk, self.open_loop_steps)) is not None:
-            raise InputError(f"policy config: field 'open_loop_steps': {why}")
-        # num_cameras = 0: state-only policies (frame diagnostic, Sec. 3.3) with a (B, T, 0) vision input.
-        for name in ("num_cameras", "proprio_dim", "prev_action_steps"):
-            if int(getattr(self, name)) < 0:
-                raise InputError(f"policy config: field {name!r} must be >= 0; got {getattr(self, name)}")
-
-    @property
-    def condition_spec(self) -> Condition:
-        """The registry entry of ``condition`` (what it feeds where)."""
-        return get_condition(self.condition)
-
-    @property
-    def prev_action_dim(self) -> int:
-        return self.prev_action_steps * self.action_dim
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["lora_targets"] = list(self.lora_targets)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], where: str = "policy config") -> "PolicyConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InputError(f"{where}: unknown fields {unknown}; expected a subset of {sorted(known)}")
-        return cls(**d)
 
 
 @dataclass
@@ -140,8 +48,7 @@ class EpisodeState:
     cache: Any
     batch_size: int
     prefix_len: int
-    steps: int = 0
-    attention_mask: torch.Tensor | None = None  # (B, prefix + steps) when the prefix is padded
+    attention_mask: torch.Tensor | None = None  # (B, prefix + tokens so far) when the prefix is padded
 
 
 class TokenFeatureEmbed(nn.Module):
@@ -207,9 +114,13 @@ def init_input_projection(linear: nn.Linear, shared_dim: int, seed: int) -> None
 
 
 class GeocondPolicy(PreTrainedPolicy):
-    """See the module docstring. Build with ``build_policy``; reload with ``from_pretrained``."""
+    """See the module docstring. Build with :func:`geocond.model.factory.build_policy`; reload with
+    ``from_pretrained(directory, backbone_cfg=..., backbone=...)``."""
 
-    def __init__(self, config: PolicyConfig, backbone: Backbone):
+    config_class = GeocondConfig
+    uses_host = True
+
+    def __init__(self, config: GeocondConfig, backbone: Backbone):
         super().__init__()
         from peft import LoraConfig, get_peft_model
 
@@ -217,7 +128,7 @@ class GeocondPolicy(PreTrainedPolicy):
             config = replace(config, vision_dim=backbone.vision_dim)
         self.config = config
         self.condition_spec = config.condition_spec
-        self.backbone_source = backbone.source
+        self._backbone_identity = backbone.identity
         self.hidden_size = backbone.hidden_size
         text = backbone.text
         if any("lora_" in n for n, _ in text.named_parameters()):
@@ -407,7 +318,7 @@ class GeocondPolicy(PreTrainedPolicy):
             gate_feats = prefix.new_zeros(B, L, self.gate.feature_dim, dtype=self.gate.weight.dtype)
             gate_mask = torch.zeros(B, L, dtype=torch.bool, device=prefix.device)
         self._run_text(prefix, pmask, gate_feats, gate_mask, cache=cache, use_cache=True)
-        return EpisodeState(cache=cache, batch_size=B, prefix_len=L, steps=0, attention_mask=pmask)
+        return EpisodeState(cache=cache, batch_size=B, prefix_len=L, attention_mask=pmask)
 
     def step_batch(self, state: EpisodeState, step_inputs: PolicyInputs) -> torch.Tensor:
         """Advance the episode by the T steps in ``step_inputs``: actions (B, T, K, action_dim)."""
@@ -421,7 +332,6 @@ class GeocondPolicy(PreTrainedPolicy):
         g = self._gate_features(step_inputs, B, T)
         gate_mask = None if g is None else torch.ones(B, T, dtype=torch.bool, device=g.device)
         h = self._run_text(steps, attention_mask, g, gate_mask, cache=state.cache, use_cache=True)
-        state.steps += T
         state.attention_mask = attention_mask
         return self._head(h)
 
@@ -441,58 +351,47 @@ class GeocondPolicy(PreTrainedPolicy):
                 out[f"{name}.{k}"] = v.detach().contiguous().cpu()
         return out
 
-    def save_pretrained(self, directory) -> Path:
-        """LoRA via peft (``lora/``), the other trainable modules as safetensors, the config as JSON."""
+    @property
+    def backbone_identity(self) -> BackboneIdentity:
+        return self._backbone_identity
+
+    def _save_weights(self, directory: Path) -> None:
+        """LoRA via peft (``lora/``), the other trainable modules as safetensors."""
         from safetensors.torch import save_file
 
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
         self.text.save_pretrained(directory / LORA_DIR)
         _sort_target_modules(directory / LORA_DIR / "adapter_config.json")
         save_file(self.own_state_dict(), directory / WEIGHTS_FILE)
-        meta = {
-            "format": "geocond-policy/1",
-            "policy_config": self.config.to_dict(),
-            "backbone_source": self.backbone_source,
-            "trainable_parameters": self.trainable_parameters(),
-        }
-        (directory / CONFIG_FILE).write_text(json.dumps(meta, indent=1) + "\n")
-        return directory
 
     @classmethod
-    def from_pretrained(cls, directory, backbone_cfg: BackboneConfig, backbone: Backbone | None = None) -> "GeocondPolicy":
-        """Rebuild a saved policy on the host ``backbone_cfg`` describes (or on ``backbone``, an already
-        loaded, not yet wrapped host of that config: lets a caller reuse its vision tower/tokenizer)."""
+    def _from_config(cls, config: GeocondConfig, backbone_cfg: BackboneConfig | None = None,
+                     backbone: Backbone | None = None) -> "GeocondPolicy":
+        """On the host ``backbone_cfg`` describes, or on ``backbone``, an already loaded, not yet
+        wrapped host (lets a caller reuse its vision tower and tokenizer)."""
+        if backbone is None:
+            if backbone_cfg is None:
+                raise InputError("a geocond policy needs its host: pass backbone_cfg or backbone")
+            backbone = load_backbone(backbone_cfg)
+        return cls(config, backbone)
+
+    def _load_weights(self, directory: Path) -> None:
         from peft.utils import set_peft_model_state_dict
 
-        from geocond.model.interface import load_weights
-
-        directory = Path(directory)
-        cfg_path = directory / CONFIG_FILE
-        if not cfg_path.is_file():
-            raise InputError(f"{cfg_path}: missing (expected a policy saved by GeocondPolicy.save_pretrained)")
-        try:
-            meta = json.loads(cfg_path.read_text())
-            pcfg = PolicyConfig.from_dict(meta["policy_config"], where=str(cfg_path))
-        except (json.JSONDecodeError, KeyError, TypeError) as err:
-            raise InputError(f"{cfg_path}: field 'policy_config' unreadable ({err})") from None
-        policy = GeocondPolicy(pcfg, backbone) if backbone is not None else build_policy(pcfg, backbone_cfg)
         lora_file = directory / LORA_DIR / "adapter_model.safetensors"
-        result = set_peft_model_state_dict(policy.text, load_weights(lora_file, "LoRA weights"))
+        result = set_peft_model_state_dict(self.text, load_weights(lora_file, "LoRA weights"))
         missing_lora = [k for k in getattr(result, "missing_keys", []) if "lora_" in k]
         if missing_lora or getattr(result, "unexpected_keys", []):
             raise InputError(f"{lora_file}: LoRA keys do not match the policy config ({missing_lora[:3]} ...)")
         state = load_weights(directory / WEIGHTS_FILE, "policy weights")
-        for name, mod in policy.own_modules().items():
+        for name, mod in self.own_modules().items():
             sub = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
             try:
                 mod.load_state_dict(sub, strict=True)
             except RuntimeError as err:
                 raise InputError(f"{directory / WEIGHTS_FILE}: module {name!r} does not match the config ({err})") from None
-        extra = set(state) - {k for k in state if k.split(".", 1)[0] in policy.own_modules()}
+        extra = set(state) - {k for k in state if k.split(".", 1)[0] in self.own_modules()}
         if extra:
             raise InputError(f"{directory / WEIGHTS_FILE}: unexpected tensors {sorted(extra)[:5]}")
-        return policy
 
 
 def _sort_target_modules(path: Path) -> None:
@@ -502,12 +401,3 @@ def _sort_target_modules(path: Path) -> None:
     if isinstance(meta.get("target_modules"), list):
         meta["target_modules"] = sorted(meta["target_modules"])
         path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-
-
-def build_policy(policy_cfg: PolicyConfig, backbone_cfg: BackboneConfig, meta: bool = False) -> GeocondPolicy:
-    """Load the frozen host and wrap it. ``meta=True``: no weights (parameter accounting only)."""
-    backbone = load_backbone(backbone_cfg, meta=meta)
-    if meta:
-        with torch.device("meta"):
-            return GeocondPolicy(policy_cfg, backbone)
-    return GeocondPolicy(policy_cfg, backbone)

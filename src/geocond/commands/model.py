@@ -10,14 +10,14 @@ from geocond.settings import add_run_options
 
 
 def _policy_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--proprio-dim", type=int, default=None, help="PolicyConfig.proprio_dim (default 8)")
-    p.add_argument("--prev-action-steps", type=int, default=None, help="PolicyConfig.prev_action_steps (default 1)")
+    p.add_argument("--proprio-dim", type=int, default=None, help="GeocondConfig.proprio_dim (default 8)")
+    p.add_argument("--prev-action-steps", type=int, default=None, help="GeocondConfig.prev_action_steps (default 1)")
     p.add_argument("--lora-targets", default=None, help="comma-separated LoRA target module names")
     p.add_argument("--no-input-bias", action="store_true", help="input projection without bias")
 
 
 def _policy_cfg(args):
-    from geocond.model.policy import PolicyConfig
+    from geocond.model.configuration_geocond import GeocondConfig
 
     kw = {}
     if args.proprio_dim is not None:
@@ -28,14 +28,14 @@ def _policy_cfg(args):
         kw["lora_targets"] = tuple(t.strip() for t in args.lora_targets.split(",") if t.strip())
     if args.no_input_bias:
         kw["input_proj_bias"] = False
-    return PolicyConfig(**kw)
+    return GeocondConfig(**kw)
 
 
 def cmd_params(args) -> int:
     import torch
 
     from geocond.conditions import CONDITIONS
-    from geocond.model.backbone import ARCHITECTURES
+    from geocond.model.configuration import ARCHITECTURES
     from geocond.model.params import PAPER_COUNTS, parameter_counts
 
     torch.set_num_threads(1)

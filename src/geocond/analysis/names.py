@@ -1,0 +1,45 @@
+"""The analysis's check of the names in its records: conditions and knockout modes outside the
+registries (:data:`geocond.policies.POLICIES`, :data:`geocond.experiments.KNOCKOUT_MODES`) are
+most likely typos, which would otherwise be analysed as conditions of their own."""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+from geocond.errors import InputError
+from geocond.experiments import KNOCKOUT_MODES
+from geocond.policies import POLICIES
+from geocond.records import EpisodeRecord
+
+
+def registered_names(field_name: str) -> tuple[str, ...]:
+    """The names a record's ``condition`` or ``knockout`` may take (the library's registries)."""
+    if field_name == "condition":
+        return tuple(POLICIES)
+    return KNOCKOUT_MODES
+
+
+def check_names(records: Iterable[EpisodeRecord], allow_unknown: bool = False) -> list[str]:
+    """Condition names and knockout modes outside the registries (a typo such as 'C1' would become
+    an extra condition). Raises InputError naming the first record with one; with
+    ``allow_unknown``, returns one warning per unknown name instead."""
+    registry = {f: registered_names(f) for f in ("condition", "knockout")}
+    first: dict[tuple[str, str], list] = {}
+    for rec in records:
+        named = [("condition", rec.condition)]
+        if rec.variant_field == "knockout":
+            named.append(("knockout", rec.level))
+        for field_name, name in named:
+            if name not in registry[field_name]:
+                first.setdefault((field_name, name), [rec.source, 0])[1] += 1
+    warnings = []
+    for (field_name, name), (where, count) in first.items():
+        expected = ", ".join(registry[field_name])
+        if not allow_unknown:
+            raise InputError(
+                f"{where}: field '{field_name}' is {name!r}, not a registered name (expected one of "
+                f"{expected}); pass --allow-unknown-names to analyse it as a name of its own"
+            )
+        warnings.append(f"{field_name} {name!r} is not a registered name ({count} record(s), first at "
+                        f"{where}); analysed as a name of its own")
+    return warnings
