@@ -1,0 +1,42 @@
+"""The library's layers (pyproject.toml's import-linter contracts): no module imports from a layer
+above its own, not even inside a function; the shared concepts and the configurations import no
+torch or simulator; no package has an import cycle. A planted upward import fails the check."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+LINT_IMPORTS = Path(sys.executable).parent / "lint-imports"
+
+
+def lint_imports(root: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(root / "src")}
+    return subprocess.run([str(LINT_IMPORTS), "--config", str(root / "pyproject.toml"), "--no-cache"],
+                          cwd=root, env=env, capture_output=True, text=True)
+
+
+def test_the_library_keeps_its_layers_and_has_no_import_cycle():
+    result = lint_imports(ROOT)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "0 broken" in result.stdout
+
+
+@pytest.mark.parametrize("module, planted, broken", [
+    ("records.py", "from geocond.evaluate import rollout", "geocond layers"),
+    ("features.py", "import torch", "import no torch"),
+    ("model/configuration.py", "from geocond.model import backbone", "import no torch"),
+])
+def test_an_import_planted_inside_a_function_breaks_a_contract(tmp_path, module, planted, broken):
+    shutil.copytree(ROOT / "src" / "geocond", tmp_path / "src" / "geocond",
+                    ignore=shutil.ignore_patterns("__pycache__", "hosts"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    target = tmp_path / "src" / "geocond" / module
+    target.write_text(target.read_text() + f"\n\ndef _planted():\n    {planted}\n")
+    result = lint_imports(tmp_path)
+    assert result.returncode != 0
+    assert broken in result.stdout.replace("\n", " ") and "BROKEN" in result.stdout
