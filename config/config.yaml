@@ -60,6 +60,8 @@ frame:
   angles: [0, 45, 90]
   n_states: 2             # training initial states per angle (paper: 10)
   seed: 0
+  policy:                 # the state policies' own policy section (not the study's `policy`)
+    open_loop_steps: 1    # a query every control step
   train:
     steps: 150
     batch_size: 4

@@ -13,10 +13,12 @@ import torch
 from geocond.errors import GeocondError
 from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, checkpoint_sha256, evaluate_cell
 from geocond.model.backbone import BackboneConfig, load_backbone
-from geocond.model.policy import GeocondPolicy, PolicyConfig
+from geocond.model.configuration_geocond import GeocondConfig
+from geocond.model.factory import LoadedPolicy
+from geocond.model.modeling_geocond import GeocondPolicy
 from geocond.model.tokenizer import load_tokenizer
 from geocond.model.vision import VisionEncoder
-from geocond.policies import LoadedPolicy, get_policy
+from geocond.policies import get_policy
 from geocond.sim.configuration import SimConfig
 from geocond.sim.env import LiberoTaskEnv
 
@@ -33,7 +35,7 @@ def env():
 
 def runner(condition="f0", break_head=False):
     backbone = load_backbone(BackboneConfig(source="tiny"))
-    policy = GeocondPolicy(PolicyConfig(condition=condition), backbone)
+    policy = GeocondPolicy(GeocondConfig(condition=condition), backbone)
     if break_head:
         with torch.no_grad():
             policy.head.fc1.weight.fill_(float("nan"))
@@ -171,13 +173,13 @@ def test_a_second_evaluation_of_a_cell_being_evaluated_stops_at_once(env, tmp_pa
 
 def test_checkpoint_hash_changes_with_the_weights(tmp_path):
     backbone = load_backbone(BackboneConfig(source="tiny"))
-    policy = GeocondPolicy(PolicyConfig(condition="c0"), backbone)
-    policy.save_pretrained(tmp_path / "a")
+    policy = GeocondPolicy(GeocondConfig(condition="c0"), backbone)
+    policy.save_pretrained(tmp_path / "a", policy="c0")
     h = checkpoint_sha256(tmp_path / "a")
     assert h == checkpoint_sha256(tmp_path / "a")
     with torch.no_grad():
         policy.head.fc1.bias.add_(1.0)
-    policy.save_pretrained(tmp_path / "b")
+    policy.save_pretrained(tmp_path / "b", policy="c0")
     assert checkpoint_sha256(tmp_path / "b") != h
 
 
@@ -194,11 +196,11 @@ def test_a_blocked_displacement_is_a_failure_with_its_reason_and_a_distance(tmp_
 
 def test_a_policy_is_not_evaluated_on_images_rendered_otherwise_than_its_training_images(tmp_path):
     from geocond.errors import InputError
-    from geocond.policies import save_policy
+    from geocond.model.factory import save_policy
     from geocond.settings import RunSettings
 
     backbone = load_backbone(BackboneConfig(source="tiny"))
-    trained = LoadedPolicy(get_policy("c0"), GeocondPolicy(PolicyConfig(condition="c0"), backbone),
+    trained = LoadedPolicy(get_policy("c0"), GeocondPolicy(GeocondConfig(condition="c0"), backbone),
                            load_tokenizer(backbone), backbone,
                            rendering=SimConfig(camera_size=32).rendering())
     save_policy(trained, tmp_path / "policy")
@@ -210,7 +212,8 @@ def test_a_policy_is_not_evaluated_on_images_rendered_otherwise_than_its_trainin
     with pytest.raises(InputError, match=r"sim.multisample: False in training vs True here"):
         evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", [0], 0, [], None,
                               settings, torch.device("cpu"), [tmp_path / "cell.jsonl"])
-    (tmp_path / "policy" / "rendering.json").unlink()
-    with pytest.raises(InputError, match="rendering.json: missing"):
+    saved = json.loads((tmp_path / "policy" / "config.json").read_text())
+    (tmp_path / "policy" / "config.json").write_text(json.dumps({**saved, "rendering": None}))
+    with pytest.raises(InputError, match="config.json: field 'rendering' is null"):
         evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", [0], 0, [], None,
                               settings, torch.device("cpu"), [tmp_path / "cell.jsonl"])

@@ -76,6 +76,8 @@ def test_shipped_configs_have_no_problems(profile):
         ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
          "config condition_overrides.f0.train.checkpoint_every: 15", "multiple"),
         ({"policy": {"open_loop_steps": 9}}, "config policy.open_loop_steps: 9", "expected 1..chunk (8)"),
+        ({"frame": {"policy": {"open_loop_steps": 9}}}, "config frame.policy.open_loop_steps: 9",
+         "expected 1..chunk (8)"),
         ({"condition_overrides": {"c2": {"policy": {"chunk": 4}}}},
          "config condition_overrides.c2.policy.open_loop_steps: 8", "expected 1..chunk (4)"),
         # the policy's own configuration rules, as a training job builds it
@@ -160,6 +162,12 @@ def test_a_condition_gets_the_shared_settings_with_its_overrides_and_no_threads(
     assert c1["policy"] == {**DEFAULT["policy"], "chunk": 8} and c1["backbone"] == DEFAULT["backbone"]
     assert c0["train"]["lr"] == DEFAULT["train"]["lr"] and c0["policy"] == DEFAULT["policy"]
     assert "threads" not in state_policy_settings(config)["train"]
+
+
+def test_the_state_policies_get_the_frame_sections_not_the_studys_policy_section():
+    settings = state_policy_settings(merged({"policy": {"open_loop_steps": 4}}))
+    assert settings["policy"] == DEFAULT["frame"]["policy"] == {"open_loop_steps": 1}
+    assert settings["train"] == {k: v for k, v in DEFAULT["frame"]["train"].items() if k != "threads"}
 
 
 # ---- Snakemake internals ------------------------------------------------------------------------

@@ -185,8 +185,10 @@ def condition_settings(config: dict, condition: str) -> dict:
 
 
 def state_policy_settings(config: dict) -> dict:
-    """The backbone/train settings of the frame diagnostic's state policies (``frame.train``)."""
-    return {"backbone": config["backbone"], "train": _without_threads(config["frame"]["train"])}
+    """The backbone/policy/train settings of the frame diagnostic's state policies (``frame.policy``,
+    ``frame.train``)."""
+    return {"backbone": config["backbone"], "policy": dict(config["frame"].get("policy", {})),
+            "train": _without_threads(config["frame"]["train"])}
 
 
 # ---- checks -----------------------------------------------------------------------------------
@@ -355,15 +357,19 @@ def _train_sections(config: dict) -> list[str]:
 def _policy_sections(config: dict) -> list[str]:
     """Every condition's policy section builds its policy configuration as a training job does
     (geocond.model.saved_policy.policy_config: condition and seed filled in, e.g. open_loop_steps
-    <= chunk); a problem of the shared section is reported once, under ``policy``."""
+    <= chunk), and so does every state policy's ``frame.policy``; a problem of the shared section is
+    reported once, under ``policy``."""
     overridden = _overridden(config, "policy")
     conditions = [c for c in dict.fromkeys([*config["study"]["conditions"], *overridden]) if c in CONDITIONS]
+    sections = [(f"condition_overrides.{c}.policy" if c in overridden else "policy", c,
+                 condition_settings(config, c)["policy"]) for c in conditions]
+    sections += [("frame.policy", name, state_policy_settings(config)["policy"])
+                 for name in config["frame"]["policies"] if name in STATE_POLICIES]
     problems = []
-    for condition in conditions:
-        key = f"condition_overrides.{condition}.policy" if condition in overridden else "policy"
-        spec = get_policy(condition)
+    for key, name, values in sections:
+        spec = get_policy(name)
         try:
-            policy_config(spec, 0, condition_settings(config, condition)["policy"], {})
+            policy_config(spec, 0, values, {})
         except InputError as err:
             problem = _section_problem(key, MODEL_CONFIGS[spec.model], err)
             if problem not in problems:

@@ -129,6 +129,7 @@ properties:
       n_states: {type: integer, minimum: 1, description: training initial states evaluated per angle (at most data.n_train)}
       seed: {type: integer, minimum: 0}
       train: {allOf: [{$ref: "#/definitions/train"}, {required: [log_every, checkpoint_every]}]}
+      policy: {$ref: "#/definitions/policy"}
     required: [task, policies, angles, n_states, seed, train]
   layout:
     description: layout-shift diagnostic (Sec. 3.4)
