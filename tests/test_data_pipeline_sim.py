@@ -45,26 +45,44 @@ def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
     assert np.allclose(ep.actions, demo.actions, atol=1e-6)
 
 
-def test_replay_from_model_file_like_official_demos(tmp_path):
-    """Official demos carry no init_state_id/seed: their scene is rebuilt from model_file."""
+def test_official_demos_replay_from_their_model_file_compiling_each_scene_once(monkeypatch):
+    """Official demos carry no init_state_id/seed: their scene is rebuilt from model_file. The same
+    XML twice in a row is compiled once, and the replays are identical."""
     import dataclasses
+
+    from geocond.sim.libero_setup import ensure_libero
+
+    ensure_libero()  # MUJOCO_GL=egl before mujoco is imported
+    import mujoco
 
     from geocond.data.cache import replay_demo
     from geocond.data.expert import rollout_to_demo, run_expert
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
 
-    env = LiberoTaskEnv(8, SimConfig(cameras=()))
-    try:
+    compiled = []
+    real = mujoco.MjModel.from_xml_string
+    monkeypatch.setattr(mujoco.MjModel, "from_xml_string", lambda *a, **k: compiled.append(1) or real(*a, **k))
+    with LiberoTaskEnv(8, SimConfig(camera_size=16)) as env:
+        assert len(compiled) == 1  # robosuite builds the task's scene
         r = run_expert(env, 1, seed=4, max_steps=25)
         demo = rollout_to_demo(env, r, 1, 4)
         official = dataclasses.replace(demo, init_state_id=None, seed=None)
-        observations = replay_demo(env, official, render=False)
-        assert all(o.images == {} for o in observations)
-        poses = np.stack([o.poses() for o in observations])
+        assert len(compiled) == 1  # resets and rendering reuse it
+        first = replay_demo(env, official)
+        renderer = env._renderer
+        assert len(compiled) == 2
+        poses = np.stack([o.poses() for o in first])
         assert np.allclose(poses, demo.poses, atol=1e-5)  # XML round trip rounds floats
-    finally:
-        env.close()
+        again = replay_demo(env, official)
+        assert len(compiled) == 2 and env._renderer is renderer
+        for x, y in zip(first, again):
+            np.testing.assert_array_equal(x.poses(), y.poses())
+            for cam in ("agentview", "wrist"):
+                np.testing.assert_array_equal(x.images[cam], y.images[cam])
+        env.reset(1, 4)  # a reset may move fixtures: the next demo compiles its scene again
+        unrendered = replay_demo(env, official, render=False)
+        assert len(compiled) == 3 and all(o.images == {} for o in unrendered)
 
 
 def test_demos_runs_out_of_init_states(tmp_path, monkeypatch):

@@ -75,7 +75,7 @@ def test_relative_features_invariant_absolute_changed(angle):
     assert np.abs(rel[:, 3:7] - poses[:, 3:7]).max() > 0.05  # and orientations
 
 
-def test_online_equals_offline_with_invalid_frames():
+def test_online_features_equal_the_offline_ones_to_the_last_bit_with_invalid_frames():
     rng = np.random.default_rng(3)
     poses, actions = random_episode(rng, T=300)
     valid = np.ones(300, bool)
@@ -86,6 +86,7 @@ def test_online_equals_offline_with_invalid_frames():
     rows = [on.update(poses[t], cmd[t], bool(valid[t])) for t in range(300)]
     for fam in FEATURE_FAMILIES:  # the same functions on the same rows: equal to the last bit
         assert np.array_equal(np.stack([r[fam] for r in rows]), off[fam]), fam
+    assert off["g"][:, 5].sum() >= 2  # close and open events
     assert np.all(off["g"][[5, 6, 30]] == 0) and np.all(off["g"][[7, 31], :4] == 0)
     assert np.all(off["rel14"][[5, 6, 30]] == 0)
 
@@ -139,18 +140,3 @@ def test_shuffle_valid_keeps_invalid_rows():
     s = shuffle_valid(f, valid, np.random.default_rng(0))
     assert np.all(s[~valid] == 0)
     assert sorted(map(tuple, s[valid])) == sorted(map(tuple, f[valid]))
-
-
-def test_frame_action_mapping():
-    fr = FrameRelabel(90.0)
-    a = np.array([1.0, 0.0, 0.2, 0.0, 0.0, 0.3, 1.0])
-    w = fr.action_to_world(a)
-    # +x in a frame rotated by +90 deg is -y... in the world: world = R^T policy
-    assert np.allclose(w[:3], [0.0, -1.0, 0.2]) and np.allclose(w[3:6], [0, 0, 0.3]) and w[6] == 1.0
-    assert np.allclose(fr.action_to_policy(w), a)
-    # A world displacement relabeled equals the relabeled policy action
-    assert np.allclose(fr.position(w[:3]), a[:3])
-    p = np.array([0.1, 0.2, 0.3, *quat_to_axisangle(np.array([0, 0, np.sin(0.2), np.cos(0.2)])), 0.04, -0.04])
-    rp = fr.proprio(p)
-    assert np.allclose(rp[:3], [-0.2, 0.1, 0.3]) and np.allclose(rp[6:], p[6:])
-    assert np.isclose(rp[5], 0.4 + np.pi / 2)

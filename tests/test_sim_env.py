@@ -5,7 +5,7 @@ import pytest
 
 pytestmark = pytest.mark.sim
 
-from geocond.features import compute_features, prev_gripper_commands  # noqa: E402
+from geocond.features import compute_features  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -82,19 +82,6 @@ def test_stage_monotonicity_on_idle_episode(env0):
     res = tr.result()
     assert not any(res[k] for k in ("reach", "grasp", "transport", "place"))
     assert res["min_ee_obj_dist"] > 0.1
-
-
-def test_online_equals_offline_on_expert_demo(expert_rollout0):
-    from geocond.features import OnlineFeatures
-
-    poses = np.stack([o.poses() for o in expert_rollout0.observations])
-    cmd = prev_gripper_commands(expert_rollout0.actions)
-    off = compute_features(poses, cmd)
-    on = OnlineFeatures()
-    rows = [on.update(poses[t], cmd[t]) for t in range(len(poses))]
-    for fam in off:
-        assert np.array_equal(np.stack([r[fam] for r in rows]), off[fam])
-    assert off["g"][:, 5].sum() >= 2  # close and open events
 
 
 def test_frame_relabel_real_scene(env0):
@@ -268,42 +255,6 @@ def test_view_culling_stands_aside_when_reflections_could_show_geoms_outside_the
     with LiberoTaskEnv(0, SimConfig(camera_size=16, reflections=True)) as env:
         env.reset(0, 0)
         assert not env._view_cull.enabled
-
-
-def test_consecutive_demos_of_one_scene_compile_it_once_and_replay_identically(monkeypatch):
-    """Official demos rebuild their scene from model_file; the same XML twice in a row is compiled once."""
-    import dataclasses
-
-    from geocond.sim.libero_setup import ensure_libero
-
-    ensure_libero()  # MUJOCO_GL=egl before mujoco is imported
-    import mujoco
-
-    from geocond.data.cache import replay_demo
-    from geocond.data.expert import rollout_to_demo, run_expert
-    from geocond.sim.configuration import SimConfig
-    from geocond.sim.env import LiberoTaskEnv
-
-    compiled = []
-    real = mujoco.MjModel.from_xml_string
-    monkeypatch.setattr(mujoco.MjModel, "from_xml_string", lambda *a, **k: compiled.append(1) or real(*a, **k))
-    with LiberoTaskEnv(8, SimConfig(camera_size=16)) as env:
-        assert len(compiled) == 1  # robosuite builds the task's scene
-        r = run_expert(env, 1, seed=4, max_steps=10)
-        official = dataclasses.replace(rollout_to_demo(env, r, 1, 4), init_state_id=None, seed=None)
-        assert len(compiled) == 1  # resets and rendering reuse it
-        first = replay_demo(env, official)
-        renderer = env._renderer
-        assert len(compiled) == 2
-        again = replay_demo(env, official)
-        assert len(compiled) == 2 and env._renderer is renderer
-        for x, y in zip(first, again):
-            np.testing.assert_array_equal(x.poses(), y.poses())
-            for cam in ("agentview", "wrist"):
-                np.testing.assert_array_equal(x.images[cam], y.images[cam])
-        env.reset(1, 4)  # a reset may move fixtures: the next demo compiles its scene again
-        replay_demo(env, official)
-        assert len(compiled) == 3
 
 
 def test_default_render_model_draws_under_a_quarter_of_the_visual_faces(env0):

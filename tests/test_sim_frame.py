@@ -31,10 +31,17 @@ def test_relabeled_quaternions_and_axis_angles_stay_continuous():
     np.testing.assert_allclose(relabeled[:, 3:6], quat_to_axisangle(rq), atol=1e-5)
 
 
-def test_actions_map_back_to_the_world_frame():
+def test_actions_map_to_the_world_frame_and_back_and_positions_and_proprio_into_the_frame():
     relabel = FrameRelabel(90.0)
-    action = np.array([0.1, 0.0, 0.2, 0.0, 0.0, 0.3, 1.0])
+    action = np.array([1.0, 0.0, 0.2, 0.0, 0.0, 0.3, 1.0])
     world = relabel.action_to_world(action)
+    # +x in a frame rotated by +90 deg is -y in the world: world = R^T policy
     np.testing.assert_allclose(world[:3], rot_z(-np.pi / 2) @ action[:3], atol=1e-12)
+    assert np.allclose(world[:3], [0.0, -1.0, 0.2]) and np.allclose(world[3:6], [0, 0, 0.3]) and world[6] == 1.0
     np.testing.assert_allclose(relabel.action_to_policy(world), action, atol=1e-12)
-    assert world[-1] == 1.0
+    # a world displacement relabeled equals the policy's action
+    assert np.allclose(relabel.position(world[:3]), action[:3])
+    p = np.array([0.1, 0.2, 0.3, *quat_to_axisangle(np.array([0, 0, np.sin(0.2), np.cos(0.2)])), 0.04, -0.04])
+    rp = relabel.proprio(p)
+    assert np.allclose(rp[:3], [-0.2, 0.1, 0.3]) and np.allclose(rp[6:], p[6:])
+    assert np.isclose(rp[5], 0.4 + np.pi / 2)

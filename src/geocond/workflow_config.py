@@ -34,6 +34,7 @@ from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES, Cell
 from geocond.model.saved_policy import MODEL_CONFIGS, policy_config
 from geocond.policies import STATE_POLICIES, get_policy
 from geocond.serialization import dataclass_from_dict
+from geocond.settings import resolve_device
 from geocond.train.configuration import TrainConfig
 
 
@@ -398,7 +399,6 @@ def check_device(device: str) -> None:
     """``device`` must exist on this machine (torch is imported only for a CUDA device)."""
     if not device.startswith("cuda"):
         return
-    from geocond.settings import resolve_device
 
     try:
         resolve_device(device)

@@ -28,6 +28,12 @@ from typing import Callable
 import numpy as np
 
 from geocond.errors import InputError
+from geocond.evaluate.replay import (episode_key, final_object_deviation, position_deviation, replay_differences,
+                                     replay_episode, replay_sim_config)
+from geocond.evaluate.trajectory import records_file, trajectory_of
+from geocond.records import key_str, load_records
+from geocond.sim.env import LiberoTaskEnv
+from geocond.stages import STAGES
 
 CONTROL_HZ = 20
 DEFAULT_SIZE = 256
@@ -38,8 +44,6 @@ def variant_label(rec) -> str:
     """``none`` (main), ``angle90``, ``shift5cm``, ``knockout-zero``: a file-name-safe variant."""
     if rec.variant_field is None:
         return "none"
-    from geocond.records import key_str
-
     unit = {"angle_deg": ("angle", ""), "shift_cm": ("shift", "cm")}.get(rec.variant_field, (rec.variant_field + "-", ""))
     return f"{unit[0]}{key_str(rec.level)}{unit[1]}"
 
@@ -141,10 +145,6 @@ def render_video(rec, traj, out: Path, size: int = DEFAULT_SIZE, frame_every: in
                  log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True)) -> dict:
     """Replay ``rec`` and write its video to ``out``; returns what the replay found (``check``:
     the differences from the record, empty when it reproduces it; ``frames``; ``deviation_m``)."""
-    from geocond.evaluate.replay import (episode_key, final_object_deviation, position_deviation,
-                                         replay_differences, replay_episode, replay_sim_config)
-    from geocond.sim.env import LiberoTaskEnv
-
     check_size(size)
     if frame_every < 1:
         raise InputError(f"--frame-every {frame_every}: expected a whole number >= 1")
@@ -181,8 +181,6 @@ def render_video(rec, traj, out: Path, size: int = DEFAULT_SIZE, frame_every: in
 # ---- the report's pages -------------------------------------------------------------------------
 def video_page(rec, video: Path, found: dict, records_path: Path) -> str:
     """A self-contained HTML page embedding ``video`` with the episode's outcome and replay check."""
-    from geocond.stages import STAGES
-
     data = base64.b64encode(Path(video).read_bytes()).decode()
     reached = [s for s in STAGES if rec.stage(s)]
     variant = f", {rec.variant_field} {rec.level}" if rec.variant_field else ""
@@ -213,11 +211,6 @@ def cell_videos(cell_files: list, out_dir, size: int = DEFAULT_SIZE, frame_every
                 log: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True)) -> list[Path]:
     """The workflow's videos of some cells: the first episode of every variant of each cell, as
     ``out_dir/<video_name>.mp4`` and its page ``.html``; one simulator per task."""
-    from geocond.evaluate.replay import replay_sim_config
-    from geocond.evaluate.trajectory import records_file, trajectory_of
-    from geocond.records import load_records
-    from geocond.sim.env import LiberoTaskEnv
-
     check_size(size)
     out_dir = Path(out_dir)
     chosen = []

@@ -92,7 +92,7 @@ class PolicyConfigBase:
             self.open_loop_steps = self.chunk
         try:
             get_condition(self.condition)
-        except (InputError, KeyError) as err:
+        except InputError as err:
             raise InputError(f"{self.what}: field 'condition': {err.args[0]}") from None
         for bound, names in ((1, self.positive_fields), (0, self.non_negative_fields)):
             for name in names:
