@@ -129,3 +129,40 @@ def test_cpu_delta_rule_chunks_give_the_default_chunks_outputs_and_gradients():
     assert torch.allclose(outputs[0], outputs[1], atol=1e-5)
     assert torch.allclose(grads[0], grads[1], atol=1e-4, rtol=1e-4)
 
+
+
+def test_a_saved_policy_names_the_host_it_was_trained_on_and_reads_it_back(tmp_path, tiny_checkpoint):
+    from geocond.model.saved_policy import SavedPolicyConfig
+
+    identities = {}
+    for name, cfg in {"tiny": BackboneConfig("tiny"), "seed 7": BackboneConfig("tiny", seed=7),
+                      "bfloat16": BackboneConfig("tiny", dtype="bfloat16"),
+                      "checkpoint": BackboneConfig(str(tiny_checkpoint))}.items():
+        policy = build_policy(GeocondConfig(), cfg)
+        policy.save_pretrained(tmp_path / name, policy="c0")
+        saved = SavedPolicyConfig.read(tmp_path / name)
+        assert saved.backbone == policy.backbone_identity
+        assert (saved.backbone.source, saved.backbone.seed, saved.backbone.dtype) == (cfg.source, cfg.seed, cfg.dtype)
+        identities[name] = saved.backbone
+    # the files' hash tells the shipped architecture from a checkpoint of it; seed and dtype are fields
+    assert identities["tiny"].files_sha256 == identities["seed 7"].files_sha256 == identities["bfloat16"].files_sha256
+    assert identities["checkpoint"].files_sha256 != identities["tiny"].files_sha256
+    assert len(set(identities.values())) == 4
+
+
+def test_a_checkpoints_identity_changes_with_its_config_file(tmp_path, tiny_checkpoint):
+    import json
+    import shutil
+
+    from geocond.model.backbone import backbone_identity
+
+    cfg = BackboneConfig(str(tiny_checkpoint))
+    before = backbone_identity(cfg, tiny_checkpoint).files_sha256
+    other = tmp_path / "other"
+    shutil.copytree(tiny_checkpoint, other)
+    meta = json.loads((other / "config.json").read_text())
+    meta["text_config"]["rms_norm_eps"] = 1e-3
+    (other / "config.json").write_text(json.dumps(meta))
+    assert backbone_identity(cfg, other).files_sha256 != before
+    shutil.copy(tiny_checkpoint / "config.json", other / "config.json")
+    assert backbone_identity(cfg, other).files_sha256 == before

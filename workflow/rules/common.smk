@@ -85,7 +85,7 @@ def analysis_only():
     return config["analysis"]["records_dir"] is not None
 
 
-def as_json(value):
+def shell_json(value):
     """A config value as one shell-safe JSON word (params: track it; the command parses it)."""
     text = json.dumps(value, sort_keys=True, separators=(",", ":"))
     if "'" in text:

@@ -60,7 +60,7 @@ rule cache:
         f"{RESULTS}/benchmarks/data/cache_task{{task}}.tsv"
     threads: 1
     params:
-        settings=as_json({"sim": config["sim"]}),
+        settings=shell_json({"sim": config["sim"]}),
     shell:
         "geocond cache --manifest {input.manifest:q} --task {wildcards.task} "
         "--settings {params.settings} --out {output:q} > {log:q} 2>&1"
@@ -80,7 +80,7 @@ rule vision_features:
     resources:
         gpu=config["resources"]["gpu"],
     params:
-        settings=as_json({"backbone": config["backbone"]}),
+        settings=shell_json({"backbone": config["backbone"]}),
         device=config["device"],
     shell:
         "geocond vision-features --cache {input:q} --settings {params.settings} "

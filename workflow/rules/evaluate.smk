@@ -26,7 +26,7 @@ rule evaluate:
         mem_mb=config["resources"]["evaluate_mem_mb"],
         gpu=config["resources"]["gpu"],
     params:
-        settings=as_json(eval_settings()),
+        settings=shell_json(eval_settings()),
         experiment=experiment_args,
         tasks=eval_job_tasks,
         device=config["device"],

@@ -40,7 +40,7 @@ rule train:
         gpu=config["resources"]["gpu"],
     params:
         name=lambda wildcards: wildcards.condition,
-        settings=lambda wildcards: as_json(condition_settings(config, wildcards.condition)),
+        settings=lambda wildcards: shell_json(condition_settings(config, wildcards.condition)),
         vision=lambda wildcards, input: shell_words("--vision", *input.visions),
         device=config["device"],
         out=lambda wildcards, output: Path(output.summary).parent,
@@ -74,7 +74,7 @@ rule train_state_policy:
         gpu=config["resources"]["gpu"],
     params:
         name=lambda wildcards: wildcards.state_policy,
-        settings=as_json(state_policy_settings(config)),
+        settings=shell_json(state_policy_settings(config)),
         vision="",
         device=config["device"],
         out=lambda wildcards, output: Path(output.summary).parent,
