@@ -44,8 +44,8 @@ def _alternatives(names):
     return "|".join(n.replace("-", r"\-") for n in names)
 
 
-# {condition}: a condition (rule train); {state_policy}: a state-only policy of the frame
-# diagnostic (rule train_state_policy); {policy}: any registered policy (the evaluation rules).
+# {condition}: a condition (the train rule); {state_policy}: a state-only policy of the frame
+# diagnostic (the train_state_policy rule); {policy}: any registered policy (the evaluation rules).
 wildcard_constraints:
     condition=_alternatives(CONDITIONS),
     state_policy=_alternatives(STATE_POLICIES),
