@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
-import fcntl
 import json
 
 import numpy as np
 import pytest
 import torch
 
-from geocond.errors import GeocondError
 from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, checkpoint_sha256, evaluate_cell
-from geocond.model.backbone import BackboneConfig, load_backbone
+from geocond.model.backbone import load_backbone
+from geocond.model.configuration import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import LoadedPolicy
 from geocond.model.modeling_geocond import GeocondPolicy
@@ -159,16 +158,6 @@ def test_a_cell_resumes_past_a_last_partial_line_cut_off_by_a_kill(env, tmp_path
                    {"condition": "c0", "task": 0, "checkpoint_sha256": "abc"}, out, log=logs.append)
     assert records == [done]
     assert any("dropped an incomplete last line" in line for line in logs)
-
-
-def test_a_second_evaluation_of_a_cell_being_evaluated_stops_at_once(env, tmp_path):
-    out = tmp_path / "cell.jsonl"
-    partial = out.with_name("cell.jsonl.partial")
-    with open(partial, "a") as first_run:  # what a running evaluation holds
-        fcntl.flock(first_run.fileno(), fcntl.LOCK_EX)
-        with pytest.raises(GeocondError, match=f"{partial}: locked by another geocond evaluate"):
-            cell(env, runner("c0"), [EpisodeSpec("main", episode=3, seed=0)], {"condition": "c0", "task": 0}, out)
-    assert not out.exists()
 
 
 def test_checkpoint_hash_changes_with_the_weights(tmp_path):

@@ -96,27 +96,6 @@ def test_lora_never_touches_decay_projections_or_vision():
     assert not any(p.requires_grad for p in bb.visual.parameters())
 
 
-def test_training_steps_change_no_base_parameter():
-    policy = build_policy(GeocondConfig(condition="c1"), TINY)
-    frozen = {n: p.detach().clone() for n, p in policy.named_parameters() if not p.requires_grad}
-    trainable = {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
-    assert len(frozen) > 20 and all("lora_" in n or n.split(".")[0] in policy.own_modules() for n in trainable)
-    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-2, weight_decay=0.1)
-    inp = make_inputs()
-    target = torch.zeros(2, 6, 8, 7)
-    policy.train()
-    for _ in range(3):
-        opt.zero_grad()
-        loss = (policy(inp) - target).abs().mean()
-        loss.backward()
-        opt.step()
-    for n, p in policy.named_parameters():
-        if n in frozen:
-            assert torch.equal(p, frozen[n]), n
-    changed = [n for n, p in policy.named_parameters() if n in trainable and not torch.equal(p, trainable[n])]
-    assert any("lora_B" in n for n in changed) and any(n.startswith("head.") for n in changed)
-
-
 def test_outputs_are_causal_over_steps():
     policy = build_policy(GeocondConfig(condition="f0"), TINY)
     perturb(policy)

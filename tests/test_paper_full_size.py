@@ -125,9 +125,10 @@ def test_every_condition_trained_the_papers_parameters_on_real_vision_features(f
         summary = json.loads((workdir / f"results/train/{condition}/seed0/summary.json").read_text())
         assert summary["trainable_parameters"] == PAPER_COUNTS[condition], condition
         assert summary["steps"] == config["train"]["steps"] and summary["batch_size"] == config["train"]["batch_size"]
-        saved = json.loads((workdir / f"results/train/{condition}/seed0/policy/policy_config.json").read_text())
-        assert saved["backbone_source"] == config["backbone"]["source"]
-        assert saved["policy_config"]["vision_dim"] == 768 and saved["policy_config"]["prev_action_steps"] == 7
+        saved = json.loads((workdir / f"results/train/{condition}/seed0/policy/config.json").read_text())
+        assert saved["backbone"]["source"] == config["backbone"]["source"] and saved["policy"] == condition
+        assert saved["config"]["vision_dim"] == 768 and saved["config"]["prev_action_steps"] == 7
+        assert saved["trainable_parameters"] == PAPER_COUNTS[condition]
     for task in config["study"]["tasks"]:
         with h5py.File(workdir / f"results/data/cache/task{task}.h5", "r") as cache:
             assert cache.attrs["camera_size"] == 128
@@ -144,9 +145,9 @@ def test_every_condition_trained_the_papers_parameters_on_real_vision_features(f
 def test_a_saved_policy_reloads_on_the_checkpoint_with_its_tokenizer(full_size_run):
     import torch
 
-    from geocond.model.backbone import BackboneConfig
+    from geocond.model.configuration import BackboneConfig
     from geocond.model.tokenizer import HFTokenizer
-    from geocond.policies import load_policy
+    from geocond.model.factory import load_policy
 
     workdir, config = full_size_run
     loaded = load_policy(workdir / "results/train/f0/seed0/policy",

@@ -46,9 +46,10 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
     from geocond.data.hdf5 import read_demos
     from geocond.evaluate.rollout import PolicyRunner
     from geocond.inputs import INPUTS, training_episodes
-    from geocond.model.backbone import BackboneConfig
+    from geocond.model.configuration import BackboneConfig
     from geocond.model.vision import VisionEncoder, load_vision_features
-    from geocond.policies import build_policy, get_policy
+    from geocond.policies import get_policy
+    from geocond.model.factory import create_policy
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
     from geocond.train.batching import EpisodeBatcher
@@ -62,7 +63,7 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
     widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
               "vision_dim": int(episodes[0].vision.shape[1]) // 2}
     values = {"prev_action_steps": prev_steps, "open_loop_steps": open_loop}
-    loaded = _randomize(build_policy(spec, BackboneConfig("tiny"), 0, values, widths))
+    loaded = _randomize(create_policy(spec, BackboneConfig("tiny"), 0, values, widths))
     batcher = EpisodeBatcher(episodes, spec.condition, loaded.model.config.chunk, loaded.tokenizer,
                              TrainConfig(batch_size=1, prev_action_noise_std=0.0), torch.Generator().manual_seed(0),
                              prev_action_steps=prev_steps, open_loop_steps=open_loop)
@@ -119,9 +120,9 @@ def test_policy_trained_to_convergence_on_one_demonstration_reproduces_it_closed
     from geocond.cli import main
     from geocond.data.hdf5 import read_demos
     from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, run_episode
-    from geocond.model.backbone import BackboneConfig
+    from geocond.model.configuration import BackboneConfig
     from geocond.model.vision import VisionEncoder
-    from geocond.policies import load_policy
+    from geocond.model.factory import load_policy
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
 

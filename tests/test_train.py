@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from geocond.features import FEATURE_DIMS
-from geocond.model.backbone import BackboneConfig, load_backbone
+from geocond.model.backbone import load_backbone
+from geocond.model.configuration import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.modeling_geocond import GeocondPolicy
 from geocond.model.tokenizer import load_tokenizer
@@ -119,16 +120,19 @@ def test_a_policy_with_n_previous_actions_trains(tmp_path, steps):
     assert result.summary["steps"] == CFG["steps"] and np.isfinite(result.summary["final_l1"])
 
 
-def test_training_changes_trainable_but_no_base_parameters(tmp_path):
+def test_training_changes_lora_and_the_own_modules_but_no_base_parameter(tmp_path):
     policy, tok = make("f0")
     base = {n: p.detach().clone() for n, p in policy.named_parameters() if not p.requires_grad}
     before = trainable_state(policy)
+    assert len(base) > 20 and all("lora_" in n or n.split(".")[0] in policy.own_modules() for n in before)
     eps = synthetic_episodes(vision_width=2 * policy.config.vision_dim)
-    train_policy(policy, eps, tok, TrainConfig(**CFG), 0, tmp_path / "w", log=lambda s: None)
+    train_policy(policy, eps, tok, TrainConfig(**CFG, weight_decay=0.1), 0, tmp_path / "w", log=lambda s: None)
     for n, p in policy.named_parameters():
         if not p.requires_grad:
             assert torch.equal(p, base[n]), n
-    assert any(not torch.equal(p, before[n]) for n, p in trainable_state(policy).items())
+    changed = [n for n, p in trainable_state(policy).items() if not torch.equal(p, before[n])]
+    assert any("lora_B" in n for n in changed) and any(n.startswith("head.") for n in changed)
+    assert any(n.startswith("gate.") for n in changed)
 
 
 def test_same_seed_gives_the_same_weights_and_summary(tmp_path):
@@ -214,7 +218,7 @@ def test_saved_policy_folder_is_the_same_bytes_in_every_run(tmp_path):
     import subprocess
     import sys
 
-    script = ("import sys, torch; torch.set_num_threads(1); from geocond.model.backbone import BackboneConfig; "
+    script = ("import sys, torch; torch.set_num_threads(1); from geocond.model.configuration import BackboneConfig; "
               "from geocond.model.configuration_geocond import GeocondConfig; "
               "from geocond.model.factory import build_policy; "
               "build_policy(GeocondConfig(condition='c0'), BackboneConfig('tiny')).save_pretrained(sys.argv[1], "
