@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import typing
+from pathlib import Path
 from typing import Any, TypeVar
 
 from geocond.errors import InputError
@@ -42,6 +43,14 @@ def dataclass_from_dict(cls: type[T], values: dict[str, Any] | None, where: str)
         raise
     except (TypeError, ValueError) as err:
         raise InputError(f"{where}: {err}") from None
+
+
+def read_json_file(path, expected: str):
+    """The JSON value in the file at ``path``, or an InputError naming the file and what was ``expected``."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: not valid JSON ({err}); expected {expected}") from None
 
 
 def json_value(value):

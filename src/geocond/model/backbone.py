@@ -29,6 +29,7 @@ from geocond.errors import InputError
 from geocond.hashing import sha256_tree
 from geocond.model.configuration import ARCHITECTURES, HOSTS_DIR, BackboneConfig
 from geocond.model.saved_policy import BackboneIdentity
+from geocond.serialization import read_json_file
 
 # BackboneConfig.dtype's names (geocond.model.configuration.DTYPE_NAMES) as torch dtypes
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
@@ -105,10 +106,7 @@ def check_checkpoint_folder(path: Path, source: str) -> None:
     cfg_path = path / "config.json"
     if not cfg_path.is_file():
         raise InputError(f"{where}: folder has no config.json (expected a Qwen3.5 checkpoint)")
-    try:
-        cfg = json.loads(cfg_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(f"{cfg_path}: not valid JSON ({err}); expected the checkpoint's model config") from None
+    cfg = read_json_file(cfg_path, "the checkpoint's model config")
     if not isinstance(cfg, dict) or "model_type" not in cfg:
         raise InputError(f"{cfg_path}: field 'model_type' missing; expected a transformers model config")
     for index_name in ("model.safetensors.index.json", "pytorch_model.bin.index.json"):

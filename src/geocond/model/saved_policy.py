@@ -26,7 +26,7 @@ from geocond.model.configuration import PolicyConfigBase
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.configuration_state_mlp import StateMLPConfig
 from geocond.policies import PolicySpec, get_policy
-from geocond.serialization import dataclass_from_dict, dataclass_to_dict
+from geocond.serialization import dataclass_from_dict, dataclass_to_dict, read_json_file
 
 SAVED_CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -100,10 +100,7 @@ class SavedPolicyConfig:
         path = Path(directory) / SAVED_CONFIG_FILE
         if not path.is_file():
             raise InputError(f"{path}: missing (expected a policy folder saved by geocond train)")
-        try:
-            meta = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise InputError(f"{path}: not valid JSON ({err})") from None
+        meta = read_json_file(path, "a saved policy's config")
         if not isinstance(meta, dict):
             raise InputError(f"{path}: expected a JSON object")
         missing = [k for k in ("type", "policy", "config", "backbone", "rendering", "trainable_parameters")
