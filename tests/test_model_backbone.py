@@ -142,7 +142,8 @@ def test_a_saved_policy_names_the_host_it_was_trained_on_and_reads_it_back(tmp_p
         policy.save_pretrained(tmp_path / name, policy="c0")
         saved = SavedPolicyConfig.read(tmp_path / name)
         assert saved.backbone == policy.backbone_identity
-        assert (saved.backbone.source, saved.backbone.seed, saved.backbone.dtype) == (cfg.source, cfg.seed, cfg.dtype)
+        seed = None if name == "checkpoint" else cfg.seed  # a checkpoint's weights do not depend on it
+        assert (saved.backbone.source, saved.backbone.seed, saved.backbone.dtype) == (cfg.source, seed, cfg.dtype)
         identities[name] = saved.backbone
     # the files' hash tells the shipped architecture from a checkpoint of it; seed and dtype are fields
     assert identities["tiny"].files_sha256 == identities["seed 7"].files_sha256 == identities["bfloat16"].files_sha256
@@ -166,3 +167,40 @@ def test_a_checkpoints_identity_changes_with_its_config_file(tmp_path, tiny_chec
     assert backbone_identity(cfg, other).files_sha256 != before
     shutil.copy(tiny_checkpoint / "config.json", other / "config.json")
     assert backbone_identity(cfg, other).files_sha256 == before
+
+
+@pytest.mark.parametrize("host, named", [
+    (BackboneConfig("tiny", seed=7), "backbone.seed: 0 in training vs 7 here"),
+    (BackboneConfig("tiny", dtype="bfloat16"), "backbone.dtype: 'float32' in training vs 'bfloat16' here"),
+])
+def test_a_policy_is_refused_on_a_host_it_was_not_trained_on_naming_each_field(tmp_path, host, named):
+    from geocond.model.factory import create_policy, load_policy, save_policy
+    from geocond.policies import get_policy
+
+    trained = create_policy(get_policy("state-rel"), BackboneConfig("tiny"), 0, {}, {})
+    save_policy(trained, tmp_path / "policy")
+    assert load_policy(tmp_path / "policy", BackboneConfig("tiny")).model.config.seed == 0
+    with pytest.raises(InputError, match="trained on another host") as err:
+        load_policy(tmp_path / "policy", host)
+    assert named in str(err.value) and "config.json" in str(err.value)
+
+
+def test_a_checkpoint_host_is_the_same_host_wherever_its_folder_lies(tmp_path, tiny_checkpoint):
+    import shutil
+
+    from geocond.model.factory import create_policy, load_policy, save_policy
+    from geocond.policies import get_policy
+
+    from importlib import resources
+
+    from geocond.model.configuration import HOSTS_DIR
+    from geocond.model.tokenizer import TINY_TOKENIZER_DIR
+
+    folder = shutil.copytree(tiny_checkpoint, tmp_path / "ckpt")
+    for name in ("tokenizer.json", "tokenizer_config.json"):
+        (folder / name).write_bytes(resources.files("geocond").joinpath(*HOSTS_DIR, TINY_TOKENIZER_DIR, name).read_bytes())
+    save_policy(create_policy(get_policy("state-rel"), BackboneConfig(str(folder)), 0, {}, {}), tmp_path / "p")
+    moved = shutil.copytree(folder, tmp_path / "moved")
+    load_policy(tmp_path / "p", BackboneConfig(str(moved), seed=3))  # same files: accepted
+    with pytest.raises(InputError, match="backbone.files_sha256"):
+        load_policy(tmp_path / "p", BackboneConfig("tiny"))

@@ -1,36 +1,48 @@
-"""Per-frame conditioning features: a registry of families, one function each (pure NumPy).
+"""Conditioning features at the policy's frames: a registry of families, one function each (pure NumPy).
 
-Every family is computed by one function ``fn(frames, rows) -> (len(rows), width)`` over the
-:class:`EpisodeFrames` of one episode. The cache calls it once with every row of a demonstration
-(offline); a rollout appends each new frame to its :class:`EpisodeFrames` and calls the same
-function for the newest row (:class:`OnlineFeatures`), so online equals offline by construction.
-Each family reads a bounded window (the row and the one before it) plus two counters the episode
-keeps as frames arrive (the gripper event flag and the steps since the last event), so a step
-costs the same at t = 200 as at t = 1 (``bench/bench_features.py``).
+A policy executes ``open_loop_steps`` = n actions per query, so it reads a token every n control
+steps: frames t = p, p + n, p + 2n, ... (training: each phase p of a demonstration,
+:class:`geocond.train.batching.EpisodeBatcher`; rollouts: queries at 0, n, 2n, ...,
+:class:`geocond.evaluate.rollout.PolicyRunner`). Every family describes those frames: it is
+computed by one function ``fn(frames, rows, interval) -> (len(rows), width)`` over the
+:class:`EpisodeFrames` of one episode, with ``interval`` = n, the spacing of the policy's frames
+(1: a token every control step). Training computes it once with every row of a demonstration
+(:func:`compute_features`, from the cache's poses, actions and valid mask:
+:func:`geocond.inputs.training_episodes`), each phase's tokens then take their rows; a rollout
+appends each new frame to its :class:`EpisodeFrames` and calls the same function for the newest
+row at a query (:class:`OnlineFeatures`), so online equals offline by construction. Each family
+reads a bounded window (the row and the n frames before it) plus a counter the episode keeps as
+frames arrive (the steps since the last event), so a step costs the same at t = 200 as at t = 1
+(``bench/bench_features.py``).
 
 Inputs per frame t (see :class:`EpisodeFrames`): the 21-d pose row (:data:`geocond.geometry.POSE`:
 EE, object and goal positions and xyzw quaternions), ``gripper_cmd[t]``, the gripper entry of the
 action executed *before* frame t (``a_{t-1}[6]``; the no-op's -1 at t = 0: every feature is
 causal, frame t never sees the action it is asked to predict; :func:`prev_gripper_commands`),
-and ``valid[t]`` (poses usable). An *event* at frame t >= 1 is a sign change of ``gripper_cmd``
-(:func:`geocond.actions.gripper_events`): the last executed action toggled the gripper.
+``valid[t]`` (poses usable) and ``dt[t]``, the time since frame t - 1 (0 at t = 0). An *event* at
+frame t >= 1 is a sign change of ``gripper_cmd`` (:func:`geocond.actions.gripper_events`): the last
+executed action toggled the gripper. Events are detected per control step, whatever n.
 
-``g`` -- increments g_t (6), Sec. 2 "Gate conditioning". With the object pose relative to the
-EE, ``X_t = T_ee,t^-1 T_obj,t`` (and ``Y_t`` likewise for the goal)::
+``g`` -- increments g_t (6), Sec. 2 "Gate conditioning": what changed since the previous token's
+frame t - n. With the object pose relative to the EE, ``X_t = T_ee,t^-1 T_obj,t`` (and ``Y_t``
+likewise for the goal)::
 
-    g[0] = ||p(X_t) - p(X_{t-1})|| / 0.5 m       object translation-increment norm
-    g[1] = ||p(Y_t) - p(Y_{t-1})|| / 0.5 m       goal translation-increment norm
-    g[2] = angle(R(X_{t-1})^T R(X_t)) / pi       object rotation-increment angle
-    g[3] = angle(R(Y_{t-1})^T R(Y_t)) / pi       goal rotation-increment angle
-    g[4] = log(1 + dt_t / 0.05 s)                dt_t = time since previous frame (0 at t=0)
-    g[5] = event flag (0/1)
+    g[0] = ||p(X_t) - p(X_{t-n})|| / 0.5 m       object translation-increment norm
+    g[1] = ||p(Y_t) - p(Y_{t-n})|| / 0.5 m       goal translation-increment norm
+    g[2] = angle(R(X_{t-n})^T R(X_t)) / pi       object rotation-increment angle
+    g[3] = angle(R(Y_{t-n})^T R(Y_t)) / pi       goal rotation-increment angle
+    g[4] = log(1 + dt / 0.05 s)                  dt = real time since frame t - n: the sum of
+                                                 dt[s] over s in (t - n, t] (n = 1: dt[t] itself)
+    g[5] = event flag (0/1)                      1 if a gripper event happened at a frame in (t - n, t]
 
 p(X) is the relative translation in the EE frame, ``R_ee^T (p_obj - p_ee)``. X_t and Y_t are
 unchanged when every pose is left-multiplied by one rigid transform G, so g is invariant under
-frame relabeling. Frame 0 has zero increments; a row is all zeros where ``valid[t]`` is false, and
-its four pose increments are zero where ``valid[t-1]`` is false.
+frame relabeling. A *first token* (t - n < 0: no previous token in its sequence) has zero pose
+increments and dt = 0; a row is all zeros where ``valid[t]`` is false, and its four pose
+increments are zero where ``valid[t - n]`` is false. With n = 8 and 0.05 s control steps a
+token's dt is 0.4 s (g[4] = log 9); with n = 1 these are the per-step increments.
 
-``rel14`` -- relative geometry (14), Table 1::
+``rel14`` -- relative geometry (14), Table 1, of frame t itself (no interval)::
 
     [0:3]   p(X_t)  object position in the EE frame
     [3:6]   p(Y_t)  goal position in the EE frame
@@ -42,9 +54,10 @@ its four pose increments are zero where ``valid[t-1]`` is false.
 All 14 depend only on relative poses (invariant under a common rigid transform); rows where
 ``valid`` is false are zero.
 
-``clock`` -- clock channels (6) for the b1 control; no geometry. With ``s_t`` the frames since
-the last event (or since t = 0) and ``H = CLOCK_HORIZON_STEPS`` (220, the paper's rollout limit; a
-constant of the features, so training and evaluation agree whatever a profile's step limit)::
+``clock`` -- clock channels (6) for the b1 control; no geometry. With ``s_t`` the control steps
+since the last event (or since t = 0) and ``H = CLOCK_HORIZON_STEPS`` (220, the paper's rollout
+limit; a constant of the features, so training and evaluation agree whatever a profile's step
+limit)::
 
     [0] log(1 + s_t) / log(1 + H)     local: time since last gripper event
     [1] sin(2 pi s_t / 40)            local: phase within the current segment (period 2 s)
@@ -52,6 +65,11 @@ constant of the features, so training and evaluation agree whatever a profile's 
     [3] t / H                         global: episode progress
     [4] sin(2 pi t / H)               global phase
     [5] cos(2 pi t / H)
+
+The clock counts control steps, not tokens, at every interval: its channels mean physical time
+(time since the last gripper event, progress through the paper's 220-step horizon), and counting
+control steps keeps that meaning the same for every phase p and every n (a token count would
+make "20 tokens" 1 s at n = 1 and 8 s at n = 8, and tell the phases' tokens of one frame apart).
 """
 
 from __future__ import annotations
@@ -79,8 +97,9 @@ def prev_gripper_commands(actions: np.ndarray) -> np.ndarray:
 class EpisodeFrames:
     """One episode's feature inputs, frame by frame (amortised O(1) per appended frame).
 
-    ``events[t]`` and ``since_event[t]`` (frames since the last event, 0 at t = 0 and at an
-    event) are kept as frames arrive, so no family needs to look further back than one frame.
+    ``events[t]`` and ``since_event[t]`` (control steps since the last event, 0 at t = 0 and at
+    an event) are kept as frames arrive, so no family needs to look further back than the
+    previous token's frame (``interval`` frames).
     """
 
     def __init__(self, capacity: int = 256):
@@ -147,6 +166,33 @@ class EpisodeFrames:
     def since_event(self) -> np.ndarray:
         return self._since[: self._n]
 
+    def elapsed(self, rows: np.ndarray, interval: int) -> np.ndarray:
+        """Time since frame t - interval for each row t: dt[t] + dt[t-1] + ... + dt[t-interval+1],
+        summed in that order (so interval 1 gives dt[t] itself); 0 where t - interval < 0."""
+        rows, n = np.asarray(rows, dtype=np.int64), _interval(interval)
+        dt = self.dt
+        total = dt[rows].copy()
+        for k in range(1, n):
+            total = total + dt[np.maximum(rows - k, 0)]
+        total[rows - n < 0] = 0.0
+        return total
+
+    def event_since(self, rows: np.ndarray, interval: int) -> np.ndarray:
+        """Whether a gripper event happened at a frame in (t - interval, t], for each row t."""
+        rows, n = np.asarray(rows, dtype=np.int64), _interval(interval)
+        events = self.events
+        out = events[rows].copy()
+        for k in range(1, n):
+            out |= (rows - k >= 0) & events[np.maximum(rows - k, 0)]
+        return out
+
+
+def _interval(interval) -> int:
+    n = int(interval)
+    if n != interval or n < 1:
+        raise ValueError(f"interval: {interval!r}; expected a whole number of control steps >= 1")
+    return n
+
 
 def relative_poses(poses: np.ndarray):
     """Object and goal poses in the EE frame: (p_obj_rel, R_obj_rel, p_goal_rel, R_goal_rel)."""
@@ -171,13 +217,13 @@ def _yaw_cos_sin(r_goal_rel: np.ndarray, r_obj_rel: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 # The families
 # ---------------------------------------------------------------------------------------
-def increments_g(frames: EpisodeFrames, rows: np.ndarray) -> np.ndarray:
-    """(len(rows), 6) invariant increments g_t (module docstring)."""
-    rows = np.asarray(rows, dtype=np.int64)
+def increments_g(frames: EpisodeFrames, rows: np.ndarray, interval: int = 1) -> np.ndarray:
+    """(len(rows), 6) invariant increments g_t since frame t - ``interval`` (module docstring)."""
+    rows, n = np.asarray(rows, dtype=np.int64), _interval(interval)
     g = np.zeros((len(rows), 6))
     if len(rows) == 0:
         return g
-    prev = np.maximum(rows - 1, 0)
+    prev = np.maximum(rows - n, 0)
     valid = frames.valid
     both = relative_poses(frames.poses[np.concatenate([rows, prev])])  # one call: rows, then their previous
     po, ro, pg, rg = (x[: len(rows)] for x in both)
@@ -186,10 +232,10 @@ def increments_g(frames: EpisodeFrames, rows: np.ndarray) -> np.ndarray:
     g[:, 1] = np.linalg.norm(pg - pg0, axis=-1) / TRANS_SCALE_M
     g[:, 2] = rotation_angle(np.swapaxes(ro0, -1, -2) @ ro) / np.pi
     g[:, 3] = rotation_angle(np.swapaxes(rg0, -1, -2) @ rg) / np.pi
-    prev_ok = (rows > 0) & valid[rows] & valid[prev]
+    prev_ok = (rows - n >= 0) & valid[rows] & valid[prev]
     g[~prev_ok, 0:4] = 0.0
-    g[:, 4] = np.log1p(frames.dt[rows] / DT_SCALE_S)
-    g[:, 5] = frames.events[rows].astype(np.float64)
+    g[:, 4] = np.log1p(frames.elapsed(rows, n) / DT_SCALE_S)
+    g[:, 5] = frames.event_since(rows, n).astype(np.float64)
     g[~valid[rows]] = 0.0
     return g
 
@@ -209,16 +255,18 @@ def relative_geometry_of(poses: np.ndarray) -> np.ndarray:
     return out
 
 
-def relative_geometry(frames: EpisodeFrames, rows: np.ndarray) -> np.ndarray:
-    """(len(rows), 14) relative geometry; zero where the frame is not valid."""
+def relative_geometry(frames: EpisodeFrames, rows: np.ndarray, interval: int = 1) -> np.ndarray:
+    """(len(rows), 14) relative geometry of each row's own frame (``interval`` unused); zero
+    where the frame is not valid."""
     rows = np.asarray(rows, dtype=np.int64)
     out = relative_geometry_of(frames.poses[rows])
     out[~frames.valid[rows]] = 0.0
     return out
 
 
-def clock_channels(frames: EpisodeFrames, rows: np.ndarray) -> np.ndarray:
-    """(len(rows), 6) clock channels: three local, three global (module docstring)."""
+def clock_channels(frames: EpisodeFrames, rows: np.ndarray, interval: int = 1) -> np.ndarray:
+    """(len(rows), 6) clock channels: three local, three global, in control steps at every
+    ``interval`` (unused; module docstring)."""
     h = float(CLOCK_HORIZON_STEPS)
     since = frames.since_event
     out = np.zeros((len(rows), 6))
@@ -233,12 +281,12 @@ def clock_channels(frames: EpisodeFrames, rows: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FeatureFamily:
-    """One per-frame feature family: its name (the cache's dataset), width and function."""
+    """One feature family: its name, width and function ``fn(frames, rows, interval)``."""
 
     name: str
     width: int
     description: str
-    fn: Callable[[EpisodeFrames, np.ndarray], np.ndarray]
+    fn: Callable[[EpisodeFrames, np.ndarray, int], np.ndarray]
 
 
 FEATURE_FAMILIES: dict[str, FeatureFamily] = {
@@ -252,28 +300,38 @@ FEATURE_FAMILIES: dict[str, FeatureFamily] = {
 FEATURE_DIMS: dict[str, int] = {name: f.width for name, f in FEATURE_FAMILIES.items()}
 
 
-def compute_features(poses, gripper_cmd, valid=None, dt=CONTROL_DT_S) -> dict[str, np.ndarray]:
-    """Every family for a whole episode: ``{"g": (T, 6), "rel14": (T, 14), "clock": (T, 6)}``."""
+def compute_features(poses, gripper_cmd, valid=None, dt=CONTROL_DT_S, interval: int = 1) -> dict[str, np.ndarray]:
+    """Every family for a whole episode, each row t as the token of a policy with frames
+    ``interval`` control steps apart would read it at frame t:
+    ``{"g": (T, 6), "rel14": (T, 14), "clock": (T, 6)}``."""
+    n = _interval(interval)
     frames = EpisodeFrames.from_arrays(poses, gripper_cmd, valid, dt)
     rows = np.arange(len(frames))
-    return {name: f.fn(frames, rows) for name, f in FEATURE_FAMILIES.items()}
+    return {name: f.fn(frames, rows, n) for name, f in FEATURE_FAMILIES.items()}
 
 
 class OnlineFeatures:
-    """The same families during a rollout, one frame at a time: ``reset()`` at episode start, then
-    ``update(poses_t, gripper_cmd_t, valid_t)`` per frame, with ``gripper_cmd_t`` the gripper
-    entry of the action executed just before this frame (-1 at t = 0)."""
+    """The same families during a rollout, one frame at a time, for a policy whose frames are
+    ``interval`` control steps apart: ``reset()`` at episode start, then per control frame
+    ``append(poses_t, gripper_cmd_t, valid_t)`` (a frame the policy does not read) or ``update``
+    (the same, and the families of this frame: a query), with ``gripper_cmd_t`` the gripper entry
+    of the action executed just before this frame (-1 at t = 0). Every frame must be appended:
+    the window of the next query's features spans them."""
 
-    def __init__(self):
+    def __init__(self, interval: int = 1):
+        self.interval = _interval(interval)
         self.reset()
 
     def reset(self) -> None:
         self.frames = EpisodeFrames()
 
-    def update(self, poses_t, gripper_cmd_t: float, valid_t: bool = True, dt: float = CONTROL_DT_S) -> dict:
+    def append(self, poses_t, gripper_cmd_t: float, valid_t: bool = True, dt: float = CONTROL_DT_S) -> None:
         self.frames.append(poses_t, gripper_cmd_t, valid_t, dt)
+
+    def update(self, poses_t, gripper_cmd_t: float, valid_t: bool = True, dt: float = CONTROL_DT_S) -> dict:
+        self.append(poses_t, gripper_cmd_t, valid_t, dt)
         row = np.array([len(self.frames) - 1])
-        return {name: f.fn(self.frames, row)[0] for name, f in FEATURE_FAMILIES.items()}
+        return {name: f.fn(self.frames, row, self.interval)[0] for name, f in FEATURE_FAMILIES.items()}
 
 
 def shuffle_valid(features: np.ndarray, valid, rng: np.random.Generator) -> np.ndarray:

@@ -5,11 +5,13 @@ One :data:`INPUTS` entry per kind of input:
 
 ``scene``           the study's conditions: both cameras' frozen vision features, the env's 8-d
                     proprio, the previous action and the feature families the condition consumes
-                    (:mod:`geocond.features`, offline from the cache, online from the same
-                    functions). At test time the gate's input can be knocked out
-                    (:data:`geocond.experiments.KNOCKOUT_MODES`): ``zero`` feeds zeros;
-                    ``shuffle`` feeds g_s of a step s drawn uniformly from 0..t of the same
-                    episode (the values are the episode's own, the timing is destroyed).
+                    (:mod:`geocond.features`, at the policy's frames, ``open_loop_steps`` control
+                    steps apart: in training from the cache's poses, actions and valid mask, in
+                    rollouts online, by the same functions). At test time the gate's input can be
+                    knocked out (:data:`geocond.experiments.KNOCKOUT_MODES`): ``zero`` feeds zeros;
+                    ``shuffle`` feeds the gate features of a query s drawn uniformly from the
+                    episode's queries so far, 0, n, ..., t (the values are the episode's own, the
+                    timing is destroyed).
 ``absolute``  (22) world-frame state: EE position (3), EE axis-angle (3), gripper finger
                     qpos (2) -- the env's proprio -- then object position (3) + quaternion (4) and
                     goal position (3) + quaternion (4), with sign-continuous quaternions
@@ -35,7 +37,7 @@ from geocond.actions import ACTION_FRAMES
 from geocond.contracts import PolicyInputs, TrainingEpisode
 from geocond.errors import InputError
 from geocond.experiments import KNOCKOUT_MODES
-from geocond.features import OnlineFeatures, relative_geometry_of
+from geocond.features import OnlineFeatures, compute_features, prev_gripper_commands, relative_geometry_of
 from geocond.geometry import POSE, POSE_DIM, PROPRIO, QuatSigns, quat_normalize, quat_to_axisangle
 
 
@@ -90,12 +92,17 @@ INPUTS: dict[str, InputKind] = {
 # ---------------------------------------------------------------------------------------------
 # Training episodes (from the frame cache)
 # ---------------------------------------------------------------------------------------------
-def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None = None, source: str = "") -> list:
+def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None = None, source: str = "",
+                      interval: int = 1) -> list:
     """Trainer episodes (:class:`geocond.contracts.TrainingEpisode`) of one policy
     (:class:`geocond.policies.PolicySpec`) from cached demonstrations
     (:class:`geocond.data.cache.EpisodeFeatures`); ``vision``: ``demo_<N>`` -> (T, cameras * D_v)
-    for the kinds that need it; ``source`` names the files in messages. State kinds: vision (T, 0), proprio = the state vector (all zero on
-    invalid frames), actions in the policy's action frame, no features."""
+    for the kinds that need it; ``source`` names the files in messages; ``interval``: the policy's
+    ``open_loop_steps``, the control steps between its frames. ``scene``: every feature family of
+    every frame t as the token at t reads it (:func:`geocond.features.compute_features` at
+    ``interval``, from the cached float64 poses, the gripper commands of the cached actions and
+    the valid mask; then float32). State kinds: vision (T, 0), proprio = the state vector (all
+    zero on invalid frames), actions in the policy's action frame, no features."""
     kind = INPUTS[spec.inputs]
     frame = ACTION_FRAMES[spec.action_frame]
     out = []
@@ -110,8 +117,9 @@ def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None
         if kind.needs_vision:
             if vision is None or name not in vision:
                 raise InputError(f"{source or 'vision features'}: no vision features for {name} of task {ep.task_id}")
+            computed = compute_features(poses, prev_gripper_commands(actions), valid, interval=interval)
             proprio, features = np.asarray(ep.proprio, dtype=np.float32), {
-                fam: np.asarray(arr, dtype=np.float32) for fam, arr in ep.features.items()}
+                fam: arr.astype(np.float32) for fam, arr in computed.items()}
             frames_vision = np.asarray(vision[name], dtype=np.float32)
         else:
             grip = np.asarray(ep.proprio, dtype=np.float64)[:, PROPRIO.gripper]
@@ -139,13 +147,14 @@ def training_episodes(spec, cache_episodes, vision: dict[str, np.ndarray] | None
 # Rollout inputs (from live observations)
 # ---------------------------------------------------------------------------------------------
 class SceneInputEncoder:
-    """Per-step ``scene`` inputs of one condition's policy, one episode at a time."""
+    """Per-step ``scene`` inputs of one condition's policy, one episode at a time; ``interval``:
+    the policy's ``open_loop_steps``, the control steps between its queries."""
 
-    def __init__(self, condition, num_cameras: int, vision_encoder):
+    def __init__(self, condition, num_cameras: int, vision_encoder, interval: int = 1):
         self.condition = condition  # geocond.conditions.Condition
         self.num_cameras = int(num_cameras)
         self.vision = vision_encoder
-        self.features = OnlineFeatures()
+        self.features = OnlineFeatures(interval=interval)
         self.knockout: str | None = None
         self._rng: np.random.Generator | None = None
         self._gate_history: list[np.ndarray] = []
@@ -166,9 +175,13 @@ class SceneInputEncoder:
             return self._gate_history[int(self._rng.integers(len(self._gate_history)))]
         return g
 
-    def observe(self, obs, prev_action: np.ndarray) -> dict:
-        """Advance the per-frame features by one control frame (every frame, queried or not, as
-        the cache computes them for every frame of a demonstration); returns them."""
+    def observe(self, obs, prev_action: np.ndarray) -> None:
+        """Advance by one control frame the policy does not query: the frame joins the window of
+        the next query's features (:class:`geocond.features.OnlineFeatures`)."""
+        self.features.append(obs.poses(), float(prev_action[-1]), True)
+
+    def _features(self, obs, prev_action: np.ndarray) -> dict:
+        """The feature families at a query frame (appends it first), the gate's knocked out."""
         feats = self.features.update(obs.poses(), float(prev_action[-1]), True)
         gate_family = self.condition.gate_features
         if gate_family is not None:
@@ -176,10 +189,10 @@ class SceneInputEncoder:
         return feats
 
     def __call__(self, obs, prev_action: np.ndarray):
-        """The policy's inputs at a query frame (observes it first)."""
+        """The policy's inputs at a query frame."""
         import torch
 
-        feats = self.observe(obs, prev_action)
+        feats = self._features(obs, prev_action)
         if self.num_cameras:
             # Both cameras in one vision-tower call: agent-view then wrist, as in training.
             vision = self.vision.encode(np.stack([obs.images["agentview"], obs.images["wrist"]])).reshape(1, -1)
@@ -232,5 +245,6 @@ def input_encoder(spec, policy, vision_encoder=None):
     """The rollout-side encoder of ``spec``'s inputs for a loaded ``policy``."""
     kind = INPUTS[spec.inputs]
     if kind.needs_vision:
-        return SceneInputEncoder(policy.config.condition_spec, policy.config.num_cameras, vision_encoder)
+        return SceneInputEncoder(policy.config.condition_spec, policy.config.num_cameras, vision_encoder,
+                                 interval=policy.config.open_loop_steps)
     return StateInputEncoder(kind)

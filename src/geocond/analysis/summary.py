@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 from geocond.analysis import stats
 from geocond.analysis.training import (FROM_DECLARED, FailedRun, TrainingRun, failed_runs,
                                        summarize_failed, summarize_training)
 from geocond.conditions import CONDITIONS, STUDY_CONTRASTS
 from geocond.errors import InputError
+from geocond.features import FEATURE_DIMS
 from geocond.records import EpisodeRecord, key_str
 from geocond.stages import STAGES
 
@@ -37,18 +38,34 @@ def _sort_levels(values: Iterable) -> list:
 
 def group_stats(recs: Sequence[EpisodeRecord]) -> dict:
     """successes, n, rate_pct, stages_pct, mean_min_dist_m, errors of a group of records.
-    The mean distance is over the episodes that observed the scene (None if none did)."""
+    The mean distance is over the episodes that observed the scene (None if none did); the rates
+    are None for an empty group (a layout cell whose every placement was invalid)."""
     n = len(recs)
     k = sum(r.success for r in recs)
     dists = [r.min_ee_obj_dist for r in recs if r.min_ee_obj_dist is not None]
     return {
         "successes": k,
         "n": n,
-        "rate_pct": k / n * 100.0,
-        "stages_pct": {s: sum(r.stage(s) for r in recs) / n * 100.0 for s in STAGES},
+        "rate_pct": k / n * 100.0 if n else None,
+        "stages_pct": {s: sum(r.stage(s) for r in recs) / n * 100.0 if n else None for s in STAGES},
         "mean_min_dist_m": sum(dists) / len(dists) if dists else None,
         "errors": sum(r.errored for r in recs),
     }
+
+
+def invalid_placement(rec: EpisodeRecord) -> bool:
+    """A layout placement that could not be made (``displacement.valid: false``,
+    :meth:`geocond.sim.displace.Displacement.to_dict`): recorded as a failure without a rollout,
+    with the undisplaced start distance. The analysis leaves it out of n and of the distance means
+    and counts it per cell as ``invalid_placements``."""
+    disp = rec.extra.get("displacement")
+    return isinstance(disp, dict) and disp.get("valid") is False
+
+
+def _success_counts(success: Mapping[tuple, bool], keys: Sequence[tuple]) -> dict:
+    """successes, n and rate_pct of one condition over ``keys`` (rate None without keys)."""
+    k = sum(bool(success[key]) for key in keys)
+    return {"successes": k, "n": len(keys), "rate_pct": k / len(keys) * 100.0 if keys else None}
 
 
 def _fmt_key(k: tuple[int, int, int]) -> str:
@@ -95,7 +112,9 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
     """``extra`` None: the study's contrasts (geocond.conditions.STUDY_CONTRASTS) whose two
     conditions have records, the others listed under ``skipped_contrasts``; a given list must be
     complete. Each contrast involving a failed run's condition also gets ``excluding_failed``:
-    the test with the failed seeds left out of both conditions (None when none applies)."""
+    the test with the failed seeds left out of both conditions, and under ``conditions`` each
+    condition's successes, n and rate over the keys left (None when no failed run applies). Each
+    condition has its successes per (seed, task) cell (``cells``) and per seed (``per_seed``)."""
     by_cond: dict[str, dict[tuple, EpisodeRecord]] = {}
     for r in recs:
         by_cond.setdefault(r.condition, {})[r.pair_key] = r
@@ -132,8 +151,12 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
     for c in conditions:
         g = group_stats(list(by_cond[c].values()))
         cells: dict[tuple[int, int], int] = defaultdict(int)
+        per_seed: dict[int, list[int]] = {}
         for k in sorted(by_cond[c]):
             cells[(k[0], k[1])] += by_cond[c][k].success
+            seed = per_seed.setdefault(k[0], [0, 0])
+            seed[0] += by_cond[c][k].success
+            seed[1] += 1
         vs = None
         if c != baseline:
             w, l = stats.paired_counts(success[c], success[baseline])
@@ -146,6 +169,7 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
             "vs_baseline": vs,
             "stages_pct": g["stages_pct"],
             "cells": {f"{key_str(s)}/{key_str(t)}": v for (s, t), v in cells.items()},
+            "per_seed": {key_str(s): {"successes": k, "n": n} for s, (k, n) in per_seed.items()},
             "errors": g["errors"],
         }
     failed_seeds: dict[str, set[int]] = defaultdict(set)
@@ -156,6 +180,12 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
         cs = stats.contrast_stats(success[a], success[b])
         keys = sorted(success[a])
         excluded = (failed_seeds[a] | failed_seeds[b]) & {k[0] for k in keys}
+        without = None
+        if excluded:
+            without = stats.paired_test_without_seeds(success[a], success[b], keys, excluded)
+            rest = [k for k in keys if k[0] not in excluded]
+            # each condition's own count over the keys left (Sec. 3.2: "b1 scores 10/60 (16.7%)")
+            without["conditions"] = {a: _success_counts(success[a], rest), b: _success_counts(success[b], rest)}
         contrasts.append({
             "a": a,
             "b": b,
@@ -168,15 +198,18 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
             "loso_range_pp": cs["loso_range_pp"],
             "without_task_pp": {key_str(t): v for t, v in cs["without_task_pp"].items()},
             "cell_signs": cs["cell_signs"],
-            "excluding_failed": (stats.paired_test_without_seeds(success[a], success[b], keys, excluded)
-                                 if excluded else None),
+            "excluding_failed": without,
         })
     return {"baseline": baseline, "conditions": out_conditions, "contrasts": contrasts,
             "skipped_contrasts": skipped}
 
 
-def summarize_levels(recs: Sequence[EpisodeRecord]) -> dict:
-    """Frame / layout: {COND: {LEVEL: group stats}} with levels sorted numerically."""
+def summarize_levels(recs: Sequence[EpisodeRecord], placements: bool = False) -> dict:
+    """Frame / layout: {COND: {LEVEL: group stats}} with levels sorted numerically.
+
+    ``placements`` (the layout diagnostic): an invalid placement (:func:`invalid_placement`) is
+    left out of n, the rates and the distance mean; each cell counts them in
+    ``invalid_placements``, and per task (numerically) in ``invalid_placements_by_task``."""
     groups: dict[str, dict] = {}
     for r in recs:
         groups.setdefault(r.condition, {}).setdefault(r.level, []).append(r)
@@ -184,7 +217,9 @@ def summarize_levels(recs: Sequence[EpisodeRecord]) -> dict:
     for c, by_level in groups.items():
         out[c] = {}
         for lvl in _sort_levels(by_level):
-            g = group_stats(by_level[lvl])
+            cell = by_level[lvl]
+            invalid = [r for r in cell if placements and invalid_placement(r)]
+            g = group_stats([r for r in cell if not (placements and invalid_placement(r))])
             out[c][key_str(lvl)] = {
                 "successes": g["successes"],
                 "n": g["n"],
@@ -193,6 +228,42 @@ def summarize_levels(recs: Sequence[EpisodeRecord]) -> dict:
                 "mean_min_dist_m": g["mean_min_dist_m"],
                 "errors": g["errors"],
             }
+            if placements:
+                out[c][key_str(lvl)].update(
+                    invalid_placements=len(invalid),
+                    invalid_placements_by_task={key_str(t): sum(r.task == t for r in invalid)
+                                                for t in sorted({r.task for r in cell})})
+    return out
+
+
+def summarize_conditions(names: Iterable[str], training: Sequence[TrainingRun]) -> dict:
+    """Table 1, the condition matrix: per registered condition among ``names`` (registry order;
+    state policies and unregistered names have no row), what :data:`geocond.conditions.CONDITIONS`
+    says it feeds where, and its trainable-parameter count from the training summaries
+    (``trainable_parameters``): ``trainable_parameters_by_seed`` and, where every seed agrees,
+    ``trainable_parameters`` (None without a summary that gives it)."""
+    counts: dict[str, dict[str, int]] = defaultdict(dict)
+    for run in sorted(training, key=lambda r: r.seed):
+        if run.trainable_parameters is not None:
+            counts[run.condition][key_str(run.seed)] = run.trainable_parameters
+    out = {}
+    for name in condition_order(n for n in names if n in CONDITIONS):
+        c = CONDITIONS[name]
+        by_seed = counts.get(name, {})
+        distinct = set(by_seed.values())
+        out[name] = {
+            "pathway": c.pathway,
+            "content": c.content,
+            "role": c.role,
+            "token_features": c.token_features,
+            "token_features_dim": FEATURE_DIMS[c.token_features] if c.token_features else None,
+            "token_embed_dim": c.token_embed_dim,
+            "gate_features": c.gate_features,
+            "gate_features_dim": FEATURE_DIMS[c.gate_features] if c.gate_features else None,
+            "shuffle_gate_features_in_training": c.shuffle_gate_features_in_training,
+            "trainable_parameters": distinct.pop() if len(distinct) == 1 else None,
+            "trainable_parameters_by_seed": by_seed,
+        }
     return out
 
 
@@ -276,7 +347,8 @@ def summarize(records: Sequence[EpisodeRecord], baseline: str = "c0",
     """The summary.json structure. ``contrasts`` None runs the study's (see ``summarize_main``).
     Raises InputError for a missing baseline/contrast condition, incomplete pairing or a declared
     failed run the main records lack. ``main`` is None when there are no main records (contrasts
-    then unused); ``fit`` is the closed-loop fit check (:func:`summarize_fit`); ``training`` ({}
+    then unused); ``conditions`` is Table 1 (:func:`summarize_conditions`); ``layout`` leaves
+    invalid placements out (:func:`summarize_levels`); ``fit`` is the closed-loop fit check (:func:`summarize_fit`); ``training`` ({}
     without summaries) is App. B's fit table; ``failed_runs`` lists the runs whose seed the
     contrasts also report excluded."""
     by_exp: dict[str, list[EpisodeRecord]] = defaultdict(list)
@@ -288,8 +360,10 @@ def summarize(records: Sequence[EpisodeRecord], baseline: str = "c0",
     return {
         "main": summarize_main(main, baseline, None if contrasts is None else list(contrasts), failed)
         if main else None,
+        "conditions": summarize_conditions([*(r.condition for r in records), *(r.condition for r in training)],
+                                           training),
         "frame": summarize_levels(by_exp.get("frame", [])),
-        "layout": summarize_levels(by_exp.get("layout", [])),
+        "layout": summarize_levels(by_exp.get("layout", []), placements=True),
         "fit": summarize_fit(by_exp.get("fit", []), main),
         "knockout": summarize_knockout(by_exp.get("knockout", []), main),
         "training": summarize_training(training, train_order),

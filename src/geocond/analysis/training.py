@@ -3,7 +3,7 @@
 A training summary is the ``summary.json`` that ``geocond train`` writes beside each policy; the
 analysis reads its ``policy`` (the name its records carry as ``condition``; a summary without it
 is named by its ``condition``), ``seed``, ``final_l1`` (plain L1 of the last logging interval),
-``converged`` and, when present, ``converged_max_l1``. A run with ``converged: false`` is a
+``converged`` and, when present, ``converged_max_l1`` and ``trainable_parameters`` (Table 1's count). A run with ``converged: false`` is a
 *failed run*. Records supplied without training summaries (a study's supplement) declare their
 failed runs instead (``--failed-run b1:0``, config ``analysis.failed_runs``). Every contrast
 involving a failed run's condition is then also reported with that seed left out of both
@@ -37,6 +37,7 @@ class TrainingRun:
     converged: bool
     converged_max_l1: float | None
     source: str
+    trainable_parameters: int | None = None  # None: the summary does not give it
 
 
 @dataclass(frozen=True)
@@ -92,8 +93,13 @@ def parse_training_summary(obj: object, where: str) -> TrainingRun:
     if threshold is not None and not (_is_number(threshold) and math.isfinite(threshold)):
         raise InputError(f"{where}: training summary field 'converged_max_l1' must be a finite "
                          f"number, got {json.dumps(threshold)}")
+    trainable = obj.get("trainable_parameters")
+    if trainable is not None and not (isinstance(trainable, int) and not isinstance(trainable, bool)
+                                      and trainable >= 0):
+        raise InputError(f"{where}: training summary field 'trainable_parameters' must be an integer >= 0, "
+                         f"got {json.dumps(trainable)}")
     return TrainingRun(condition, seed, float(final_l1), converged,
-                       None if threshold is None else float(threshold), where)
+                       None if threshold is None else float(threshold), where, trainable)
 
 
 def load_training_summaries(paths: Iterable[str | Path]) -> list[TrainingRun]:

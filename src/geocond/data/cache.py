@@ -1,11 +1,13 @@
-"""Per-frame feature/image cache: replay training demos once so training renders nothing.
+"""Per-frame pose/image cache: replay training demos once so training renders nothing.
 
 ``build_cache(demos_file, manifest, task, out, sim)`` replays each training demo of ``task`` listed
 in the manifest (``demos_file`` None: the manifest's file for ``task``): for every frame it sets the
 stored simulator state (``states[t]``), reads EE/object/goal poses, renders both cameras once with
 the rollouts' own :class:`geocond.sim.env.SimConfig` (size, multisampling, reflections, shadows:
-recorded as ``rendering``, and checked against the evaluation's before a rollout), and computes the
-features of :mod:`geocond.features`. The simulator scene is rebuilt like the
+recorded as ``rendering``, and checked against the evaluation's before a rollout). The feature
+families of :mod:`geocond.features` are not stored: they depend on the policy's interval
+(``open_loop_steps``), so the trainer computes them from the cached poses, actions and valid mask
+(:func:`geocond.inputs.training_episodes`). The simulator scene is rebuilt like the
 recording: for our demos with ``init_state_id``/``seed`` attrs by ``env.reset(init_state_id,
 seed)`` (LIBERO's fixture placement is seeded); for official demos from their ``model_file``
 XML.
@@ -21,9 +23,7 @@ Cache layout (HDF5)::
                                      policy's previous actions rotate them exactly as its rollouts do
       proprio   (T, 8)  float32      EE pos, EE axis-angle, gripper qpos
       poses     (T, 21) float64      geocond.geometry.POSE (ee, obj, goal; pos + quat xyzw)
-      <family>  (T, d)  float32      one dataset per geocond.features.FEATURE_FAMILIES entry
-                                     (g, rel14, clock), computed by that family's function
-      valid     (T,)    bool
+      valid     (T,)    bool         geocond.geometry.POSE.valid of the poses
       images/agentview, images/wrist  (T, S, S, 3) uint8, upright
 """
 
@@ -38,18 +38,25 @@ import numpy as np
 from geocond.data.hdf5 import read_demos
 from geocond.data.manifest import load_manifest, training_split
 from geocond.errors import InputError
-from geocond.features import CLOCK_HORIZON_STEPS, FEATURE_FAMILIES, compute_features, prev_gripper_commands
+from geocond.features import CLOCK_HORIZON_STEPS
 from geocond.geometry import POSE
 from geocond.hashing import sha256_file
 from geocond.sim.configuration import SimConfig
 from geocond.sim.env import LiberoTaskEnv
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
+"""2: no per-frame feature-family datasets (g, rel14, clock) any more. They were the families at a
+token every control step; a policy reads a token every ``open_loop_steps`` steps and its features
+describe the interval between its frames, so the trainer computes them at the policy's interval
+from ``poses``, ``actions`` and ``valid`` (:func:`geocond.inputs.training_episodes`). A version-1
+cache holds everything a version-2 one does, but is rebuilt so that no stale per-step features
+are read by mistake."""
 
 
 @dataclass
 class EpisodeFeatures:
-    """One cached demonstration. ``features``: family name -> (T, width) float32."""
+    """One cached demonstration: what the module docstring's layout holds (the feature families are
+    computed from it at a policy's interval: :func:`geocond.inputs.training_episodes`)."""
 
     task_id: int
     demo_id: int
@@ -57,7 +64,6 @@ class EpisodeFeatures:
     actions: np.ndarray
     proprio: np.ndarray
     poses: np.ndarray
-    features: dict[str, np.ndarray]
     valid: np.ndarray
     images: dict[str, np.ndarray] = field(default_factory=dict)
     init_state_id: int | None = None
@@ -69,15 +75,14 @@ class EpisodeFeatures:
     def from_observations(cls, observations, actions, instruction: str, task_id: int = 0,
                           demo_id: int = 0) -> "EpisodeFeatures":
         """What the cache stores for a rollout's observations (frame t before ``actions[t]``), e.g.
-        an expert rollout: the same poses, proprio and features, images as rendered."""
+        an expert rollout: the same poses, proprio and valid mask, images as rendered."""
         actions = np.asarray(actions, dtype=np.float64).reshape(-1, 7)
         poses = np.stack([o.poses() for o in observations])
         valid = POSE.valid(poses)
-        feats = compute_features(poses, prev_gripper_commands(actions), valid)
         images = {k: np.stack([o.images[k] for o in observations]) for k in observations[0].images}
         return cls(task_id=int(task_id), demo_id=int(demo_id), instruction=instruction,
                    actions=actions, proprio=np.stack([o.proprio for o in observations]),
-                   poses=poses, features={k: v.astype(np.float32) for k, v in feats.items()}, valid=valid,
+                   poses=poses, valid=valid,
                    images=images)
 
 
@@ -139,8 +144,6 @@ def build_cache(demos_file, manifest_path, task: int, out, sim=None, log=None) -
                 )
                 for name in ("actions", "proprio", "poses"):
                     g.create_dataset(name, data=getattr(ep, name))
-                for fam, arr in ep.features.items():
-                    g.create_dataset(fam, data=arr)
                 g.create_dataset("valid", data=ep.valid)
                 ig = g.create_group("images")
                 for name, arr in ep.images.items():
@@ -182,7 +185,7 @@ def load_cache(path, *, images: bool = True) -> list[EpisodeFeatures]:
     with h5py.File(path, "r") as f:
         if f.attrs.get("geocond_cache_version") != CACHE_VERSION:
             raise InputError(f"{path}: attr geocond_cache_version is {f.attrs.get('geocond_cache_version')}, "
-                             f"expected {CACHE_VERSION}")
+                             f"expected {CACHE_VERSION} (see CACHE_VERSION); rebuild it with geocond cache")
         names = sorted((k for k in f if k.startswith("demo_")), key=lambda n: int(n.split("_")[1]))
         for n in names:
             g = f[n]
@@ -192,7 +195,7 @@ def load_cache(path, *, images: bool = True) -> list[EpisodeFeatures]:
                     task_id=int(g.attrs["task_id"]), demo_id=int(g.attrs["demo_id"]),
                     instruction=str(g.attrs["instruction"]),
                     actions=g["actions"][()], proprio=g["proprio"][()], poses=g["poses"][()],
-                    features={fam: g[fam][()] for fam in FEATURE_FAMILIES}, valid=g["valid"][()],
+                    valid=g["valid"][()],
                     images={k: g["images"][k][()] for k in g["images"]} if images else {},
                     init_state_id=None if init < 0 else init,
                 )

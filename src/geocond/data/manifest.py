@@ -18,7 +18,9 @@ demos, ``sorted(rng.choice(candidates, M, replace=False))``.
 Official LIBERO files do not record which benchmark initial state a demo started from (their
 demos were collected from separately sampled layouts, and the benchmark's ``.pruned_init``
 states were generated apart from them), so their training demos have ``init_state_id`` null
-and exclude nothing; the manifest says so in ``notes``.
+and exclude nothing; the manifest says so in ``notes``. The experiments that start from training
+(the fit check, the frame diagnostic) never need those ids: they start from each demo's own first
+simulator state (:func:`initial_states`, ``source="train"``).
 
 Paths are stored as given (relative paths are relative to the working directory, or to
 ``--root`` at verification). Verification fails on a changed or missing listed file and on an
@@ -260,25 +262,27 @@ def training_split(manifest: dict, task: int) -> dict:
         raise InputError(f"manifest: no entry for task {task} (has {sorted(manifest['tasks'])})") from None
 
 
-def initial_states(manifest: dict, task: int, source: str, n: int | None = None) -> tuple[list[int], str | None]:
-    """The initial states a cell is rolled out from, and where they came from.
+# ``init_states_from`` of the experiments that start from training (fit, frame): each rollout starts
+# at the first simulator state of one of the task's training demonstrations (its ``states[0]``).
+TRAIN_DEMOS = "train_demos"
 
-    ``source="heldout"``: the task's held-out states (the first ``n``, or all). ``source="train"``:
-    the first ``n`` training initial states (``train_init_states``, sorted, unique); where the manifest
-    does not know them (official LIBERO files), the first ``n`` benchmark states that are not held
-    out, and the second value says so (``non_heldout_benchmark_states``)."""
+
+def initial_states(manifest: dict, task: int, source: str, n: int | None = None) -> tuple[list[int], str | None]:
+    """Where a cell's rollouts start, and where that came from.
+
+    ``source="heldout"``: the task's held-out benchmark initial-state ids (the first ``n``, or all),
+    and None. ``source="train"``: the first ``n`` training demonstrations of the task (their
+    ``demo_N`` indices in the task's file, ``train_demos`` in manifest order), and
+    :data:`TRAIN_DEMOS`: each rollout starts from that demo's own first simulator state
+    (:func:`geocond.evaluate.episode.load_demo_starts`), for official and scripted files alike."""
     split = training_split(manifest, task)
     if source == "heldout":
         return [int(s) for s in split["heldout_init_states"][:n]], None
+    if source != "train":
+        raise InputError(f"initial states: source {source!r}; expected 'heldout' or 'train'")
     if n is None or n < 1:
         raise InputError(f"initial states from training: the number of states must be >= 1, got {n}")
-    known = sorted({int(i) for i in split.get("train_init_states", []) if i is not None})
-    if known and len(known) == len(split.get("train_init_states", [])):
-        if len(known) < n:
-            raise InputError(f"manifest: task {task} has {len(known)} training initial states ({known}); {n} asked for")
-        return known[:n], "train_init_states"
-    heldout = {int(i) for i in split.get("heldout_init_states", [])}
-    candidates = [i for i in range(int(split.get("n_init_states", 50))) if i not in heldout]
-    if len(candidates) < n:
-        raise InputError(f"manifest: task {task} has {len(candidates)} non-held-out initial states; {n} asked for")
-    return candidates[:n], "non_heldout_benchmark_states"
+    demos = [int(i) for i in split.get("train_demos", [])]
+    if len(demos) < n:
+        raise InputError(f"manifest: task {task} has {len(demos)} training demos ({demos}); {n} asked for")
+    return demos[:n], TRAIN_DEMOS

@@ -236,7 +236,8 @@ def backbone_identity(cfg: BackboneConfig, folder: Path | None) -> BackboneIdent
                     header = fh.read(8)
                     h.update(weights.name.encode() + header + fh.read(int.from_bytes(header, "little")))
         files_sha256 = h.hexdigest()
-    return BackboneIdentity(source=cfg.source, seed=int(cfg.seed), dtype=cfg.dtype, files_sha256=files_sha256)
+    seed = int(cfg.seed) if folder is None else None  # a checkpoint's weights do not depend on it
+    return BackboneIdentity(source=cfg.source, seed=seed, dtype=cfg.dtype, files_sha256=files_sha256)
 
 
 def gdn_layers(text_model) -> list[tuple[int, Any]]:

@@ -21,7 +21,8 @@ from geocond.model.modeling_geocond import GeocondPolicy
 from geocond.model.modeling_state_mlp import StateMLPPolicy, mlp_tokenizer
 from geocond.model.pretrained import PreTrainedPolicy
 from geocond.errors import InputError
-from geocond.model.saved_policy import SAVED_CONFIG_FILE, SavedPolicyConfig, policy_config
+from geocond.model.saved_policy import SAVED_CONFIG_FILE, BackboneIdentity, SavedPolicyConfig, policy_config
+from geocond.serialization import dataclass_to_dict
 from geocond.model.tokenizer import load_tokenizer
 from geocond.policies import PolicySpec
 
@@ -70,12 +71,30 @@ def save_policy(loaded: LoadedPolicy, directory) -> Path:
     return loaded.model.save_pretrained(directory, policy=loaded.spec.name, rendering=loaded.rendering)
 
 
+def host_differences(trained: BackboneIdentity | None, here: BackboneIdentity) -> list[str]:
+    """``backbone.<field>: <trained> in training vs <here> here`` for every field of the host's
+    identity that differs (a saved policy without a recorded host differs in all of them). Two
+    checkpoint folders (no seed) are the same host when their files are, wherever they lie."""
+    if trained is None:
+        return [f"backbone: none recorded in training vs {dataclass_to_dict(here)} here"]
+    a, b = dataclass_to_dict(trained), dataclass_to_dict(here)
+    same_anywhere = a["seed"] is None and b["seed"] is None
+    return [f"backbone.{k}: {a[k]!r} in training vs {b[k]!r} here" for k in a
+            if a[k] != b[k] and not (k == "source" and same_anywhere)]
+
+
 def load_policy(directory, backbone_cfg: BackboneConfig) -> LoadedPolicy:
-    """Reload a policy saved by :func:`save_policy`; a host policy on the host ``backbone_cfg`` describes."""
+    """Reload a policy saved by :func:`save_policy`; a host policy on the host ``backbone_cfg``
+    describes, which must be the host it was trained on (its ``config.json`` names it)."""
+    config_file = Path(directory) / SAVED_CONFIG_FILE
     saved = SavedPolicyConfig.read(directory)
     if not saved.spec.state_only and saved.rendering is None:
-        raise InputError(f"{Path(directory) / SAVED_CONFIG_FILE}: field 'rendering' is null, but policy "
+        raise InputError(f"{config_file}: field 'rendering' is null, but policy "
                          f"{saved.policy!r} sees the cameras (the render settings of its training images; retrain it)")
     cls = POLICY_CLASSES[saved.type]
     backbone = load_backbone(backbone_cfg) if cls.uses_host else None
+    if backbone is not None and (differences := host_differences(saved.backbone, backbone.identity)):
+        raise InputError(f"{config_file}: policy {saved.policy!r} was trained on another host than this "
+                         f"evaluation's ({'; '.join(differences)}); evaluate it with the backbone settings it "
+                         "was trained with, or retrain it on this host")
     return _runtime(saved.spec, cls.from_pretrained(directory, backbone=backbone), backbone, saved.rendering)

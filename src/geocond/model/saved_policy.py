@@ -39,12 +39,13 @@ MODEL_CONFIGS: dict[str, type[PolicyConfigBase]] = {"host": GeocondConfig, "mlp"
 
 @dataclass(frozen=True)
 class BackboneIdentity:
-    """The frozen host a policy's LoRA belongs to: the backbone settings that change its weights,
+    """The frozen host a policy's LoRA belongs to: the backbone settings that change its weights
+    (``seed`` only for a shipped architecture's random weights; None for a checkpoint folder),
     and ``files_sha256``, a hash of what defines it on disk (a checkpoint folder's ``config.json``
     and weights index; a shipped architecture's JSON config)."""
 
     source: str
-    seed: int
+    seed: int | None
     dtype: str
     files_sha256: str
 

@@ -264,15 +264,50 @@ class LiberoTaskEnv:
         self._ctl.reset()
         if self.cfg.hard_reset:
             self._bind()
-        for robot in self.raw.robots:
-            if robot.gripper is not None:
-                robot.gripper.current_action = np.zeros(robot.gripper.dof)
+        self._zero_gripper_commands()
         self._ctl.set_init_state(self.init_states[init_state_id])
         if settle:
             for _ in range(self.cfg.settle_steps):
                 self._ctl.step(NOOP_ACTION)
         self.t = 0
         self.init_state_id, self.seed = int(init_state_id), int(seed)
+        return self.observe()
+
+    def _zero_gripper_commands(self) -> None:
+        """robosuite keeps each gripper's incremental command across resets: start it at zero."""
+        for robot in self.raw.robots:
+            if robot.gripper is not None:
+                robot.gripper.current_action = np.zeros(robot.gripper.dof)
+
+    def start_from_state(self, state: np.ndarray, *, init_state_id: int | None = None, seed: int = 0,
+                         model_file: str | None = None) -> Observation:
+        """Start an episode at a stored simulator state (a demonstration's ``states[0]``), in the
+        demonstration's scene, rebuilt as :func:`geocond.data.cache.replay_demo` rebuilds it: with
+        ``init_state_id`` (our demos) by ``reset(init_state_id, seed, settle=False)`` (``seed``: the
+        demo's, which placed its fixtures), else from ``model_file`` (official demos; NumPy's global
+        RNG seeded with ``seed`` first). Then the state is loaded as LIBERO loads an init state
+        (``set_init_state``), with no settling steps: a demo's first frame is already where its
+        recording started, so ``t`` = 0 is that frame, and step ``t`` of the episode lines up with
+        frame ``t`` of the demo (and of its cache). A function of its arguments alone, whatever the
+        environment ran before, so a replay in a fresh environment starts from the same state."""
+        state = np.asarray(state, dtype=np.float64).reshape(-1)
+        if init_state_id is not None:
+            self.reset(int(init_state_id), seed=seed, settle=False)
+        elif model_file is not None:
+            np.random.seed(int(seed) % (2**32))
+            self.load_model_xml(model_file)
+            self._zero_gripper_commands()
+        else:
+            raise InputError(f"task {self.task_id}: a start state needs an init_state_id (and its seed) or a "
+                             "model_file to rebuild its scene from")
+        expected = 1 + self.sim.model.nq + self.sim.model.nv
+        if state.shape != (expected,):
+            raise InputError(f"task {self.task_id}: a start state of {state.size} values; this scene's "
+                             f"[time, qpos, qvel] has {expected}")
+        self._ctl.set_init_state(state)
+        self.t = 0
+        self.init_state_id = None if init_state_id is None else int(init_state_id)
+        self.seed = int(seed)
         return self.observe()
 
     def step(self, action: np.ndarray, render: bool = True) -> Observation:

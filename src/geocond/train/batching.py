@@ -71,8 +71,11 @@ class EpisodeBatcher:
     With ``open_loop_steps`` n > 1 a policy is queried every n control steps, so its token
     sequence is the frames t = p, p + n, p + 2n, ... of an episode: the batcher draws an episode
     and a phase p (every phase of every demonstration is a sequence of its own). Each token keeps
-    its per-frame inputs and full-rate targets (actions t..t+K-1, the last executed actions as
-    the previous action), exactly what the rollout feeds at a query frame.
+    its frame's inputs and full-rate targets (actions t..t+K-1, the last executed actions as the
+    previous action), exactly what the rollout feeds at a query frame. The episodes' feature
+    families must have been computed at the same interval n
+    (:func:`geocond.inputs.training_episodes`): row t then describes the interval since frame
+    t - n, the previous token of t's own phase, so every phase's tokens read their own intervals.
 
     Gate features of conditions that shuffle them in training are permuted once per episode, with
     ``shuffle_seed``, when the batcher is built: a fixed scrambling, the same in every run.

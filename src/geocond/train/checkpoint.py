@@ -9,6 +9,13 @@ backbone). Started again with the same fingerprint, it continues from there
 (:func:`load_matching_checkpoint`, :func:`restore_checkpoint`) and ends with the same saved policy
 as an uninterrupted run. A checkpoint with any other fingerprint is deleted and the run starts
 fresh, saying which fields differ.
+
+A checkpoint is two files, so that nothing in it is executed: ``checkpoint.json`` (the fingerprint,
+the step, the loss history, the scheduler's state: plain JSON, read first) and ``checkpoint.pt``
+(tensors and plain types only: the trainable weights, the optimizer state, the generators' states),
+which is read only when the JSON matches this run and names the SHA-256 of that very ``.pt``, and
+then with ``torch.load(weights_only=True)``. ``results/`` may be on a shared file system: a
+planted pickle is never unpickled with code.
 """
 
 from __future__ import annotations
@@ -23,10 +30,23 @@ import numpy as np
 import torch
 
 import geocond
+from geocond.hashing import sha256_file
 from geocond.contracts import TrainingEpisode
 from geocond.train.configuration import TrainConfig
 
 CHECKPOINT_FILE = "checkpoint.pt"
+CHECKPOINT_META_FILE = "checkpoint.json"
+
+
+def checkpoint_files(path: Path) -> tuple[Path, Path]:
+    """(tensors ``.pt``, plain ``.json``) of the checkpoint at ``path``."""
+    path = Path(path)
+    return path, path.with_name(CHECKPOINT_META_FILE)
+
+
+def remove_checkpoint(path: Path) -> None:
+    for f in checkpoint_files(path):
+        f.unlink(missing_ok=True)
 
 
 def _rng_state(generator: torch.Generator) -> dict:
@@ -81,36 +101,52 @@ def fingerprint_differences(saved: dict | None, current: dict) -> list[str]:
 
 def save_checkpoint(path: Path, fingerprint: dict, policy, optimizer, scheduler, generator, step: int,
                     history: list, elapsed: float) -> None:
-    """Write the run's state at ``step`` to ``path`` (through a temporary file: never half a checkpoint)."""
+    """Write the run's state at ``step`` to ``path`` and its ``checkpoint.json`` (each through a
+    temporary file; the JSON names the tensors file's hash, so a kill between the two renames leaves
+    a pair that does not match, which the next run discards)."""
+    tensors_path, meta_path = checkpoint_files(path)
     trainable = {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
-    tmp = path.with_suffix(".tmp")
-    torch.save(
-        {"fingerprint": fingerprint, "step": step, "trainable": trainable, "optimizer": optimizer.state_dict(),
-         "scheduler": scheduler.state_dict(), "rng": _rng_state(generator), "history": history,
-         "elapsed_s": elapsed},
-        tmp,
-    )
-    os.replace(tmp, path)
+    tmp = tensors_path.with_suffix(".tmp")
+    torch.save({"trainable": trainable, "optimizer": optimizer.state_dict(), "rng": _rng_state(generator)}, tmp)
+    meta = {"fingerprint": fingerprint, "step": step, "history": history, "elapsed_s": elapsed,
+            "scheduler": scheduler.state_dict(), "tensors_sha256": sha256_file(tmp)}
+    meta_tmp = meta_path.with_suffix(".tmp")
+    meta_tmp.write_text(json.dumps(meta) + "\n")
+    os.replace(tmp, tensors_path)
+    os.replace(meta_tmp, meta_path)
 
 
 def load_matching_checkpoint(path: Path, fingerprint: dict, device, log) -> dict | None:
-    """The checkpoint at ``path`` if it was made by this very run; otherwise delete it and say why."""
-    if not path.is_file():
+    """The checkpoint at ``path`` if it was made by this very run; otherwise delete it and say why.
+    Its JSON is read first; the tensors only when the fingerprint and the file's hash match, and
+    without unpickling code (``weights_only=True``)."""
+    tensors_path, meta_path = checkpoint_files(path)
+    if not tensors_path.is_file() and not meta_path.is_file():
         return None
+
+    def discard(why: str) -> None:
+        log(f"[train] {tensors_path}: {why}; starting fresh")
+        remove_checkpoint(tensors_path)
+
     try:
-        ckpt = torch.load(path, weights_only=False, map_location=device)
-        saved = ckpt.get("fingerprint") if isinstance(ckpt, dict) else None
-    except Exception as err:  # a truncated or foreign file: nothing to resume from
-        ckpt, saved = None, None
-        log(f"[train] {path} is unreadable ({type(err).__name__}: {err}); starting fresh")
-        path.unlink()
+        meta = json.loads(meta_path.read_text())
+        saved = meta.get("fingerprint") if isinstance(meta, dict) else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        discard(f"its {meta_path.name} is missing or unreadable ({type(err).__name__})")
         return None
     differences = fingerprint_differences(saved, fingerprint)
     if differences:
-        log(f"[train] {path} was made by another run; starting fresh. Differs: " + "; ".join(differences))
-        path.unlink()
+        discard("made by another run. Differs: " + "; ".join(differences))
         return None
-    return ckpt
+    if not tensors_path.is_file() or sha256_file(tensors_path) != meta.get("tensors_sha256"):
+        discard(f"not the tensors file its {meta_path.name} was written with")
+        return None
+    try:
+        tensors = torch.load(tensors_path, weights_only=True, map_location=device)
+    except Exception as err:  # noqa: BLE001 - anything but plain tensors: nothing to resume from
+        discard(f"unreadable as tensors ({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''})")
+        return None
+    return {**meta, **tensors}
 
 
 def restore_checkpoint(ckpt: dict, policy, optimizer, scheduler, generator: torch.Generator) -> tuple[int, list, float]:

@@ -1,8 +1,9 @@
 """Train one registered policy (:data:`geocond.policies.POLICIES`) from the workflow's files.
 
 The policy's entry decides what it is trained on (:func:`geocond.inputs.training_episodes`): the
-study's conditions read every given task's frame cache and vision features; the frame diagnostic's
-state-only policies read one task's cache and no vision. The result is the saved policy
+study's conditions read every given task's frame cache and vision features, and their feature
+families are computed at the policy's interval (its configuration's ``open_loop_steps``); the
+frame diagnostic's state-only policies read one task's cache and no vision. The result is the saved policy
 (``OUT/policy``, :func:`geocond.model.factory.save_policy`), ``OUT/summary.json`` and ``OUT/curve.tsv``;
 ``OUT/checkpoint.pt`` makes a killed run resumable: it is reused only by a run with the same
 fingerprint (settings, data, backbone; :func:`geocond.train.checkpoint.run_fingerprint`) and deleted
@@ -22,9 +23,10 @@ from geocond.hashing import sha256_file
 from geocond.inputs import INPUTS, training_episodes
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import create_policy, save_policy
+from geocond.model.saved_policy import policy_config
 from geocond.model.vision import load_vision_features
 from geocond.policies import get_policy
-from geocond.train.checkpoint import CHECKPOINT_FILE
+from geocond.train.checkpoint import CHECKPOINT_FILE, remove_checkpoint
 from geocond.train.loop import train_policy, write_summary
 
 
@@ -41,6 +43,9 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
     if not needs_vision and visions:
         raise InputError(f"training data: policy {name!r} reads no vision features; got {visions}")
     backbone_cfg, train_cfg, values = settings.backbone(), settings.train(), settings.policy()
+    # The control steps between the policy's frames, resolved from the policy values as the
+    # configuration create_policy builds resolves it (open_loop_steps; None: the chunk).
+    interval = int(policy_config(spec, seed, values, {}).open_loop_steps)
     episodes = []
     for k, cache_path in enumerate(caches):
         cached = load_cache(cache_path, images=False)
@@ -48,11 +53,14 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
             raise InputError(f"{cache_path}: no demonstrations")
         vision = load_vision_features(visions[k]) if needs_vision else None
         source = f"{visions[k]} ({cache_path})" if needs_vision else str(cache_path)
-        episodes += training_episodes(spec, cached, vision, source=source)
+        episodes += training_episodes(spec, cached, vision, source=source, interval=interval)
     num_cameras = values.get("num_cameras", GeocondConfig.num_cameras)
     widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
               "vision_dim": int(episodes[0].vision.shape[1]) // max(num_cameras, 1)}
     loaded = create_policy(spec, backbone_cfg, seed, values, widths)
+    if int(loaded.model.config.open_loop_steps) != interval:  # the data widths never change it
+        raise InputError(f"policy {name!r}: open_loop_steps {loaded.model.config.open_loop_steps}, but its "
+                         f"training features were computed at interval {interval}")
     if needs_vision:
         renderings = {json.dumps(cache_rendering(p), sort_keys=True): p for p in caches}
         if len(renderings) > 1:
@@ -69,5 +77,5 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
                           model=spec.model, tasks=sorted({e.task for e in episodes}))
     save_policy(loaded, out / "policy")
     write_summary(result, out / "summary.json", out / "curve.tsv")
-    (out / CHECKPOINT_FILE).unlink(missing_ok=True)  # the outputs are complete; nothing to resume
+    remove_checkpoint(out / CHECKPOINT_FILE)  # the outputs are complete; nothing to resume
     return result.summary
