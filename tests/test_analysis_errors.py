@@ -171,7 +171,7 @@ def test_an_episode_without_an_observation_is_a_failure_left_out_of_the_distance
     out = tmp_path / "out"
     assert cli_main(["analyze", str(f), "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["records"] == {"episodes": len(recs) + 6, "no_observation": 4}
+    assert s["records"] == {"episodes": len(recs) + 6, "no_observation": 4, "invalid_placements": 0}
     assert (out / "figures" / "frame.png").is_file()
     c0 = s["main"]["conditions"]["c0"]
     assert c0["n"] == 6 and c0["errors"] == 1 and c0["successes"] == 3  # 4 of 6, less seed 0 episode 0
@@ -179,6 +179,51 @@ def test_an_episode_without_an_observation_is_a_failure_left_out_of_the_distance
     assert s["layout"]["c0"]["10"]["mean_min_dist_m"] is None
     assert "---" in (out / "tables" / "layout.tex").read_text()
     assert "4 of 18 episodes ended before their first observation" in capsys.readouterr().out
+
+
+def invalid_placement(shift, task, episode, cond="c0", start_dist=0.2):
+    """A layout placement that cannot be made, as the rollout writes it (geocond.sim.displace)."""
+    return good(cond, 0, task, episode, experiment="layout", shift_cm=shift, success=False, place=False,
+                reach=False, grasp=False, transport=False, min_ee_obj_dist=start_dist, steps=0,
+                error=f"displacement of {float(shift)} cm invalid: object interpenetrates another object",
+                displacement={"requested_cm": shift, "direction": [0.7, 0.7], "achieved_m": 0.0,
+                              "achieved_xy_m": [0.0, 0.0], "valid": False, "attempts": 4,
+                              "reasons": ["object interpenetrates another object"]})
+
+
+def test_an_invalid_layout_placement_is_left_out_of_n_and_the_distances_and_counted_per_cell(tmp_path, capsys):
+    valid = {"valid": True, "attempts": 1, "reasons": []}
+    layout = [good(task=t, episode=e, experiment="layout", shift_cm=10, min_ee_obj_dist=0.05 + 0.01 * e,
+                   displacement={**valid, "requested_cm": 10})
+              for t, episodes in ((0, range(3)), (4, range(1))) for e in episodes]
+    layout += [invalid_placement(10, 4, e) for e in (1, 2)]  # task 4: two of three cannot be made
+    layout += [good(task=t, episode=e, experiment="layout", shift_cm=0, min_ee_obj_dist=0.04)  # no displacement field
+               for t in (0, 4) for e in range(3)]
+    layout += [invalid_placement(10, t, e, cond="f0") for t in (0, 4) for e in range(3)]  # a cell of none
+    layout += [good("f0", 0, t, e, experiment="layout", shift_cm=0) for t in (0, 4) for e in range(3)]
+    f = write(tmp_path / "r.jsonl", layout)
+    out = tmp_path / "out"
+    assert cli_main(["analyze", str(f), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["records"]["invalid_placements"] == 8
+    cell = s["layout"]["c0"]["10"]
+    assert (cell["successes"], cell["n"], cell["errors"]) == (2, 4, 0)  # episodes 0, 2 of task 0 and 0 of task 4
+    assert cell["mean_min_dist_m"] == pytest.approx((0.05 + 0.06 + 0.07 + 0.05) / 4)  # not the 0.2 start distances
+    assert cell["stages_pct"]["reach"] == 100.0 and cell["rate_pct"] == 50.0
+    assert (cell["invalid_placements"], cell["invalid_placements_by_task"]) == (2, {"0": 0, "4": 2})
+    assert s["layout"]["c0"]["0"]["invalid_placements"] == 0 and s["layout"]["c0"]["0"]["n"] == 6
+    none = s["layout"]["f0"]["10"]
+    assert (none["successes"], none["n"], none["invalid_placements"]) == (0, 0, 6)
+    assert none["rate_pct"] is None and none["mean_min_dist_m"] is None and none["stages_pct"]["reach"] is None
+    tex = (out / "tables" / "layout.tex").read_text()
+    assert r"\multicolumn{2}{c}{invalid placements}" in tex
+    assert "c0 & 3/6 & 2/4 & 100 & 100 & 0.040 & 0.058 & 0 & 2 \\" in tex
+    assert "f0 & 3/6 & 0/0 & 100 & --- & 0.050 & --- & 0 & 6 \\" in tex
+    assert "8 placements could not be made" in tex and "left out of n" in tex
+    page = (out / "tables" / "layout.html").read_text()
+    assert "invalid placements" in page and "8 placements could not be made" in page
+    stdout = capsys.readouterr().out
+    assert "8 layout placement(s) could not be made" in stdout and "10: 2/4 (2 invalid)" in stdout
 
 
 @pytest.mark.parametrize("over,field", [
@@ -266,6 +311,7 @@ def training_summary(path, **fields):
     ({"seed": -1}, "field 'seed' must be an integer >= 0"),
     ({"policy": ..., "condition": ...}, "lacks field 'condition'"),
     ({"converged_max_l1": "0.5"}, "'converged_max_l1' must be a finite number"),
+    ({"trainable_parameters": 6.2e6}, "'trainable_parameters' must be an integer >= 0"),
 ])
 def test_bad_training_summary_names_the_file_and_field(tmp_path, fields, expected):
     f = write(tmp_path / "r.jsonl", grid())

@@ -35,8 +35,16 @@ def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
     (ep,) = load_cache("cache/task0.h5")
     T = len(demo.actions)
     assert len(ep) == T and ep.instruction == demo.instruction and ep.init_state_id == 0
+    import h5py
+
+    with h5py.File("cache/task0.h5", "r") as f:  # the families depend on the policy: not cached
+        assert set(f["demo_0"]) == {"actions", "proprio", "poses", "valid", "images"}
+    from geocond.inputs import training_episodes
+    from geocond.policies import get_policy
+
+    (trained_on,) = training_episodes(get_policy("f0"), [ep], {"demo_0": np.zeros((T, 4), np.float32)}, interval=8)
     for fam, dim in FEATURE_DIMS.items():
-        assert ep.features[fam].shape == (T, dim)
+        assert trained_on.features[fam].shape == (T, dim)
     assert ep.proprio.shape == (T, 8) and ep.valid.all()
     # replaying stored states reproduces the recorded poses and images exactly
     assert np.array_equal(ep.poses, demo.poses)

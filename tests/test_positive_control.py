@@ -2,7 +2,9 @@
 (its own actions executed step by step), every input the rollout runner builds for the policy
 equals, bit for bit, the input the trainer builds for that step from the frame cache, and the
 streamed action chunk equals the full-sequence forward. Any disagreement on actions (frames, the
-executed action fed back, the previous-action history), features, images or timing fails it.
+executed action fed back, the previous-action history), features (at the policy's frames: with a
+query every 8 steps, the increments, time and gripper events since the previous query), images or
+timing fails it.
 
 The demonstration, cache and vision features go through the commands the workflow runs
 (``geocond demos``, ``manifest make``, ``cache``, ``vision-features``)."""
@@ -59,7 +61,8 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
     spec = get_policy(name)
     needs_vision = INPUTS[spec.inputs].needs_vision
     cached = load_cache(cache, images=False)
-    episodes = training_episodes(spec, cached, load_vision_features(vision) if needs_vision else None)
+    episodes = training_episodes(spec, cached, load_vision_features(vision) if needs_vision else None,
+                                 interval=open_loop)  # the features at the policy's frames, as `geocond train`
     widths = {"proprio_dim": int(episodes[0].proprio.shape[1]),
               "vision_dim": int(episodes[0].vision.shape[1]) // 2}
     values = {"prev_action_steps": prev_steps, "open_loop_steps": open_loop}

@@ -1,6 +1,8 @@
 """Replaying recorded episodes from their stored actions: the replay reproduces the record, and the
 videos show it. The episodes are recorded by the real rollout (evaluate_cell) with the scripted
-expert as the controller, so that they reach the stages (a tiny random policy reaches none)."""
+expert as the controller, so that they reach the stages (a tiny random policy reaches none). The
+fit and frame episodes start from training demonstrations' first states (short expert demos
+written in both layouts: ours, and LIBERO's official one, whose scenes come from model_file)."""
 
 from __future__ import annotations
 
@@ -12,12 +14,15 @@ import pytest
 import torch
 
 from geocond.cli import main as cli_main
-from geocond.data.expert import WaypointExpert
+from geocond.data.expert import WaypointExpert, rollout_to_demo, run_expert
+from geocond.data.hdf5 import write_demos
 from geocond.errors import InputError
+from geocond.evaluate.episode import load_demo_starts, record_start, start_scene
 from geocond.evaluate.replay import (find_episode, final_object_deviation, load_episode, position_deviation,
                                      replay_differences, replay_episode, replay_sim_config)
-from geocond.evaluate.rollout import EpisodeSpec, evaluate_cell
+from geocond.evaluate.rollout import EpisodeSpec, evaluate_cell, run_episode
 from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+from geocond.experiments import EpisodeVariant
 from geocond.records import identity_key, load_records
 from geocond.sim.configuration import SimConfig
 from geocond.sim.env import LiberoTaskEnv
@@ -45,10 +50,27 @@ class ExpertRunner:
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
-    """Cells of three experiments on task 0: main (episode 1 succeeds; it runs after episode 3 in
-    the same simulator), layout (5 cm displacement) and frame (relabeled by 90 degrees)."""
+def demo_files(tmp_path_factory):
+    """Two short task-0 expert demos (from init states 2 and 5, seed 7), written in both layouts:
+    ``{"geocond": path, "official": path}`` and the demos."""
+    folder = tmp_path_factory.mktemp("demos")
+    with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=10)) as env:
+        demos = [rollout_to_demo(env, run_expert(env, init, seed=7, max_steps=3), init, 7) for init in (2, 5)]
+        for layout in ("geocond", "official"):
+            write_demos(folder / f"{layout}.hdf5", demos, task_id=0, instruction=env.instruction,
+                        problem_name=env.problem_name, bddl_file_name=env.bddl_file, layout=layout)
+    return {layout: folder / f"{layout}.hdf5" for layout in ("geocond", "official")}, demos
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory, demo_files):
+    """Cells of four experiments on task 0: main (episode 1 succeeds; it runs after episode 3 in
+    the same simulator), layout (5 cm displacement), frame (relabeled by 90 degrees; from our demo
+    demo_1's first state, after the layout cell in the same simulator) and fit (from the official
+    demos' first states: demo_1's scene is the same model_file as demo_0's)."""
     folder = tmp_path_factory.mktemp("records")
+    files, _ = demo_files
+    ours, official = (load_demo_starts(files[layout], [0, 1]) for layout in ("geocond", "official"))
     quiet = lambda s: None  # noqa: E731
     with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=120)) as env:
         evaluate_cell(env, ExpertRunner(0), [EpisodeSpec("main", 3, 0), EpisodeSpec("main", 1, 0)],
@@ -56,13 +78,20 @@ def recorded(tmp_path_factory):
     with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=25)) as env:
         evaluate_cell(env, ExpertRunner(0), [EpisodeSpec("layout", 1, 0, 0), EpisodeSpec("layout", 1, 0, 5)],
                       {"condition": "c0", "task": 0}, folder / "layout.jsonl", log=quiet)
-        evaluate_cell(env, ExpertRunner(0), [EpisodeSpec("frame", 2, 0, 0), EpisodeSpec("frame", 2, 0, 90)],
-                      {"condition": "state-abs", "task": 0}, folder / "frame.jsonl", log=quiet)
+        evaluate_cell(env, ExpertRunner(0), [EpisodeSpec("frame", 1, 0, 0, start=ours[1]),
+                                             EpisodeSpec("frame", 1, 0, 90, start=ours[1])],
+                      {"condition": "state-abs", "task": 0, "init_states_from": "train_demos"},
+                      folder / "frame.jsonl", log=quiet)
+    with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=25)) as env:
+        evaluate_cell(env, ExpertRunner(0), [EpisodeSpec("fit", 0, 0, start=official[0]),
+                                             EpisodeSpec("fit", 1, 0, start=official[1])],
+                      {"condition": "c0", "task": 0, "init_states_from": "train_demos"},
+                      folder / "fit.jsonl", log=quiet)
     return folder
 
 
 def test_every_record_has_its_trajectory_beside_it(recorded):
-    for name in ("main", "layout", "frame"):
+    for name in ("main", "layout", "frame", "fit"):
         records = load_records([recorded / f"{name}.jsonl"])
         stored = read_trajectories(trajectory_path(recorded / f"{name}.jsonl"))
         assert list(stored) == [identity_key(r.to_json()) for r in records]
@@ -72,7 +101,8 @@ def test_every_record_has_its_trajectory_beside_it(recorded):
             assert traj.actions.dtype == traj.poses.dtype == np.float32
 
 
-@pytest.mark.parametrize("cell, key", [("main", "episode=1"), ("layout", "shift_cm=5"), ("frame", "angle_deg=90")])
+@pytest.mark.parametrize("cell, key", [("main", "episode=1"), ("layout", "shift_cm=5"), ("frame", "angle_deg=90"),
+                                       ("fit", "episode=1")])
 def test_a_replay_reproduces_the_recorded_success_stages_and_final_object_pose(recorded, cell, key):
     rec, traj = load_episode(recorded / f"{cell}.jsonl", key)
     if cell == "main":
@@ -132,8 +162,8 @@ def test_an_episode_key_names_exactly_one_episode(recorded, capsys):
     assert cli_main(["replay", str(recorded / "frame.jsonl"), "--list"]) == 0
     listed = capsys.readouterr().out.splitlines()
     assert [line.split("\t")[0] for line in listed] == [
-        "experiment=frame,condition=state-abs,seed=0,task=0,episode=2,angle_deg=0",
-        "experiment=frame,condition=state-abs,seed=0,task=0,episode=2,angle_deg=90"]
+        "experiment=frame,condition=state-abs,seed=0,task=0,episode=1,angle_deg=0",
+        "experiment=frame,condition=state-abs,seed=0,task=0,episode=1,angle_deg=90"]
 
 
 def test_the_workflow_videos_film_the_first_episode_of_each_variant(recorded, tmp_path):
@@ -148,8 +178,8 @@ def test_the_workflow_videos_film_the_first_episode_of_each_variant(recorded, tm
     assert names == sorted([
         f"c0/seed0/task0/shift0cm/episode1-{outcome[('layout', 0)]}.html",
         f"c0/seed0/task0/shift5cm/episode1-{outcome[('layout', 5)]}.html",
-        f"state-abs/seed0/task0/angle0/episode2-{outcome[('frame', 0)]}.html",
-        f"state-abs/seed0/task0/angle90/episode2-{outcome[('frame', 90)]}.html",
+        f"state-abs/seed0/task0/angle0/episode1-{outcome[('frame', 0)]}.html",
+        f"state-abs/seed0/task0/angle90/episode1-{outcome[('frame', 90)]}.html",
     ])
     for page in pages:
         text = page.read_text()
@@ -159,3 +189,59 @@ def test_the_workflow_videos_film_the_first_episode_of_each_variant(recorded, tm
     assert [s["check"] for s in summary] == [[]] * 4
     steps = records[("frame", 90)].steps
     assert summary[1]["frames"] == 1 + math.ceil(steps / 8)
+
+
+@pytest.mark.parametrize("layout", ["geocond", "official"])
+def test_a_fit_or_frame_rollout_starts_at_its_training_demonstrations_first_state(demo_files, layout):
+    """Not at a benchmark state looked up by id: at the demo's own states[0], in its scene (our
+    demos: reset with their init state and seed; official ones: their model_file), unsettled, so the
+    first observation is the demo's first frame, whatever the simulator ran before."""
+    files, demos = demo_files
+    starts = load_demo_starts(files[layout], [1, 0])
+    assert [s.demo for s in starts] == [1, 0]
+    assert (starts[0].init_state_id, starts[0].model_file is None) == ((5, True) if layout == "geocond" else (None, False))
+    with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=3)) as env:
+        env.reset(9, seed=3)  # another episode ran before
+        obs, disp = start_scene(env, 1, 3, EpisodeVariant(), starts[0])
+        assert disp is None and env.t == 0
+        np.testing.assert_array_equal(env.get_state(), demos[1].states[0])  # no settling steps after it
+        # Official scenes are rebuilt from XML, whose floats are rounded: the poses agree to 1e-6.
+        np.testing.assert_allclose(obs.poses(), demos[1].poses[0], rtol=0, atol=1e-6)
+        out = run_episode(env, ExpertRunner(0), EpisodeSpec("frame", 1, seed=3, variant=45, start=starts[0]))
+    assert out["error"] is None and out["steps"] == 3
+    np.testing.assert_allclose(out["trajectory"].poses[0], demos[1].poses[0], rtol=0, atol=1e-6)  # float32
+    assert out["details"]["start_state"] == {"demos_file": str(files[layout]), "sha256": starts[0].sha256,
+                                             "init_state_id": 5 if layout == "geocond" else None}
+
+
+def test_a_training_start_episode_is_named_by_its_demo_and_needs_its_start(demo_files):
+    files, _ = demo_files
+    (start,) = load_demo_starts(files["official"], [1])
+    with pytest.raises(InputError, match="starts from a training demonstration's first state"):
+        EpisodeSpec("fit", 1, 0)
+    with pytest.raises(InputError, match="takes no demonstration start"):
+        EpisodeSpec("main", 1, 0, start=start)
+    with pytest.raises(InputError, match="its demo's index"):
+        EpisodeSpec("fit", 0, 0, start=start)
+
+
+def test_a_replay_refuses_a_demos_file_whose_demo_no_longer_starts_there(recorded, demo_files, tmp_path):
+    import dataclasses
+    import shutil
+
+    rec, _ = load_episode(recorded / "fit.jsonl", "episode=1")
+    assert rec.extra["init_states_from"] == "train_demos" and record_start(rec).demo == 1
+    files, _ = demo_files
+    other = tmp_path / "ours.hdf5"
+    shutil.copy(files["geocond"], other)  # the same states[0], another way to rebuild the scene
+    moved = dataclasses.replace(rec, extra={**rec.extra, "start_state": {**rec.extra["start_state"],
+                                                                         "demos_file": str(other)}})
+    with pytest.raises(InputError, match="no longer starts where the episode started"):
+        record_start(moved)
+    gone = dataclasses.replace(rec, extra={**rec.extra, "start_state": {**rec.extra["start_state"],
+                                                                        "demos_file": str(tmp_path / "x.hdf5")}})
+    with pytest.raises(InputError, match="cannot be read: .*demonstration file not found"):
+        record_start(gone)
+    bare = dataclasses.replace(rec, extra={k: v for k, v in rec.extra.items() if k != "start_state"})
+    with pytest.raises(InputError, match="field 'start_state' missing"):
+        record_start(bare)

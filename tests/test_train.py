@@ -241,3 +241,76 @@ def test_device_auto_falls_back_to_cpu_and_unknown_devices_are_named():
     if not torch.cuda.is_available():
         with pytest.raises(InputError, match="CUDA is not available"):
             resolve_device("cuda")
+
+
+# ---------------------------------------------------------------------------------------------
+# The feature families are computed at the policy's interval (open_loop_steps), from the cache
+# ---------------------------------------------------------------------------------------------
+def cached_demo(T=30, demo_id=0):
+    from geocond.data.cache import EpisodeFeatures
+
+    rng = np.random.default_rng(demo_id)
+    poses = np.zeros((T, 21))
+    for o in (0, 7, 14):
+        poses[:, o:o + 3] = np.cumsum(rng.normal(scale=0.01, size=(T, 3)), axis=0)
+        q = rng.normal(size=(T, 4))
+        poses[:, o + 3:o + 7] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    actions = rng.uniform(-1, 1, (T, 7))
+    actions[:, 6] = np.where(np.arange(T) >= 2, 1.0, -1.0)  # the gripper closes at frame 3
+    valid = np.ones(T, bool)
+    valid[[6, 20]] = False
+    return EpisodeFeatures(task_id=0, demo_id=demo_id, instruction="put the bowl on the plate", actions=actions,
+                           proprio=rng.normal(size=(T, 8)).astype(np.float32), poses=poses, valid=valid)
+
+
+@pytest.mark.parametrize("interval", [1, 8])
+def test_training_episodes_compute_the_families_at_the_policys_interval_from_the_cache(interval):
+    from geocond.features import compute_features, prev_gripper_commands
+    from geocond.inputs import training_episodes
+    from geocond.policies import get_policy
+
+    ep = cached_demo()
+    (episode,) = training_episodes(get_policy("f0"), [ep], {"demo_0": np.zeros((30, 4), np.float32)},
+                                   interval=interval)
+    expected = compute_features(ep.poses, prev_gripper_commands(ep.actions), ep.valid, interval=interval)
+    assert set(episode.features) == set(FEATURE_DIMS)
+    for fam, arr in expected.items():
+        assert episode.features[fam].dtype == np.float32
+        assert np.array_equal(episode.features[fam], arr.astype(np.float32)), fam
+    # the token at 8 sees the gripper close at frame 3 only at the policy's interval
+    assert episode.features["g"][8, 5] == (1.0 if interval == 8 else 0.0)
+
+
+@pytest.mark.parametrize("policy, interval", [({"open_loop_steps": 8}, 8), ({"open_loop_steps": 1}, 1),
+                                              ({"chunk": 4}, 4)])  # None: the chunk's
+def test_training_a_policy_computes_its_features_at_its_open_loop_steps(monkeypatch, tmp_path, policy, interval):
+    import geocond.train.run as run_module
+    from geocond.features import compute_features, prev_gripper_commands
+    from geocond.settings import RunSettings
+
+    demos = [cached_demo(demo_id=k) for k in (0, 1)]
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def train_policy(model, episodes, *args, **kwargs):
+        seen["episodes"], seen["open_loop_steps"] = episodes, model.config.open_loop_steps
+        raise Stop
+
+    monkeypatch.setattr(run_module, "verify_manifest", lambda path: None)
+    monkeypatch.setattr(run_module, "load_cache", lambda path, images: demos)
+    monkeypatch.setattr(run_module, "load_vision_features",
+                        lambda path: {f"demo_{ep.demo_id}": np.zeros((len(ep), 4), np.float32) for ep in demos})
+    monkeypatch.setattr(run_module, "cache_rendering", lambda path: {})
+    monkeypatch.setattr(run_module, "sha256_file", lambda path: "0" * 64)
+    monkeypatch.setattr(run_module, "train_policy", train_policy)
+    settings = RunSettings({"backbone": {"source": "tiny"}, "policy": policy})
+    with pytest.raises(Stop):
+        run_module.train_registered_policy("b1", 0, "manifest.json", ["cache.h5"], ["vision.h5"], settings, "cpu",
+                                           tmp_path)
+    assert seen["open_loop_steps"] == interval
+    for ep, episode in zip(demos, seen["episodes"]):
+        expected = compute_features(ep.poses, prev_gripper_commands(ep.actions), ep.valid, interval=interval)
+        assert np.array_equal(episode.features["g"], expected["g"].astype(np.float32))
+        assert np.array_equal(episode.features["clock"], expected["clock"].astype(np.float32))

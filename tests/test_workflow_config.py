@@ -78,6 +78,10 @@ def test_shipped_configs_have_no_problems(profile):
         ({"policy": {"open_loop_steps": 9}}, "config policy.open_loop_steps: 9", "expected 1..chunk (8)"),
         ({"frame": {"policy": {"open_loop_steps": 9}}}, "config frame.policy.open_loop_steps: 9",
          "expected 1..chunk (8)"),
+        ({"frame": {"angles": [0, 0.0, 45]}}, "config frame.angles: [0] repeated", "each angle_deg once"),
+        ({"frame": {"angles": [0, float("nan")]}}, "config frame.angles: [nan] is not finite", "finite numbers"),
+        ({"layout": {"shifts_cm": [5, float("inf")]}}, "config layout.shifts_cm: [inf]", "finite numbers"),
+        ({"knockout": {"modes": ["zero", "zero"]}}, "config knockout.modes: ['zero'] repeated", "each knockout once"),
         ({"condition_overrides": {"c2": {"policy": {"chunk": 4}}}},
          "config condition_overrides.c2.policy.open_loop_steps: 8", "expected 1..chunk (4)"),
         # the policy's own configuration rules, as a training job builds it

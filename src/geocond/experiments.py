@@ -3,8 +3,12 @@
 Every closed-loop evaluation is one *cell*: a saved policy (``name``, ``seed``) rolled out on one
 task's initial states, once per *variant*. An entry says
 
-* where the cell's initial states come from (``init_states``): the manifest's held-out states, or
-  the policy's own training states (the closed-loop fit check; the frame diagnostic, Sec. 3.3);
+* where the cell's initial states come from (``init_states``): the manifest's held-out benchmark
+  states (the record's ``episode`` is the state's id), or ``"train"``: the first simulator state of
+  each of the first training demonstrations the manifest lists for the task, for official and
+  scripted files alike (the closed-loop fit check; the frame diagnostic, Sec. 3.3). Such a record's
+  ``episode`` is the demo's index (``demo_N``), ``init_states_from`` is ``"train_demos"`` and
+  ``start_state`` names the demos file (:mod:`geocond.evaluate.episode`);
 * what varies per episode (``variant_field``, the record field, and :class:`EpisodeVariant`, how a
   value changes the rollout): nothing (main), the world frame the policy reads (frame), the
   object's position (layout, Sec. 3.4) or the gate's input (knockout, beyond the paper);
@@ -19,6 +23,7 @@ is one entry here (and its mechanism in :func:`geocond.evaluate.rollout.run_epis
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Callable, Literal
 
@@ -64,10 +69,30 @@ class Experiment:
     n_states_key: str | None = None  # initial states per cell; None: all of the source's
 
     def parse_variant(self, text: str):
-        """A command-line variant value as the record stores it."""
+        """A command-line variant value as the record stores it: a finite number (angle_deg,
+        shift_cm) or a name (knockout)."""
+        if self.variant_kind != "number":
+            return text
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            raise InputError(f"{self.variant_field} {text!r}: expected a number") from None
+        if not math.isfinite(value):
+            raise InputError(f"{self.variant_field} {text!r}: expected a finite number")
+        return normalize_number(value)
+
+    def variant_problem(self, values: list) -> str | None:
+        """Why ``values`` cannot be the variants of one cell (each names its records: a value twice
+        would give two records one key), or None."""
         if self.variant_kind == "number":
-            return normalize_number(float(text))
-        return text
+            bad = [v for v in values if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v)]
+            if bad:
+                return f"{bad} {'is' if len(bad) == 1 else 'are'} not finite numbers"
+            values = [normalize_number(v) for v in values]
+        repeated = sorted({v for v in values if values.count(v) > 1}, key=str)
+        if repeated:
+            return f"{repeated} repeated; expected each {self.variant_field} once"
+        return None
 
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -79,14 +104,14 @@ EXPERIMENTS: dict[str, Experiment] = {
             policies_key="study.conditions", seeds_key="study.seeds", tasks_key="study.tasks",
         ),
         Experiment(
-            "fit", "every condition x seed x task on a few of its own training initial states: a policy "
-            "that fails these cannot fit, whatever its held-out rate (beyond the paper)",
+            "fit", "every condition x seed x task from the first states of a few of its own training "
+            "demonstrations: a policy that fails these cannot fit, whatever its held-out rate (beyond the paper)",
             "train", None, None, lambda v: EpisodeVariant(),
             policies_key="study.conditions", seeds_key="study.seeds", tasks_key="study.tasks",
             n_states_key="fit.n_states",
         ),
         Experiment(
-            "frame", "state-only policies on their training states, world frame rotated (Sec. 3.3)",
+            "frame", "state-only policies from their training demonstrations' first states, world frame rotated (Sec. 3.3)",
             "train", "angle_deg", "number", lambda v: EpisodeVariant(relabel_deg=v),
             policies_key="frame.policies", seeds_key="frame.seed", tasks_key="frame.task",
             variants_key="frame.angles", n_states_key="frame.n_states",

@@ -378,8 +378,18 @@ def _policy_sections(config: dict) -> list[str]:
     return problems
 
 
+def _variants(config: dict) -> list[str]:
+    """Each experiment's variants name its records: finite numbers, each once (as geocond evaluate
+    checks its --variants)."""
+    problems = []
+    for exp in EXPERIMENTS.values():
+        if exp.variants_key is not None and (why := exp.variant_problem(experiment_variants(config, exp.name))):
+            problems.append(f"config {exp.variants_key}: {why}")
+    return problems
+
+
 CHECKS = (_vocabulary, _diagnostics_use_the_study, _analysis, _data_sizes, _experiment_states, _train_sections,
-          _policy_sections)
+          _policy_sections, _variants)
 
 
 def config_problems(config: dict) -> list[str]:

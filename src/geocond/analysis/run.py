@@ -15,15 +15,16 @@ from typing import Sequence
 
 from geocond.analysis import figures, tables
 from geocond.analysis.names import check_names
-from geocond.analysis.summary import fit_warnings, summarize
+from geocond.analysis.summary import fit_warnings, invalid_placement, summarize
 from geocond.analysis.tables import (format_excluded, format_l1, format_mean_sd, format_number, format_p_value,
-                                     format_wins_losses)
+                                     format_trainable, format_wins_losses)
 from geocond.analysis.training import load_training_summaries
 from geocond.errors import InputError
 from geocond.records import load_records
 
 OUTPUT_NAMES = ("summary.json", "tables", "figures")
 SKIP_REASONS = {
+    "conditions": "no registered condition in the records or training summaries",
     "main": "no main-experiment records",
     "sensitivity": "no main-experiment records or no contrasts",
     "cells": "no main-experiment records",
@@ -46,9 +47,11 @@ class AnalysisResult:
 
 
 def record_counts(records) -> dict:
-    """summary.json's ``records``: how many episodes, and how many ended before their first
-    observation (null ``min_ee_obj_dist``: failures, left out of the mean distances)."""
-    return {"episodes": len(records), "no_observation": sum(r.min_ee_obj_dist is None for r in records)}
+    """summary.json's ``records``: how many episodes, how many ended before their first
+    observation (null ``min_ee_obj_dist``: failures, left out of the mean distances), and how many
+    layout placements could not be made (left out of the layout's n and distance means)."""
+    return {"episodes": len(records), "no_observation": sum(r.min_ee_obj_dist is None for r in records),
+            "invalid_placements": sum(r.experiment == "layout" and invalid_placement(r) for r in records)}
 
 
 def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "c0",
@@ -116,6 +119,14 @@ def format_report(result: AnalysisResult) -> str:
     if counts["no_observation"]:
         lines.append(f"{counts['no_observation']} of {counts['episodes']} episodes ended before their first "
                      "observation (null min_ee_obj_dist): counted as failures, left out of the mean distances")
+    if counts["invalid_placements"]:
+        lines.append(f"{counts['invalid_placements']} layout placement(s) could not be made (displacement.valid "
+                     "false): left out of n, the rates and the mean distances, counted per cell as invalid_placements")
+    if any(c["trainable_parameters_by_seed"] for c in s["conditions"].values()):
+        lines.append("trainable parameters (Table 1, from the training summaries): " + ", ".join(
+            f"{name} {format_trainable(c)}" for name, c in s["conditions"].items()))
+    elif s["conditions"]:
+        lines.append("trainable parameters (Table 1): n/a, no training summaries (--training)")
     if s["training"]:
         lines.append("training fit (final L1, mean \u00b1 sd over seeds):")
         for name, t in s["training"].items():
@@ -154,10 +165,13 @@ def format_report(result: AnalysisResult) -> str:
         if s[exp]:
             lines.append(f"{exp}:")
             for name, by in s[exp].items():
-                cells = ", ".join(f"{lvl}: {g['successes']}/{g['n']}" for lvl, g in by.items())
+                cells = ", ".join(f"{lvl}: {g['successes']}/{g['n']}"
+                                  + (f" ({g['invalid_placements']} invalid)" if g.get("invalid_placements") else "")
+                                  for lvl, g in by.items())
                 lines.append(f"  {name:<14} by {label}: {cells}")
     if s["fit"]:
-        lines.append("closed-loop fit (own training states; held-out rate of the main experiment):")
+        lines.append("closed-loop fit (first states of the own training demonstrations; held-out rate of the "
+                     "main experiment):")
         for name, c in s["fit"]["conditions"].items():
             held = ("no main records" if c["heldout_rate_pct"] is None
                     else f"held-out {format_number(c['heldout_rate_pct'])}%")

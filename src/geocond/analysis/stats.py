@@ -94,7 +94,7 @@ def paired_test_without_seeds(a: Mapping[PairKey, bool], b: Mapping[PairKey, boo
 
 
 def contrast_stats(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool]) -> dict:
-    """Everything Table 2 and Sec. 3 report for one contrast, over the (identical) key set.
+    """Everything Table 3 and Sec. 3 report for one contrast, over the (identical) key set.
 
     Returns plain-keyed dicts (seed/task values as ints); the caller turns keys into strings.
     ``loso`` and ``without_task_pp`` leave out entries that would leave no keys (one seed / one task);

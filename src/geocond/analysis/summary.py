@@ -21,7 +21,7 @@ def _ordered(values: Iterable) -> list:
 
 
 def condition_order(names: Iterable[str]) -> list[str]:
-    """The study's conditions in registry order (Table 1), then any others in order of first
+    """The study's conditions in registry order (Table 1, the condition matrix), then any others in order of first
     appearance: the summary does not depend on the order the record files were read in."""
     names = _ordered(names)
     known = [c for c in CONDITIONS if c in names]

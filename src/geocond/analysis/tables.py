@@ -1,4 +1,7 @@
-"""LaTeX (booktabs, ready to ``\\input``) and HTML renderings of the paper's tables.
+"""LaTeX (booktabs, ready to ``\\input``) and HTML renderings of the paper's tables, titled with
+the paper's numbering: Table 1 ``conditions``, Table 2 ``main``, Table 3 ``sensitivity``, Table 4
+``layout``, App. B ``training``, App. C ``cells``, Sec. 3.3 ``frame``; ``knockout`` and ``fit`` are
+beyond the paper.
 
 Each builder returns a :class:`Table` (or None when its experiment has no records); cells are
 plain text with U+2212 for minus and U+2013 for ranges, escaped for LaTeX on rendering.
@@ -14,6 +17,7 @@ from geocond.stages import STAGES
 MINUS = "\u2212"
 DASH = "\u2013"
 DAGGER = "\u2020"
+ARROW = "\u2192"
 PLUS_MINUS = "\u00b1"
 NONE = "---"
 NOT_FINITE = "n/a"
@@ -75,10 +79,6 @@ def format_seeds(seeds: list[int]) -> str:
     return ("seed " if len(seeds) == 1 else "seeds ") + ", ".join(map(str, seeds))
 
 
-def _sentence(text: str) -> str:
-    return text[:1].upper() + text[1:]
-
-
 def format_count(c: dict) -> str:
     """A condition's successes over n with its rate, as Sec. 3.2 prints them: "10/60 (16.7%)"."""
     rate = "" if c["rate_pct"] is None else f" ({format_number(c['rate_pct'])}%)"
@@ -100,11 +100,22 @@ def format_parameters(n: int) -> str:
     return f"{n:,}"
 
 
+def format_trainable(c: dict) -> str:
+    """A condition's trainable-parameter count (summary["conditions"]): its seeds' one count, their
+    range where they differ, n/a without a training summary that gives it."""
+    by_seed = c["trainable_parameters_by_seed"]
+    if c["trainable_parameters"] is not None:
+        return format_parameters(c["trainable_parameters"])
+    if by_seed:
+        return f"{format_parameters(min(by_seed.values()))}{DASH}{format_parameters(max(by_seed.values()))}"
+    return NOT_FINITE
+
+
 # ---------------------------------------------------------------- rendering
 _TEX_ESCAPE = {
     "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
     "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
-    MINUS: "$-$", DASH: "--", "\u2014": "---", DAGGER: r"$^\dagger$", PLUS_MINUS: r"$\pm$",
+    MINUS: "$-$", DASH: "--", ARROW: r"$\to$", "\u2014": "---", DAGGER: r"$^\dagger$", PLUS_MINUS: r"$\pm$",
 }
 
 
@@ -199,14 +210,59 @@ def _sorted_seeds_tasks(main: dict) -> tuple[list[str], list[str]]:
     return sorted(seeds, key=float), sorted(tasks, key=float)
 
 
+def _pathway_text(c: dict) -> str:
+    return {"none": NONE, "tokens": "tokens", "decay_gate": "decay gate"}.get(c["pathway"], c["pathway"])
+
+
+def _feeds_text(c: dict) -> str:
+    """What a condition feeds where (Table 1's route), from the registry's fields."""
+    if c["token_features"]:
+        via = (f" via Linear {c['token_features_dim']}{ARROW}{c['token_embed_dim']} + GELU"
+               if c["token_embed_dim"] else "")
+        return f"{c['token_features']} ({c['token_features_dim']}-d){via} into the input projection"
+    if c["gate_features"]:
+        shuffled = "; permuted in time in training" if c["shuffle_gate_features_in_training"] else ""
+        return f"{c['gate_features']} ({c['gate_features_dim']}-d) into every GDN decay gate (Eq. 1){shuffled}"
+    return NONE
+
+
+def conditions_table(summary: dict) -> Table | None:
+    """Table 1, the condition matrix: per condition its pathway, content and role (the registry),
+    what it feeds where, and its trainable-parameter count from the training summaries."""
+    conditions = summary["conditions"]
+    if not conditions:
+        return None
+    rows = []
+    for name, c in conditions.items():
+        rows.append([name, _pathway_text(c), c["content"], c["role"], _feeds_text(c), format_trainable(c)])
+    counts = [n for c in conditions.values() for n in c["trainable_parameters_by_seed"].values()]
+    missing = [name for name, c in conditions.items() if not c["trainable_parameters_by_seed"]]
+    notes = []
+    if counts:
+        spread = (max(counts) - min(counts)) / min(counts) * 100.0 if min(counts) else 0.0
+        notes.append(f"Trainable parameters as the runs' training summaries report them "
+                     f"(trainable_parameters): {format_parameters(min(counts))}{DASH}"
+                     f"{format_parameters(max(counts))}, within {format_number(spread, 2)}% of each other.")
+    if missing:
+        why = ("no training summaries were given (geocond analyze --training), and records alone do not carry "
+               "it" if not counts else "none of their training summaries gives trainable_parameters")
+        notes.append(f"{NOT_FINITE}: the count is read from each run's training summary; for "
+                     f"{', '.join(missing)} {why}.")
+    return Table("conditions", ["condition", "pathway", "content", "role", "feeds", "trainable"], rows,
+                 "lllllr", notes=notes,
+                 title="Table 1. Condition matrix: pathway, content, role, what each condition feeds where, "
+                       "and its trainable-parameter count.")
+
+
 def main_table(summary: dict) -> Table | None:
-    """Table 1: condition, success k/n, rate [Wilson], wins-losses and p vs baseline; rate desc."""
+    """Table 2: condition, success k/n, rate [Wilson], wins-losses and p vs baseline; rate desc."""
     main = summary["main"]
     if not main:
         return None
     conds = sorted(main["conditions"].items(), key=lambda kv: -kv[1]["rate_pct"])
-    # Contrasts vs the baseline that a failed run touches carry a dagger; the footnote gives them
-    # with the failed seeds left out of both conditions (Table 1's footnote for b1 seed 0).
+    # Contrasts vs the baseline that a failed run touches carry a dagger; the footnote gives every
+    # contrast a failed run touches with the failed seeds left out of both conditions, and each
+    # condition's count over the keys left (Table 2's footnote and Sec. 3.2 for b1 seed 0).
     excluded = {c["a"]: c["excluding_failed"] for c in main["contrasts"][:len(main["conditions"]) - 1]
                 if c["excluding_failed"]}
     rows = []
@@ -220,25 +276,39 @@ def main_table(summary: dict) -> Table | None:
                                     + (DAGGER if name in excluded else ""),
         ])
     notes = []
-    if excluded:
+    # every contrast a failed run touches: those vs the baseline in the table's order, then the others
+    rank = {name: i for i, (name, _) in enumerate(conds)}
+    baseline_contrasts = main["contrasts"][:len(main["conditions"]) - 1]
+    touched, seen = [], set()
+    for c in (sorted(baseline_contrasts, key=lambda c: rank[c["a"]])
+              + main["contrasts"][len(main["conditions"]) - 1:]):
+        if c["excluding_failed"] and (c["a"], c["b"]) not in seen:
+            seen.add((c["a"], c["b"]))
+            touched.append(c)
+    if touched:
         failed = ", ".join(f"{f['condition']} seed {f['seed']}" for f in summary["failed_runs"]
                            if f["condition"] in main["conditions"])
-        parts = []
-        for name, _ in conds:
-            if name in excluded:
-                ex = excluded[name]
-                result = (f"is {format_wins_losses(ex['wins'], ex['losses'])}, p = {format_p_value(ex['p'])}"
-                          if ex["paired_n"]
-                          else "has no keys left")
-                parts.append(f"excluding {format_seeds(ex['seeds'])} from both conditions, "
-                             f"{name} vs. {main['baseline']} {result}")
-        notes.append(f"{DAGGER}Training did not converge for {failed}. {_sentence('; '.join(parts))}.")
+        by_seeds: dict[tuple, list[str]] = {}
+        for c in touched:
+            ex = c["excluding_failed"]
+            if ex["paired_n"]:
+                (a, ca), (b, cb) = ex["conditions"].items()
+                part = (f"{a} scores {format_count(ca)} and {b} {format_count(cb)}: {a} vs. {b} is "
+                        f"{format_wins_losses(ex['wins'], ex['losses'])}, p = {format_p_value(ex['p'])}")
+            else:
+                part = f"{c['a']} vs. {c['b']} has no keys left"
+            by_seeds.setdefault(tuple(ex["seeds"]), []).append(part)
+        sentences = [f"Excluding {format_seeds(list(seeds))} from both conditions, {'; '.join(parts)}."
+                     for seeds, parts in by_seeds.items()]
+        notes.append(f"{DAGGER}Training did not converge for {failed}. " + " ".join(sentences))
     return Table("main", ["condition", "success", "rate [Wilson interval]",
-                          "vs. baseline (wins\u2013losses, p)"], rows, "lccc", notes=notes)
+                          "vs. baseline (wins\u2013losses, p)"], rows, "lccc", notes=notes,
+                 title="Table 2. Held-out success and paired exact McNemar tests vs. the baseline over identical "
+                       "(seed, task, episode) keys.")
 
 
 def sensitivity_table(summary: dict) -> Table | None:
-    """Table 2: per contrast, per-seed differences, LOSO range, difference without each task."""
+    """Table 3: per contrast, per-seed differences, LOSO range, difference without each task."""
     main = summary["main"]
     if not main or not main["contrasts"]:
         return None
@@ -259,11 +329,14 @@ def sensitivity_table(summary: dict) -> Table | None:
         )
     cols = (["contrast"] + [f"seed {s}" for s in seeds] + ["LOSO range"]
             + [f"without task {t}" for t in tasks])
-    return Table("sensitivity", cols, rows, "l" + "r" * len(seeds) + "c" + "r" * len(tasks))
+    return Table("sensitivity", cols, rows, "l" + "r" * len(seeds) + "c" + "r" * len(tasks),
+                 title="Table 3. Exploratory success differences (percentage points): per seed, "
+                       "leave-one-seed-out (LOSO) range, and without each task.")
 
 
 def cells_table(summary: dict) -> Table | None:
-    """Appendix C: successes per (seed, task) cell, grouped by seed, with the total."""
+    """Appendix C: successes per (seed, task) cell, grouped by seed, with the totals per seed
+    (App. C's "c2: 13/12/6") and over all seeds."""
     main = summary["main"]
     if not main:
         return None
@@ -273,34 +346,48 @@ def cells_table(summary: dict) -> Table | None:
         row = [name]
         for s in seeds:
             row += [str(c["cells"][f"{s}/{t}"]) if f"{s}/{t}" in c["cells"] else NONE for t in tasks]
+        row += [str(c["per_seed"][s]["successes"]) if s in c["per_seed"] else NONE for s in seeds]
         rows.append(row + [str(c["successes"])])
-    cols = ["condition"] + [f"t{t}" for _ in seeds for t in tasks] + ["total"]
-    groups = [("", 1)] + [(f"seed {s}", len(tasks)) for s in seeds] + [("", 1)]
-    align = "l" + "".join("c" * len(tasks) + "|" for _ in seeds) + "c"
-    return Table("cells", cols, rows, align, groups)
+    cols = ["condition"] + [f"t{t}" for _ in seeds for t in tasks] + [f"seed {s}" for s in seeds] + ["all"]
+    groups = [("", 1)] + [(f"seed {s}", len(tasks)) for s in seeds] + [("total", len(seeds) + 1)]
+    align = "l" + "".join("c" * len(tasks) + "|" for _ in seeds) + "c" * len(seeds) + "c"
+    return Table("cells", cols, rows, align, groups,
+                 title="App. C. Successes per (seed, task) cell, with the totals per seed and over all seeds.")
 
 
 def layout_table(summary: dict) -> Table | None:
-    """Table 3: success, reach %, mean min EE-object distance per shift."""
+    """Table 4: success, reach %, mean min EE-object distance per shift, over the valid placements;
+    where any placement could not be made, a fourth group counts those left out per cell."""
     layout = summary["layout"]
     if not layout:
         return None
     shifts = sorted({s for by in layout.values() for s in by}, key=float)
     ns = {g["n"] for by in layout.values() for g in by.values()}
     common_n = ns.pop() if len(ns) == 1 else None
+    invalid = sum(g.get("invalid_placements", 0) for by in layout.values() for g in by.values())
     rows = []
     for name, by in layout.items():
         succ = [NONE if s not in by else (str(by[s]["successes"]) if common_n
                                           else f"{by[s]['successes']}/{by[s]['n']}") for s in shifts]
         reach = [format_percent(by[s]["stages_pct"]["reach"]) if s in by else NONE for s in shifts]
         dist = [format_number(by[s]["mean_min_dist_m"], 3) if s in by else NONE for s in shifts]
-        rows.append([name] + succ + reach + dist)
+        rejected = [str(by[s].get("invalid_placements", 0)) if s in by else NONE for s in shifts] if invalid else []
+        rows.append([name] + succ + reach + dist + rejected)
     k = len(shifts)
-    cols = ["condition"] + [f"{s} cm" for s in shifts] * 3
     groups = [("", 1), (f"success /{common_n}" if common_n else "success", k), ("reach %", k),
-              ("min EE\u2013obj (m)", k)]
-    align = "l" + "c" * k + "|" + "c" * k + "|" + "c" * k
-    return Table("layout", cols, rows, align, groups)
+              ("min EE\u2013obj (m)", k)] + ([("invalid placements", k)] if invalid else [])
+    cols = ["condition"] + [f"{s} cm" for s in shifts] * (len(groups) - 1)
+    align = "l" + "|".join("c" * k for _ in groups[1:])
+    if invalid:
+        notes = [f"{invalid} placement{'s' if invalid != 1 else ''} could not be made (the displaced object "
+                 "would interpenetrate another or slide while settling: displacement.valid false in the "
+                 "records). Each is recorded as a failure without a rollout; here it is left out of n, of the "
+                 "reach rate and of the distance mean, and counted under invalid placements."]
+    else:
+        notes = ["Every placement could be made (no invalid placement left out)."]
+    return Table("layout", cols, rows, align, groups, notes=notes,
+                 title="Table 4. Physical layout shift: success, reach and mean minimum end-effector\u2013object "
+                       "distance per shift, over the valid placements.")
 
 
 def frame_table(summary: dict) -> Table | None:
@@ -316,7 +403,9 @@ def frame_table(summary: dict) -> Table | None:
                         + [format_percent(g["stages_pct"][s]) for s in STAGES]
                         + [format_number(g["mean_min_dist_m"], 3)])
     cols = ["condition", "angle (deg)", "success"] + [f"{s} %" for s in STAGES] + ["min EE\u2013obj (m)"]
-    return Table("frame", cols, rows, "lrc" + "r" * len(STAGES) + "c", midrules_before=breaks)
+    return Table("frame", cols, rows, "lrc" + "r" * len(STAGES) + "c", midrules_before=breaks,
+                 title="Sec. 3.3. Frame relabeling: success, stage rates and mean minimum end-effector\u2013object "
+                       "distance per state-only policy and angle.")
 
 
 def knockout_table(summary: dict) -> Table | None:
@@ -339,7 +428,9 @@ def knockout_table(summary: dict) -> Table | None:
             ])
     cols = ["condition", "knockout", "success", "rate [Wilson interval]", "reach %",
             "min EE\u2013obj (m)", "vs. main (wins\u2013losses, p)", "diff (pp)", "paired n"]
-    return Table("knockout", cols, rows, "llccrcccr", midrules_before=breaks)
+    return Table("knockout", cols, rows, "llccrcccr", midrules_before=breaks,
+                 title="Gate knockout (beyond the paper): success with the gate adapter's input replaced, "
+                       "paired with the same condition's main rollouts.")
 
 
 def fit_table(summary: dict) -> Table | None:
@@ -363,12 +454,14 @@ def fit_table(summary: dict) -> Table | None:
     cols = ["condition"] + [f"t{t}" for _ in seeds for t in tasks] + ["own states", "fit %", "held-out %"]
     groups = [("", 1)] + [(f"seed {s}", len(tasks)) for s in seeds] + [("", 3)]
     align = "l" + "".join("c" * len(tasks) + "|" for _ in seeds) + "ccc"
-    notes = ["Closed-loop success on the policy's own training initial states (the states its "
-             "demonstrations start from), beside the held-out rate of the main experiment."]
+    notes = ["Closed-loop success of each policy rolled out from the first simulator state of its own "
+             "training demonstrations, beside the held-out rate of the main experiment."]
     if fit["not_fitting"]:
         notes.append(f"{DAGGER}The policy failed all of its own training states of this task: it did not fit "
                      "them, so its held-out failures there say nothing about generalisation.")
-    return Table("fit", cols, rows, align, groups, notes=notes)
+    return Table("fit", cols, rows, align, groups, notes=notes,
+                 title="Closed-loop fit check (beyond the paper): successes per (seed, task) on each policy's "
+                       "own training start states.")
 
 
 def training_table(summary: dict) -> Table | None:
@@ -397,10 +490,12 @@ def training_table(summary: dict) -> Table | None:
         notes.append(f"{DAGGER}Did not converge{limit}; the contrasts are also reported with this seed "
                      "excluded from both conditions.")
     cols = ["condition"] + [f"seed {s}" for s in seeds] + [f"mean {PLUS_MINUS} sd", "converged"]
-    return Table("training", cols, rows, "l" + "r" * len(seeds) + "cc", notes=notes)
+    return Table("training", cols, rows, "l" + "r" * len(seeds) + "cc", notes=notes,
+                 title="App. B. Final training L1 per condition and seed (an optimisation diagnostic only).")
 
 
 BUILDERS = {
+    "conditions": conditions_table,
     "main": main_table,
     "sensitivity": sensitivity_table,
     "cells": cells_table,

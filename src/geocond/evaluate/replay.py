@@ -2,16 +2,22 @@
 
 A record names the task, the initial-state id, the seed, the variant and the sim settings
 (``eval_settings.sim``); its trajectory (:mod:`geocond.evaluate.trajectory`) holds the executed
-actions. :func:`replay_episode` resets a :class:`geocond.sim.env.LiberoTaskEnv` built with those
+actions. An episode of an experiment that starts from training (fit, frame) names instead the
+training demonstration it started from (``episode``: its ``demo_N`` index; ``start_state``: the
+demos file, as the manifest gave its path, and the start's SHA-256), and the replay reads that
+demonstration's first state back from the file (:func:`geocond.evaluate.episode.record_start`;
+a relative path is relative to the folder the evaluation ran in, as the workflow's jobs all run).
+:func:`replay_episode` resets a :class:`geocond.sim.env.LiberoTaskEnv` built with those
 settings, starts the scene exactly as the rollout did (:func:`geocond.evaluate.episode.start_scene`:
-reset, settling and the layout diagnostic's displacement, :mod:`geocond.evaluate.episode`), executes the stored actions one by one
+reset, settling and the layout diagnostic's displacement, or the demonstration's first state,
+:mod:`geocond.evaluate.episode`), executes the stored actions one by one
 and tracks the stages again, optionally handing every n-th rendered observation to a callback (the
 videos, :mod:`geocond.evaluate.videos`). No policy runs: the frame diagnostic's actions are stored in
 the world frame, a knockout only changed what the policy read.
 
 Only the cameras and their size differ from the evaluation's settings: rendering reads the
 simulator's state and never changes it. The simulator is deterministic given the task, the
-initial state, the seed and the actions on one MuJoCo build, so on the machine that evaluated an
+initial state (or start state), the seed and the actions on one MuJoCo build, so on the machine that evaluated an
 episode its replay reproduces the stored poses bit for bit (the test measures a deviation of 0);
 :func:`replay_differences` allows :data:`POSITION_TOLERANCE_M` on every stored position and
 :data:`DISTANCE_TOLERANCE_M` on the minimum EE-object distance, margins for another CPU's rounding
@@ -31,7 +37,7 @@ from typing import Callable
 import numpy as np
 
 from geocond.errors import InputError
-from geocond.evaluate.episode import displacement_failure, episode_outcome, start_scene
+from geocond.evaluate.episode import displacement_failure, episode_outcome, record_start, start_scene
 from geocond.evaluate.trajectory import Trajectory, TrajectoryRecorder, trajectory_of
 from geocond.experiments import EXPERIMENTS, get_experiment
 from geocond.geometry import POSE
@@ -147,10 +153,13 @@ def replay_episode(env, rec: EpisodeRecord, traj: Trajectory, on_frame: Callable
                          f"({rec.error}); there is nothing to replay")
     if frame_every < 1:
         raise InputError(f"frame_every {frame_every}: expected a whole number >= 1")
-    variant = get_experiment(rec.experiment).episode_variant(rec.level)
+    exp = get_experiment(rec.experiment)
+    variant = exp.episode_variant(rec.level)
+    # Fit and frame episodes started at a training demonstration's first state: read it back.
+    start = record_start(rec) if exp.init_states == "train" else None
     tracker, recorder = StageTracker(env.cfg.stages), TrajectoryRecorder()
     steps = traj.steps
-    obs, disp = start_scene(env, rec.episode, rec.seed, variant)
+    obs, disp = start_scene(env, rec.episode, rec.seed, variant, start)
     tracker.update(obs)
     recorder.observed(obs)
     if on_frame is not None:

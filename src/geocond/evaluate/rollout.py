@@ -27,15 +27,17 @@ import numpy as np
 import torch
 
 from geocond.actions import ACTION_FRAMES, ActionHistory, executed_action
-from geocond.data.manifest import initial_states, load_manifest
+from geocond.data.manifest import initial_states, load_manifest, training_split
+from geocond.conditions import CONDITIONS
 from geocond.errors import InputError
-from geocond.evaluate.episode import displacement_failure, episode_outcome, start_scene
+from geocond.evaluate.episode import DemoStart, displacement_failure, episode_outcome, load_demo_starts, start_scene
 from geocond.evaluate.partial import CellOutput
 from geocond.evaluate.trajectory import TrajectoryRecorder, stored_action
 from geocond.experiments import get_experiment
 from geocond.hashing import sha256_tree
 from geocond.inputs import INPUTS, input_encoder
 from geocond.model.factory import load_policy
+from geocond.model.saved_policy import SAVED_CONFIG_FILE, SavedPolicyConfig
 from geocond.model.vision import VisionEncoder
 from geocond.records import EpisodeRecord, identity_key
 from geocond.serialization import dataclass_to_dict
@@ -122,12 +124,25 @@ class PolicyRunner:
 
 @dataclass
 class EpisodeSpec:
-    """What distinguishes one rollout from another within a cell."""
+    """What distinguishes one rollout from another within a cell. ``episode``: a held-out
+    experiment's benchmark initial-state id; for an experiment that starts from training (fit,
+    frame) the training demonstration's index (``demo_N``), whose first state ``start`` is."""
 
     experiment: str  # a key of geocond.experiments.EXPERIMENTS
-    episode: int  # init-state id
+    episode: int  # init-state id, or demo index (experiments that start from training)
     seed: int
     variant: int | float | str | None = None  # the experiment's variant value
+    start: DemoStart | None = None  # the training demonstration's start (experiments from training only)
+
+    def __post_init__(self):
+        from_training = get_experiment(self.experiment).init_states == "train"
+        if from_training != (self.start is not None):
+            raise InputError(f"episode {self.episode} of experiment {self.experiment!r}: " + (
+                "starts from a training demonstration's first state; give its start" if from_training
+                else "starts from a benchmark initial state; it takes no demonstration start"))
+        if self.start is not None and self.start.demo != self.episode:
+            raise InputError(f"episode {self.episode}: its start is demo_{self.start.demo}'s; the episode of a "
+                             "training start is its demo's index")
 
     @property
     def identity(self) -> dict:
@@ -148,7 +163,9 @@ def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
     relabel = FrameRelabel(variant.relabel_deg) if variant.relabel_deg else None
     out: dict = {"steps": 0, "error": None, "details": {}}
     try:
-        obs, disp = start_scene(env, spec.episode, spec.seed, variant)
+        if spec.start is not None:
+            out["details"]["start_state"] = spec.start.to_record()
+        obs, disp = start_scene(env, spec.episode, spec.seed, variant, spec.start)
         if disp is not None:
             out["details"]["displacement"] = disp.to_dict()
         tracker.update(obs)
@@ -241,6 +258,21 @@ def evaluate_cell(
     return records
 
 
+def check_policy_fits_the_cells(exp, policy_dir, seed: int, values: list) -> None:
+    """Refuse cells whose records would misdescribe the saved policy (read from its config.json,
+    before anything heavy is loaded): records take the policy's seed, and a knockout needs a gate."""
+    saved = SavedPolicyConfig.read(policy_dir)
+    config_file = Path(policy_dir) / SAVED_CONFIG_FILE
+    if int(seed) != int(saved.config.seed):
+        raise InputError(f"evaluate --seed {seed}: {config_file} was trained with seed {saved.config.seed} "
+                         f"(field 'config.seed'), and its records carry that seed; expected --seed {saved.config.seed}")
+    knockouts = [v for v in values if exp.episode_variant(v).knockout is not None]
+    if knockouts and not saved.config.condition_spec.uses_gate:
+        raise InputError(f"evaluate --experiment {exp.name}: policy {saved.policy!r} ({config_file}) has no gate "
+                         f"adapter to knock out; expected a policy of a gate condition "
+                         f"({', '.join(c for c, spec in CONDITIONS.items() if spec.uses_gate)})")
+
+
 def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, tasks: list[int], seed: int,
                           variants: list[str], n_states: int | None, settings, device,
                           outs: list) -> dict[int, list[EpisodeRecord]]:
@@ -254,6 +286,12 @@ def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, tasks: lis
         raise InputError(f"evaluate --experiment {experiment}: takes no --variants (got {variants})")
     if exp.variant_field is not None and not variants:
         raise InputError(f"evaluate --experiment {experiment}: needs --variants (values of {exp.variant_field})")
+    try:
+        values = [exp.parse_variant(v) for v in variants]
+    except InputError as err:
+        raise InputError(f"evaluate --variants: {err}") from None
+    if (why := exp.variant_problem(values)) is not None:
+        raise InputError(f"evaluate --variants: {why}")
     if n_states is not None and n_states < 1:
         raise InputError(f"evaluate --episodes {n_states}: expected a positive number of initial states")
     if len(outs) != len(tasks):
@@ -264,6 +302,7 @@ def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, tasks: lis
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     with contextlib.ExitStack() as stack:
         cells = [stack.enter_context(CellOutput(out, log)) for out in outs]
+        check_policy_fits_the_cells(exp, policy_dir, seed, values)
         return _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_states, settings,
                                 device, cells, log)
 
@@ -296,12 +335,15 @@ def _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_st
     results = {}
     for task, cell in zip(tasks, cells):
         states, source = initial_states(manifest, task, exp.init_states, n_states)
+        # Fit and frame start from the training demonstrations' own first states (ids: demo indices).
+        starts = (load_demo_starts(training_split(manifest, task)["file"], states) if exp.init_states == "train"
+                  else [None] * len(states))
         provenance = {"condition": loaded.spec.name, "task": task, "checkpoint_sha256": checkpoint,
                       "eval_settings": {"backbone": dataclass_to_dict(backbone_cfg)}}
         if source is not None:
             provenance["init_states_from"] = source
-        specs = [EpisodeSpec(experiment=experiment, episode=int(s), seed=int(seed), variant=v)
-                 for v in values for s in states]
+        specs = [EpisodeSpec(experiment=experiment, episode=int(s), seed=int(seed), variant=v, start=start)
+                 for v in values for s, start in zip(states, starts)]
         log(f"[evaluate] {experiment}: {loaded.spec.name} seed {seed} task {task}, states {states}"
             + (f" ({source})" if source else "") + (f", {exp.variant_field} {values}" if exp.variant_field else ""))
         with LiberoTaskEnv(task, sim_cfg) as env:
