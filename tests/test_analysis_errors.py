@@ -193,7 +193,7 @@ def invalid_placement(shift, task, episode, cond="c0", start_dist=0.2):
 
 def test_an_invalid_layout_placement_is_left_out_of_n_and_the_distances_and_counted_per_cell(tmp_path, capsys):
     valid = {"valid": True, "attempts": 1, "reasons": []}
-    layout = [good(task=t, episode=e, experiment="layout", shift_cm=10, min_ee_obj_dist=0.05 + 0.01 * e,
+    layout = [good(task=t, episode=e, experiment="layout", shift_cm=10, min_ee_obj_dist=0.05 + 0.01 * e + 0.01 * t,
                    displacement={**valid, "requested_cm": 10})
               for t, episodes in ((0, range(3)), (4, range(1))) for e in episodes]
     layout += [invalid_placement(10, 4, e) for e in (1, 2)]  # task 4: two of three cannot be made
@@ -207,9 +207,9 @@ def test_an_invalid_layout_placement_is_left_out_of_n_and_the_distances_and_coun
     s = json.loads((out / "summary.json").read_text())
     assert s["records"]["invalid_placements"] == 8
     cell = s["layout"]["c0"]["10"]
-    assert (cell["successes"], cell["n"], cell["errors"]) == (2, 4, 0)  # episodes 0, 2 of task 0 and 0 of task 4
-    assert cell["mean_min_dist_m"] == pytest.approx((0.05 + 0.06 + 0.07 + 0.05) / 4)  # not the 0.2 start distances
-    assert cell["stages_pct"]["reach"] == 100.0 and cell["rate_pct"] == 50.0
+    assert (cell["successes"], cell["n"], cell["errors"]) == (3, 4, 0)  # episodes 0, 2 of task 0 and 0 of task 4
+    assert cell["mean_min_dist_m"] == pytest.approx((0.05 + 0.06 + 0.07 + 0.09) / 4)  # not the 0.2 start distances
+    assert cell["stages_pct"]["reach"] == 100.0 and cell["rate_pct"] == 75.0
     assert (cell["invalid_placements"], cell["invalid_placements_by_task"]) == (2, {"0": 0, "4": 2})
     assert s["layout"]["c0"]["0"]["invalid_placements"] == 0 and s["layout"]["c0"]["0"]["n"] == 6
     none = s["layout"]["f0"]["10"]
@@ -217,13 +217,13 @@ def test_an_invalid_layout_placement_is_left_out_of_n_and_the_distances_and_coun
     assert none["rate_pct"] is None and none["mean_min_dist_m"] is None and none["stages_pct"]["reach"] is None
     tex = (out / "tables" / "layout.tex").read_text()
     assert r"\multicolumn{2}{c}{invalid placements}" in tex
-    assert "c0 & 3/6 & 2/4 & 100 & 100 & 0.040 & 0.058 & 0 & 2 \\" in tex
-    assert "f0 & 3/6 & 0/0 & 100 & --- & 0.050 & --- & 0 & 6 \\" in tex
+    assert r"c0 & 4/6 & 3/4 & 100 & 100 & 0.040 & 0.068 & 0 & 2 \\" in tex
+    assert r"f0 & 4/6 & 0/0 & 100 & --- & 0.050 & --- & 0 & 6 \\" in tex
     assert "8 placements could not be made" in tex and "left out of n" in tex
     page = (out / "tables" / "layout.html").read_text()
     assert "invalid placements" in page and "8 placements could not be made" in page
     stdout = capsys.readouterr().out
-    assert "8 layout placement(s) could not be made" in stdout and "10: 2/4 (2 invalid)" in stdout
+    assert "8 layout placement(s) could not be made" in stdout and "10: 3/4 (2 invalid)" in stdout
 
 
 @pytest.mark.parametrize("over,field", [

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fixtures.paper_records import (CELLS, TASKS, TRAINING_L1, paper_records,  # noqa: E402
-                                    write_jsonl, write_training_summaries)
+from fixtures.paper_records import (CELLS, TASKS, TRAINABLE_PARAMETERS, TRAINING_L1,  # noqa: E402
+                                    paper_records, write_jsonl, write_training_summaries)
 
 from geocond.cli import main as cli_main  # noqa: E402
 
@@ -81,8 +81,8 @@ def r1(x: float) -> float:
     return round(x, 1) + 0.0  # + 0.0 turns -0.0 into 0.0
 
 
-# ------------------------------------------------------------------------- Table 1
-TABLE1 = [
+# ------------------------------------------------------------------------- Table 2
+TABLE2 = [
     # condition, k, rate, wilson lo, hi, wins, losses, p as printed
     ("f0-shuffled", 33, 36.7, 27.4, 47.0, 18, 7, "0.043"),
     ("c2", 31, 34.4, 25.4, 44.7, 16, 7, "0.093"),
@@ -93,8 +93,8 @@ TABLE1 = [
 ]
 
 
-@pytest.mark.parametrize("row", TABLE1, ids=[r[0] for r in TABLE1])
-def test_table1_success_rate_wilson_and_mcnemar_vs_baseline(summary, row):
+@pytest.mark.parametrize("row", TABLE2, ids=[r[0] for r in TABLE2])
+def test_table2_success_rate_wilson_and_mcnemar_vs_baseline(summary, row):
     cond, k, rate, lo, hi, wins, losses, p = row
     c = summary["main"]["conditions"][cond]
     assert (c["successes"], c["n"]) == (k, 90)
@@ -107,11 +107,63 @@ def test_table1_success_rate_wilson_and_mcnemar_vs_baseline(summary, row):
         assert printed(c["vs_baseline"]["p"], p)
 
 
-def test_table1_ordering_by_rate_in_main_tex(run):
+def test_table2_ordering_by_rate_in_main_tex(run):
     tex = (run / "tables" / "main.tex").read_text()
-    order = [tex.index(f"\n{cond} ") for cond, *_ in TABLE1]
+    order = [tex.index(f"\n{cond} ") for cond, *_ in TABLE2]
     assert order == sorted(order)
     assert "18--7, 0.043" in tex and "3--15, 0.0075" in tex and "36.7 [27.4, 47.0]" in tex
+
+
+# ------------------------------------------------------------------------- Table 1
+TABLE1 = [
+    # condition, pathway, content, role, what it feeds, trainable (the paper's counts, via the summaries)
+    ("c0", "---", "no object/goal geometry", "baseline", "---", "6,215,224"),
+    ("c1", "tokens", "same g\\_t via 6->2 MLP", "matched-input control",
+     "g (6-d) via Linear 6$\\to$2 + GELU into the input projection", "6,217,286"),
+    ("c2", "tokens", "relative geometry (14-d concat)", "pathway A", "rel14 (14-d) into the input projection",
+     "6,229,560"),
+    ("f0", "decay gate", "invariant increments g\\_t", "pathway B", "g (6-d) into every GDN decay gate (Eq. 1)",
+     "6,217,258"),
+    ("f0-shuffled", "decay gate", "shuffled training g\\_t", "alignment control",
+     "g (6-d) into every GDN decay gate (Eq. 1); permuted in time in training", "6,217,258"),
+    ("b1", "decay gate", "token clock", "content control", "clock (6-d) into every GDN decay gate (Eq. 1)",
+     "6,217,258"),
+]
+
+
+def test_table1_condition_matrix_route_feeds_and_trainable_count_from_the_training_summaries(trained_run):
+    from geocond.conditions import CONDITIONS
+
+    conditions = load_summary(trained_run)["conditions"]
+    assert list(conditions) == list(CONDITIONS)  # registry order; no state policy, none unregistered
+    for name, c in conditions.items():
+        reg = CONDITIONS[name]
+        assert (c["pathway"], c["content"], c["role"]) == (reg.pathway, reg.content, reg.role)
+        assert (c["token_features"], c["gate_features"]) == (reg.token_features, reg.gate_features)
+        assert c["trainable_parameters"] == TRAINABLE_PARAMETERS[name]
+        assert c["trainable_parameters_by_seed"] == {s: TRAINABLE_PARAMETERS[name] for s in ("0", "1", "2")}
+    assert conditions["c1"]["token_embed_dim"] == 2 and conditions["f0-shuffled"]["shuffle_gate_features_in_training"]
+    tex = (trained_run / "tables" / "conditions.tex").read_text()
+    check_booktabs(tex)
+    assert "condition & pathway & content & role & feeds & trainable \\\\" in tex
+    for row in TABLE1:
+        assert " & ".join(row) + " \\\\" in tex, row
+    assert "6,215,224--6,229,560, within 0.23\\% of each other" in tex  # Sec. 2: "within 0.25%"
+    page = (trained_run / "tables" / "conditions.html").read_text()
+    assert "<table" in page and "6,229,560" in page and "Linear 6\u21922 + GELU" in page
+
+
+def test_table1_without_training_summaries_has_no_count_and_says_why(run):
+    conditions = load_summary(run)["conditions"]
+    assert all(c["trainable_parameters"] is None and c["trainable_parameters_by_seed"] == {}
+               for c in conditions.values())
+    tex = (run / "tables" / "conditions.tex").read_text()
+    check_booktabs(tex)
+    assert "b1 & decay gate & token clock & content control & clock (6-d) into every GDN decay gate (Eq. 1) & n/a" \
+        in tex
+    note = tex[tex.index(r"\end{tabular}"):]
+    assert "no training summaries were given (geocond analyze --training)" in note
+    assert "6,2" not in tex  # no count that is not this study's
 
 
 # ------------------------------------------------------------------------- Sec. 3 paired tests
@@ -152,7 +204,7 @@ def test_sec3_shuffled_vs_c0_cell_signs(summary):
 def test_sec3_seed0_excluded_equals_loso_seed0(summary):
     b1_c0 = contrast(summary, "b1", "c0")["loso"]["0"]
     assert (b1_c0["wins"], b1_c0["losses"]) == (3, 8) and printed(b1_c0["p"], "0.227")
-    assert printed(b1_c0["p"], "0.23")  # Table 1 footnote
+    assert printed(b1_c0["p"], "0.23")  # Table 2 footnote
     f0_b1 = contrast(summary, "f0", "b1")["loso"]["0"]
     assert (f0_b1["wins"], f0_b1["losses"]) == (9, 4) and printed(f0_b1["p"], "0.267")
     # b1 10/60 (16.7%) vs c0 15/60 (25.0%) without seed 0
@@ -171,7 +223,7 @@ def test_sec32_declared_failed_run_reports_b1_vs_c0_pooled_and_without_seed0(dec
     ex = b1_c0["excluding_failed"]
     assert ex["seeds"] == [0] and ex["paired_n"] == 60
     assert (ex["wins"], ex["losses"]) == (3, 8)
-    assert printed(ex["p"], "0.23") and printed(ex["p"], "0.227")  # Table 1 footnote, Sec. 3.2
+    assert printed(ex["p"], "0.23") and printed(ex["p"], "0.227")  # Table 2 footnote, Sec. 3.2
     assert r1(ex["diff_pp"]) == r1((10 - 15) / 60 * 100)  # 10/60 vs 15/60
     f0_b1 = contrast(s, "f0", "b1")["excluding_failed"]
     assert (f0_b1["wins"], f0_b1["losses"]) == (9, 4) and printed(f0_b1["p"], "0.267")
@@ -179,7 +231,7 @@ def test_sec32_declared_failed_run_reports_b1_vs_c0_pooled_and_without_seed0(dec
         assert contrast(s, a, b)["excluding_failed"] is None  # b1 not involved
 
 
-def test_sec32_table1_footnote_marks_b1_and_gives_the_excluded_contrast(declared_run):
+def test_sec32_table2_footnote_marks_b1_and_gives_the_excluded_contrast(declared_run):
     tex = (declared_run / "tables" / "main.tex").read_text()
     assert "b1 & 10/90 & 11.1 [6.1, 19.3] & 3--15, 0.0075$^\\dagger$ \\\\" in tex
     assert tex.count("$^\\dagger$") == 2  # the b1 row and its footnote
@@ -187,6 +239,24 @@ def test_sec32_table1_footnote_marks_b1_and_gives_the_excluded_contrast(declared
     assert "b1 seed 0" in note and "b1 vs. c0 is 3--8, p = 0.227" in note
     page = (declared_run / "tables" / "main.html").read_text()
     assert "3\u201315, 0.0075\u2020" in page and "b1 vs. c0 is 3\u20138, p = 0.227" in page
+
+
+def test_sec32_seed_excluded_counts_of_each_condition_beside_wins_losses_and_p(declared_run):
+    s = load_summary(declared_run)
+    b1_c0 = contrast(s, "b1", "c0")["excluding_failed"]
+    # "b1 scores 10/60 (16.7%) and c0 15/60 (25.0%): b1-c0 is 3-8, p=0.227"
+    assert {k: (v["successes"], v["n"]) for k, v in b1_c0["conditions"].items()} == {"b1": (10, 60), "c0": (15, 60)}
+    assert [r1(v["rate_pct"]) for v in b1_c0["conditions"].values()] == [16.7, 25.0]
+    f0_b1 = contrast(s, "f0", "b1")["excluding_failed"]
+    f0_seeds12 = sum(CELLS["f0"][3:])
+    assert {k: (v["successes"], v["n"]) for k, v in f0_b1["conditions"].items()} == {"f0": (f0_seeds12, 60),
+                                                                                     "b1": (10, 60)}
+    note = (declared_run / "tables" / "main.tex").read_text().split(r"\end{tabular}")[1]
+    assert ("Excluding seed 0 from both conditions, b1 scores 10/60 (16.7\\%) and c0 15/60 (25.0\\%): "
+            "b1 vs. c0 is 3--8, p = 0.227; f0 scores 15/60 (25.0\\%) and b1 10/60 (16.7\\%): "
+            "f0 vs. b1 is 9--4, p = 0.267.") in note
+    page = (declared_run / "tables" / "main.html").read_text()
+    assert "b1 scores 10/60 (16.7%) and c0 15/60 (25.0%): b1 vs. c0 is 3\u20138, p = 0.227" in page
 
 
 def test_sec32_failed_seed_is_found_in_the_training_summaries(trained_run, declared_run):
@@ -247,8 +317,8 @@ def test_summary_without_training_summaries_has_no_fit_table(run, summary):
     assert not (run / "tables" / "training.tex").exists()
 
 
-# ------------------------------------------------------------------------- Table 2
-TABLE2 = [
+# ------------------------------------------------------------------------- Table 3
+TABLE3 = [
     # a, b, seed 0, seed 1, seed 2, LOSO range, without task 8
     ("c1", "f0", -10.0, -6.7, 13.3, [-8.3, 3.3], -6.7),
     ("c2", "c0", 20.0, 16.7, -6.7, [5.0, 18.3], 11.7),
@@ -258,8 +328,8 @@ TABLE2 = [
 ]
 
 
-@pytest.mark.parametrize("row", TABLE2, ids=[f"{r[0]}-{r[1]}" for r in TABLE2])
-def test_table2_per_seed_loso_and_without_task8(summary, row):
+@pytest.mark.parametrize("row", TABLE3, ids=[f"{r[0]}-{r[1]}" for r in TABLE3])
+def test_table3_per_seed_loso_and_without_task8(summary, row):
     a, b, s0, s1, s2, loso, wo8 = row
     c = contrast(summary, a, b)
     assert {k: r1(v) for k, v in c["per_seed_pp"].items()} == {"0": s0, "1": s1, "2": s2}
@@ -271,7 +341,7 @@ def test_table2_per_seed_loso_and_without_task8(summary, row):
     assert sorted(c["without_task_pp"], key=int) == [str(t) for t in TASKS]
 
 
-def test_table2_sensitivity_tex_rows(run):
+def test_table3_sensitivity_tex_rows(run):
     tex = (run / "tables" / "sensitivity.tex").read_text()
     assert r"c1 $-$ f0 & $-$10.0 & $-$6.7 & 13.3 & [$-$8.3, 3.3] &" in tex
     assert r"without task 8" in tex
@@ -288,10 +358,22 @@ def test_appendix_c_cells_and_totals(summary):
     assert [sum(v for k, v in c2.items() if k.startswith(f"{s}/")) for s in (0, 1, 2)] == [13, 12, 6]
 
 
+def test_appendix_c_per_seed_totals(summary):
+    for cond, cells in CELLS.items():
+        per_seed = summary["main"]["conditions"][cond]["per_seed"]
+        assert per_seed == {str(s): {"successes": sum(cells[3 * i:3 * i + 3]), "n": 30}
+                            for i, s in enumerate((0, 1, 2))}
+    c2 = summary["main"]["conditions"]["c2"]["per_seed"]
+    assert [c2[s]["successes"] for s in ("0", "1", "2")] == [13, 12, 6]  # App. C: "c2: 13/12/6"
+
+
 def test_appendix_c_cells_tex(run):
     tex = (run / "tables" / "cells.tex").read_text()
-    assert "f0-shuffled & 7 & 2 & 4 & 6 & 2 & 0 & 9 & 1 & 2 & 33" in tex
-    assert r"\multicolumn{3}{c|}{seed 0}" in tex
+    check_booktabs(tex)
+    assert "f0-shuffled & 7 & 2 & 4 & 6 & 2 & 0 & 9 & 1 & 2 & 13 & 8 & 12 & 33 \\\\" in tex
+    assert "c2 & 6 & 5 & 2 & 4 & 8 & 0 & 6 & 0 & 0 & 13 & 12 & 6 & 31 \\\\" in tex
+    assert r"\multicolumn{3}{c|}{seed 0}" in tex and r"\multicolumn{4}{c}{total}" in tex
+    assert "seed 0 & seed 1 & seed 2 & all \\\\" in tex
 
 
 # ------------------------------------------------------------------------- Fig. 3 and stages
@@ -316,8 +398,8 @@ def test_frame_relabeling_numbers(summary):
     assert [g["successes"] for g in frame["state-abs-mlp"].values()] == [2, 0, 0]
 
 
-# ------------------------------------------------------------------------- Table 3
-TABLE3 = {
+# ------------------------------------------------------------------------- Table 4
+TABLE4 = {
     "c0": ([7, 1, 0], [70, 30, 10], [0.048, 0.061, 0.096]),
     "c2": ([12, 1, 0], [80, 50, 5], [0.054, 0.069, 0.102]),
     "f0": ([12, 1, 0], [70, 15, 10], [0.056, 0.075, 0.099]),
@@ -325,9 +407,9 @@ TABLE3 = {
 }
 
 
-@pytest.mark.parametrize("cond", list(TABLE3))
-def test_table3_layout_shift(summary, cond):
-    succ, reach, dist = TABLE3[cond]
+@pytest.mark.parametrize("cond", list(TABLE4))
+def test_table4_layout_shift(summary, cond):
+    succ, reach, dist = TABLE4[cond]
     by = summary["layout"][cond]
     assert list(by) == ["0", "5", "10"]
     assert [g["successes"] for g in by.values()] == succ
@@ -336,7 +418,7 @@ def test_table3_layout_shift(summary, cond):
     assert [round(g["mean_min_dist_m"], 3) for g in by.values()] == dist
 
 
-def test_table3_layout_tex_row(run):
+def test_table4_layout_tex_row(run):
     tex = (run / "tables" / "layout.tex").read_text()
     assert "f0-shuffled & 15 & 3 & 0 & 85 & 55 & 5 & 0.050 & 0.062 & 0.094" in tex
     assert "success /20" in tex
@@ -367,11 +449,26 @@ def check_booktabs(tex: str) -> None:
 
 def test_tables_are_booktabs_with_balanced_columns_and_html(run):
     names = {p.stem for p in (run / "tables").glob("*.tex")}
-    assert names == {"main", "sensitivity", "cells", "layout", "frame"}  # no knockout records
+    assert names == {"conditions", "main", "sensitivity", "cells", "layout", "frame"}  # no knockout records
     for name in names:
         check_booktabs((run / "tables" / f"{name}.tex").read_text())
         page = (run / "tables" / f"{name}.html").read_text()
         assert "<table" in page and "</table>" in page
+
+
+PAPER_NUMBERS = {"conditions": "Table 1.", "main": "Table 2.", "sensitivity": "Table 3.", "layout": "Table 4.",
+                 "cells": "App. C.", "training": "App. B.", "frame": "Sec. 3.3."}
+
+
+def test_tables_carry_the_papers_numbers_in_their_captions_and_the_report(trained_run):
+    for name, number in PAPER_NUMBERS.items():
+        tex = (trained_run / "tables" / f"{name}.tex").read_text()
+        assert tex.splitlines()[1].startswith(f"% {number} "), (name, tex.splitlines()[1])
+        page = (trained_run / "tables" / f"{name}.html").read_text()
+        assert f'<p class="geocond-caption">{number} ' in page, name
+    caption = (Path(__file__).resolve().parents[1] / "workflow" / "report" / "tables.rst").read_text()
+    for name, number in PAPER_NUMBERS.items():
+        assert f"``{name}`` ({number.rstrip('.')}" in caption, name
 
 
 def test_figures_exist_and_are_nonempty(run):
@@ -386,6 +483,7 @@ def test_summary_json_is_strict_json(run):
     text = (run / "summary.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
     data = json.loads(text)
-    assert set(data) == {"records", "main", "fit", "frame", "layout", "knockout", "training", "failed_runs"}
-    assert data["records"]["no_observation"] == 0
+    assert set(data) == {"records", "conditions", "main", "fit", "frame", "layout", "knockout", "training",
+                         "failed_runs"}
+    assert data["records"]["no_observation"] == 0 and data["records"]["invalid_placements"] == 0
     assert data["knockout"] == {} and data["fit"] == {}

@@ -207,7 +207,7 @@ def test_knockout_table_written(data, tmp_path):
     res = run_analysis([p], tmp_path / "out", baseline="base", allow_unknown_names=True)
     tex = (tmp_path / "out" / "tables" / "knockout.tex").read_text()
     assert "zero" in tex and "shuffle" in tex and r"\bottomrule" in tex
-    assert res.skipped_tables == ["training"]  # no training summaries given
+    assert res.skipped_tables == ["conditions", "training"]  # no registered condition, no training summaries
 
 
 def test_fit_check_counts_own_state_successes_and_flags_the_policy_that_fits_no_state_of_a_task(data, tmp_path):
@@ -233,6 +233,10 @@ def test_fit_check_counts_own_state_successes_and_flags_the_policy_that_fits_no_
     tex = (tmp_path / "out" / "tables" / "fit.tex").read_text()
     assert tex.count(r"0/2$^\dagger$") == 1  # the one cell x fits none of
     assert "did not fit" in tex
+    # true for official and scripted data alike: where the fit rollouts start
+    assert "rolled out from the first simulator state of its own training demonstrations" in tex
+    page = (tmp_path / "out" / "tables" / "fit.html").read_text()
+    assert "rolled out from the first simulator state of its own training demonstrations" in page
 
 
 def write_training(folder, runs):
@@ -277,9 +281,27 @@ def test_failed_seeds_are_left_out_of_both_conditions_of_each_affected_contrast(
     assert by_pair[("x", "base")]["excluding_failed"]["wins"] == by_pair[("x", "base")]["loso"]["7"]["wins"]
     note = (tmp_path / "out" / "tables" / "main.tex").read_text().split(r"\end{tabular}")[1].lower()
     assert "x seed 7, y seed 3" in note
-    assert "excluding seed 7 from both conditions, x vs. base is" in note
-    assert "excluding seed 3 from both conditions, y vs. base is" in note
-    assert "x - y: " in format_report(res) and "(excluding seeds 3, 7: no keys left)" in format_report(res)
+    # each condition's count over the keys left, beside wins, losses and p, per excluded-seed contrast
+    for pair, seeds in expected_excluded.items():
+        ex = by_pair[pair]["excluding_failed"]
+        a, b = outcomes(recs, "main", pair[0]), outcomes(recs, "main", pair[1])
+        rest = [k for k in a if k[0] not in seeds]
+        assert list(ex["conditions"]) == list(pair)
+        for name, o in zip(pair, (a, b)):
+            k = sum(o[key] for key in rest)
+            assert ex["conditions"][name] == {"successes": k, "n": len(rest),
+                                              "rate_pct": pytest.approx(100 * k / len(rest)) if rest else None}
+    xb, yb = by_pair[("x", "base")]["excluding_failed"], by_pair[("y", "base")]["excluding_failed"]
+    page = (tmp_path / "out" / "tables" / "main.html").read_text().lower()
+    assert (f"excluding seed 7 from both conditions, x scores {xb['conditions']['x']['successes']}/14 "
+            f"({100 * xb['conditions']['x']['successes'] / 14:.1f}%) and base "
+            f"{xb['conditions']['base']['successes']}/14") in page
+    assert f"x vs. base is {xb['wins']}--{xb['losses']}, p = " in note
+    assert f"excluding seed 3 from both conditions, y scores {yb['conditions']['y']['successes']}/14" in note
+    assert "x vs. y has no keys left" in note  # the extra contrast, both seeds excluded
+    text = format_report(res)
+    assert "x - y: " in text and "(excluding seeds 3, 7: no keys left)" in text
+    assert f"(excluding seed 7: x {xb['conditions']['x']['successes']}/14 (" in text
 
 
 def test_training_fit_mean_sd_and_a_diverged_run(data, tmp_path):

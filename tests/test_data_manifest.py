@@ -9,7 +9,7 @@ import pytest
 
 from geocond.cli import main as cli_main
 from geocond.data.hdf5 import Demo, read_demos, read_info, write_demos
-from geocond.data.manifest import make_manifest, verify_manifest
+from geocond.data.manifest import initial_states, make_manifest, verify_manifest
 from geocond.hashing import sha256_file
 from geocond.errors import InputError
 
@@ -139,6 +139,32 @@ def test_manifest_make_is_deterministic_and_disjoint(demo_dir, tmp_path, monkeyp
     verify_manifest("m.json")
     with pytest.raises(InputError, match="asks for 7"):
         make_manifest(files, 7, 10, seed=0)
+
+
+@pytest.mark.parametrize("layout", ["geocond", "official"])
+def test_fit_and_frame_start_from_the_training_demos_of_official_and_scripted_files_alike(tmp_path, layout):
+    """The experiments from training get the task's first training demos (their demo_N indices), for
+    official files too, which record no init-state id: never benchmark states looked up by id."""
+    pytest.importorskip("libero")
+    from geocond.evaluate.episode import load_demo_starts
+
+    rng = np.random.default_rng(3)
+    demos = [fake_demo(rng, 3, init_id) for init_id in (11, 12, 13, 14, 15)]
+    bddl = "/nonexistent/libero_spatial/pick_up_the_black_bowl_next_to_the_plate_and_place_it_on_the_plate.bddl"
+    path = tmp_path / f"{layout}.hdf5"
+    write_demos(path, demos, task_id=8, instruction="pick it", problem_name="p", bddl_file_name=bddl, layout=layout)
+    m = make_manifest([path], 3, 10, seed=0)
+    train = m["tasks"]["8"]["train_demos"]
+    assert initial_states(m, 8, "train", 2) == (train[:2], "train_demos")
+    assert initial_states(m, 8, "heldout", 4) == (m["tasks"]["8"]["heldout_init_states"][:4], None)
+    with pytest.raises(InputError, match="task 8 has 3 training demos"):
+        initial_states(m, 8, "train", 4)
+    starts = load_demo_starts(path, train[:2])
+    for start, i in zip(starts, train[:2]):
+        assert start.demo == i and np.array_equal(start.state, demos[i].states[0])
+        assert start.init_state_id == (demos[i].init_state_id if layout == "geocond" else None)
+        assert start.model_file == (None if layout == "geocond" else "<mujoco/>")
+    assert starts[0].sha256 != starts[1].sha256
 
 
 def test_manifest_verify_detects_tamper_missing_extra(demo_dir, tmp_path, monkeypatch, capsys):

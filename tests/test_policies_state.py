@@ -189,30 +189,34 @@ def _write_cache(path, episodes):
                            num_samples=len(ep.actions))
             for name in ("actions", "proprio", "poses", "valid"):
                 g.create_dataset(name, data=getattr(ep, name))
-            for fam, arr in ep.features.items():
-                g.create_dataset(fam, data=arr)
             g.create_group("images")
 
 
 @pytest.mark.sim
 def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     from geocond.cli import main
-    from geocond.data.expert import run_expert
+    from geocond.data.expert import rollout_to_demo, run_expert
+    from geocond.data.hdf5 import write_demos
+    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
     from geocond.records import parse_record
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
 
+    demos_file = tmp_path / "demos.hdf5"  # as LIBERO's official files: the scenes come from model_file
     with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=30)) as env:
-        episodes = []
+        episodes, demos = [], []
         for init in (0, 1):
             r = run_expert(env, init, seed=0, max_steps=25)
             episodes.append(EpisodeFeatures.from_observations(r.observations, r.actions, env.instruction, 0, init))
+            demos.append(rollout_to_demo(env, r, init, 0))
+        write_demos(demos_file, demos, task_id=0, instruction=env.instruction, problem_name=env.problem_name,
+                    bddl_file_name=env.bddl_file, layout="official")
     cache = tmp_path / "cache_task0.h5"
     _write_cache(cache, episodes)
     manifest = tmp_path / "manifest.json"
     manifest.write_text(json.dumps({"version": 1, "files": [], "tasks": {"0": {
-        "file": "demos.hdf5", "instruction": episodes[0].instruction, "train_demos": [0, 1],
-        "train_init_states": [0, 1], "heldout_init_states": [5], "n_init_states": 50}}}))
+        "file": str(demos_file), "instruction": episodes[0].instruction, "train_demos": [0, 1],
+        "train_init_states": [None, None], "heldout_init_states": [5], "n_init_states": 50}}}))
     train = {"steps": 4, "batch_size": 2, "lr": 1e-3, "warmup_steps": 1, "log_every": 2, "checkpoint_every": 2}
     out = tmp_path / "state-rel"
     settings = json.dumps({"backbone": {"source": "tiny"}, "train": train, "policy": {"chunk": 4}})
@@ -236,7 +240,11 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     assert rec["error"] is None, rec.get("traceback")
     assert (rec["experiment"], rec["condition"], rec["seed"], rec["task"], rec["episode"], rec["angle_deg"]) == \
         ("frame", "state-rel", 1, 0, 0, 45)
-    assert rec["init_states_from"] == "train_init_states" and 1 <= rec["steps"] <= 20
+    assert rec["init_states_from"] == "train_demos" and 1 <= rec["steps"] <= 20
+    assert rec["start_state"]["demos_file"] == str(demos_file) and rec["start_state"]["init_state_id"] is None
+    # The rollout started at demo_0's first frame (its scene rebuilt from its model_file).
+    (traj,) = read_trajectories(trajectory_path(records_path)).values()
+    np.testing.assert_allclose(traj.poses[0], demos[0].poses[0], rtol=0, atol=1e-6)
     assert rec["eval_settings"]["sim"]["max_steps"] == 20 and rec["eval_settings"]["sim"]["cameras"] == []
     assert rec["eval_settings"]["backbone"]["source"] == "tiny"
     parsed = parse_record(rec, "frame.jsonl:1")

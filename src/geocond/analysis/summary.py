@@ -21,8 +21,8 @@ def _ordered(values: Iterable) -> list:
 
 
 def condition_order(names: Iterable[str]) -> list[str]:
-    """The study's conditions in registry order (Table 1, the condition matrix), then any others in order of first
-    appearance: the summary does not depend on the order the record files were read in."""
+    """The study's conditions in registry order (Table 1, the condition matrix), then any others in
+    order of first appearance: the summary does not depend on the order the record files were read in."""
     names = _ordered(names)
     known = [c for c in CONDITIONS if c in names]
     return known + [c for c in names if c not in CONDITIONS]
@@ -348,9 +348,9 @@ def summarize(records: Sequence[EpisodeRecord], baseline: str = "c0",
     Raises InputError for a missing baseline/contrast condition, incomplete pairing or a declared
     failed run the main records lack. ``main`` is None when there are no main records (contrasts
     then unused); ``conditions`` is Table 1 (:func:`summarize_conditions`); ``layout`` leaves
-    invalid placements out (:func:`summarize_levels`); ``fit`` is the closed-loop fit check (:func:`summarize_fit`); ``training`` ({}
-    without summaries) is App. B's fit table; ``failed_runs`` lists the runs whose seed the
-    contrasts also report excluded."""
+    invalid placements out (:func:`summarize_levels`); ``fit`` is the closed-loop fit check
+    (:func:`summarize_fit`); ``training`` ({} without summaries) is App. B's fit table;
+    ``failed_runs`` lists the runs whose seed the contrasts also report excluded."""
     by_exp: dict[str, list[EpisodeRecord]] = defaultdict(list)
     for r in records:
         by_exp[r.experiment].append(r)

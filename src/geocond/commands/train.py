@@ -21,9 +21,11 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from geocond.settings import resolve_device, run_settings
+    from geocond.train.checkpoint import training_lock
     from geocond.train.run import train_registered_policy
 
-    s = train_registered_policy(args.policy, args.seed, args.manifest, args.cache, args.vision, run_settings(args),
-                                resolve_device(args.device), args.out)
+    with training_lock(args.out):
+        s = train_registered_policy(args.policy, args.seed, args.manifest, args.cache, args.vision,
+                                    run_settings(args), resolve_device(args.device), args.out)
     print(json.dumps({k: s[k] for k in ("policy", "seed", "steps", "final_l1", "converged", "trainable_parameters")}))
     return 0

@@ -20,6 +20,8 @@ planted pickle is never unpickled with code.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -30,12 +32,35 @@ import numpy as np
 import torch
 
 import geocond
+from geocond.errors import GeocondError, InputError
 from geocond.hashing import sha256_file
 from geocond.contracts import TrainingEpisode
 from geocond.train.configuration import TrainConfig
 
 CHECKPOINT_FILE = "checkpoint.pt"
 CHECKPOINT_META_FILE = "checkpoint.json"
+
+
+LOCK_FILE = ".geocond-train.lock"
+
+
+@contextlib.contextmanager
+def training_lock(out: Path):
+    """Hold ``out``'s training lock for the ``with`` body: a second ``geocond train`` on the same
+    folder stops at once instead of writing the same checkpoint and policy (an empty lock file stays)."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fh = open(out / LOCK_FILE, "a")
+    except OSError as err:
+        raise InputError(f"--out {out}: cannot write there ({err.strerror or err})") from None
+    with fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise GeocondError(f"{out / LOCK_FILE}: locked by another geocond train writing the same --out; "
+                               "wait for it to finish or stop it") from None
+        yield
 
 
 def checkpoint_files(path: Path) -> tuple[Path, Path]:
@@ -106,11 +131,11 @@ def save_checkpoint(path: Path, fingerprint: dict, policy, optimizer, scheduler,
     a pair that does not match, which the next run discards)."""
     tensors_path, meta_path = checkpoint_files(path)
     trainable = {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
-    tmp = tensors_path.with_suffix(".tmp")
+    tmp = tensors_path.with_name(tensors_path.name + ".tmp")
     torch.save({"trainable": trainable, "optimizer": optimizer.state_dict(), "rng": _rng_state(generator)}, tmp)
     meta = {"fingerprint": fingerprint, "step": step, "history": history, "elapsed_s": elapsed,
             "scheduler": scheduler.state_dict(), "tensors_sha256": sha256_file(tmp)}
-    meta_tmp = meta_path.with_suffix(".tmp")
+    meta_tmp = meta_path.with_name(meta_path.name + ".tmp")
     meta_tmp.write_text(json.dumps(meta) + "\n")
     os.replace(tmp, tensors_path)
     os.replace(meta_tmp, meta_path)
