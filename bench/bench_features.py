@@ -1,11 +1,13 @@
 """Per-step cost of the online features: constant in t (issue 8's O(1) requirement).
 
-    python bench/bench_features.py [--steps 220] [--repeats 5]
+    python bench/bench_features.py [--steps 220] [--repeats 5] [--interval 8]
 
-Runs ``OnlineFeatures.update`` over an episode of random poses and prints the median time of one
-step near t = 10 and near t = 200, their ratio (about 1 when a step costs O(1) in t), and, for
-contrast, the time of recomputing every family over the whole episode so far at t = 200
-(``compute_features`` on 201 frames), which is what an O(t) online path would pay per step.
+Runs ``OnlineFeatures(interval=n).update`` (the families at a query, which read the n frames
+since the previous one) at every step of an episode of random poses and prints the median time
+of one step near t = 10 and near t = 200, their ratio (about 1 when a step costs O(1) in t), and,
+for contrast, the time of recomputing every family over the whole episode so far at t = 200
+(``compute_features`` on 201 frames), which is what an O(t) online path would pay per step. (A
+rollout calls ``update`` only at its queries and ``append`` at the frames in between.)
 """
 
 from __future__ import annotations
@@ -33,11 +35,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=220)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--interval", type=int, default=8, help="control steps between queries (open_loop_steps)")
     args = ap.parse_args()
     poses, cmd = random_episode(np.random.default_rng(0), args.steps)
     per_step = np.zeros((args.repeats, args.steps))
     for r in range(args.repeats):
-        online = OnlineFeatures()
+        online = OnlineFeatures(interval=args.interval)
         for t in range(args.steps):
             t0 = time.perf_counter()
             online.update(poses[t], cmd[t])
@@ -47,7 +50,7 @@ def main() -> None:
     recompute = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        compute_features(poses[:201], cmd[:201])
+        compute_features(poses[:201], cmd[:201], interval=args.interval)
         recompute.append(time.perf_counter() - t0)
     full = statistics.median(recompute)
     print(f"online step, t = 5..14:    {early * 1e6:8.1f} us")

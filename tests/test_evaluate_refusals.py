@@ -54,3 +54,15 @@ def test_variants_that_are_not_finite_numbers_or_repeat_are_refused(saved, tmp_p
     assert evaluate(saved / "state-rel", tmp_path, "frame", seed="3", variants=variants) == 2
     assert f"evaluate --variants: {message}" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def below_a_file(tmp):
+    (tmp / "a-file").write_text("x")
+    return tmp / "a-file" / "video.mp4"
+
+
+@pytest.mark.parametrize("make_out", [lambda tmp: tmp, below_a_file], ids=["a folder", "below a file"])
+def test_replay_into_an_out_it_cannot_write_exits_2_not_1_naming_the_path(tmp_path, capsys, make_out):
+    out = make_out(tmp_path)
+    assert cli_main(["replay", str(tmp_path / "no-records.jsonl"), "--episode", "0", "--out", str(out)]) == 2
+    assert f"replay --out {out}:" in capsys.readouterr().err

@@ -250,11 +250,11 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     parsed = parse_record(rec, "frame.jsonl:1")
     assert parsed.level == 45 and parsed.min_ee_obj_dist > 0
 
-    # A state policy has no gate to knock out; unknown settings keys are named.
+    # A state policy has no gate to knock out (refused before any rollout); unknown settings keys are named.
     assert main(["evaluate", "--experiment", "knockout", "--policy", str(out / "policy"), "--manifest", str(manifest),
                  "--task", "0", "--seed", "1", "--variants", "zero", "--settings", eval_settings,
-                 "--out", str(tmp_path / "ko.jsonl")]) == 0
-    assert "no gate adapter" in json.loads((tmp_path / "ko.jsonl").read_text().splitlines()[0])["error"]
+                 "--out", str(tmp_path / "ko.jsonl")]) == 2
+    assert not (tmp_path / "ko.jsonl").exists()
     assert main(["train", "--policy", "state-rel", "--manifest", str(manifest), "--cache", str(cache), "--seed", "1",
                  "--settings", json.dumps({"train": {"stepz": 1}}), "--out", str(tmp_path / "x")]) == 2
 

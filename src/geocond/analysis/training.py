@@ -4,10 +4,10 @@ A training summary is the ``summary.json`` that ``geocond train`` writes beside 
 analysis reads its ``policy`` (the name its records carry as ``condition``; a summary without it
 is named by its ``condition``), ``seed``, ``final_l1`` (plain L1 of the last logging interval),
 ``converged`` and, when present, ``converged_max_l1`` and ``trainable_parameters`` (Table 1's
-count). A run with ``converged: false`` is a *failed run*. Records supplied without training summaries (a study's supplement) declare their
-failed runs instead (``--failed-run b1:0``, config ``analysis.failed_runs``). Every contrast
-involving a failed run's condition is then also reported with that seed left out of both
-conditions, as Sec. 3.2 does for b1 seed 0.
+count). A run with ``converged: false`` is a *failed run*. Records supplied without training
+summaries (a study's supplement) declare their failed runs instead (``--failed-run b1:0``, config
+``analysis.failed_runs``). Every contrast involving a failed run's condition is then also reported
+with that seed left out of both conditions, as Sec. 3.2 does for b1 seed 0.
 """
 
 from __future__ import annotations

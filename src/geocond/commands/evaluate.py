@@ -39,8 +39,9 @@ def register(subparsers) -> None:
         description="Re-simulates one episode of RECORDS (a cell's .jsonl, or a folder of them) from the "
                     "actions stored beside it (<cell>.traj.npz) and renders it: both cameras side by side, "
                     "with the step, the stage reached so far and the gripper command on every frame. "
-                    "Checks that the replay reproduces the record's success, stages and poses; exits with "
-                    "status 1 when it does not (the video is written either way).")
+                    "Checks that the replay reproduces the record's success, stages and poses. Exit status: "
+                    "0 it reproduces the record; 1 it does not (the video is written either way); 2 a usage "
+                    "or input/output error (bad arguments, unreadable records, an --out that cannot be written).")
     r.add_argument("records", metavar="RECORDS", help="a cell's .jsonl file, or a folder of them")
     which = r.add_mutually_exclusive_group(required=True)
     which.add_argument("--episode", metavar="KEY",
@@ -76,9 +77,32 @@ def run_replay(args: argparse.Namespace) -> int:
         return 0
     if not args.out:
         raise InputError("replay --episode: --out FILE.mp4 is required")
+    out = writable_file(args.out, "replay --out")
     rec, traj = load_episode(args.records, args.episode)
-    found = render_video(rec, traj, args.out, args.size, args.frame_every)
+    try:
+        found = render_video(rec, traj, out, args.size, args.frame_every)
+    except OSError as err:  # the disk filled, the folder went away, ffmpeg's pipe broke
+        raise InputError(f"replay --out {out}: cannot write the video ({type(err).__name__}: {err})") from None
     return 1 if found["check"] else 0
+
+
+def writable_file(path, option: str):
+    """``path`` as a file the command may write: not a folder, in a folder it can create and write."""
+    import os
+    from pathlib import Path
+
+    from geocond.errors import InputError
+
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{option} {path}: is a folder; expected a file path (FILE.mp4)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"{option} {path}: cannot create the folder {path.parent} ({err.strerror or err})") from None
+    if not os.access(path.parent, os.W_OK):
+        raise InputError(f"{option} {path}: the folder {path.parent} is not writable")
+    return path
 
 
 def run_videos(args: argparse.Namespace) -> int:

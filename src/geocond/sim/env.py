@@ -12,6 +12,8 @@ Choices (documented, tested):
   the solver warm start), the gripper's incremental command and the controller, loads the
   LIBERO init state, then settles with ``settle_steps`` no-op steps (gripper open).
   Rollouts are therefore a deterministic function of (task, init_state_id, seed, actions).
+  ``start_from_state`` instead starts an episode at a stored state (a training demonstration's
+  ``states[0]``: the fit check and the frame diagnostic), in the demo's scene and without settling.
   A hard reset reloads the XML each episode (1.9-5 s vs 0.35-0.65 s measured on this
   machine kind with rendering) and gives the same determinism guarantee.
 * **Rendering** is done by geocond with ``mujoco.Renderer`` for exactly the cameras listed
