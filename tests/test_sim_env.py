@@ -64,7 +64,7 @@ def test_expert_solves_task0_and_stages(env0, expert_rollout0):
     tr = StageTracker()
     for o in r.observations:
         tr.update(o)
-    obs = env0.set_state(r.states[-1])
+    env0.set_state(r.states[-1])
     env0.step(r.actions[-1])
     tr.update(env0.observe(render=False))
     res = tr.result()

@@ -30,7 +30,7 @@ rollout with its main one) by :data:`PAIR_FIELDS`; :func:`key_text` writes the k
 Reading validates every field; blank lines are skipped; extra fields are kept in ``extra``. Every
 problem raises :class:`geocond.errors.InputError` naming the file and line (or both lines for a
 duplicate key). Whether condition names and knockout modes are registered is the analysis's
-check (:mod:`geocond.analysis.names`): reading accepts any.
+check (:mod:`geocond.names`): reading accepts any.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 from geocond.analysis import figures, tables
-from geocond.analysis.names import check_names
+from geocond.names import check_names
 from geocond.analysis.summary import fit_warnings, invalid_placement, summarize
 from geocond.analysis.tables import (format_excluded, format_l1, format_mean_sd, format_number, format_p_value,
                                      format_trainable, format_wins_losses)

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from geocond.errors import InputError
+from geocond.names import check_names
 from geocond.evaluate.trajectory import trajectory_of
 from geocond.geometry import POSE
 from geocond.records import key_str, load_records
@@ -176,6 +177,7 @@ TRAJECTORY_FIGURES: dict[str, Callable[[list, Path], list[Path]]] = {"main": mai
 def trajectory_figures(paths, out_dir) -> list[Path]:
     """The figures of every experiment in the records of ``paths`` (.jsonl files or folders)."""
     records = load_records(paths)
+    check_names(records)  # names become file names: registered ones only, nothing outside out_dir
     by_experiment = defaultdict(list)
     cache: dict = {}
     for rec in records:

@@ -31,6 +31,7 @@ from geocond.errors import InputError
 from geocond.evaluate.replay import (episode_key, final_object_deviation, position_deviation, replay_differences,
                                      replay_episode, replay_sim_config)
 from geocond.evaluate.trajectory import records_file, trajectory_of
+from geocond.names import check_names
 from geocond.records import key_str, load_records
 from geocond.sim.env import LiberoTaskEnv
 from geocond.stages import STAGES
@@ -215,7 +216,9 @@ def cell_videos(cell_files: list, out_dir, size: int = DEFAULT_SIZE, frame_every
     out_dir = Path(out_dir)
     chosen = []
     for f in cell_files:
-        chosen += first_of_each_variant(load_records([f]))
+        records = load_records([f])
+        check_names(records)  # names become file names: registered ones only, nothing outside out_dir
+        chosen += first_of_each_variant(records)
     pages, envs, summary = [], {}, []
     cache: dict = {}
     try:

@@ -1,9 +1,13 @@
-"""The analysis's check of the names in its records: conditions and knockout modes outside the
-registries (:data:`geocond.policies.POLICIES`, :data:`geocond.experiments.KNOCKOUT_MODES`) are
-most likely typos, which would otherwise be analysed as conditions of their own."""
+"""The names in records: conditions and knockout modes outside the registries
+(:data:`geocond.policies.POLICIES`, :data:`geocond.experiments.KNOCKOUT_MODES`) are most likely
+typos, which would otherwise be analysed as conditions of their own (:func:`check_names`, the
+analysis's rule). The same rule guards every name that becomes part of a file path (videos,
+trajectory figures): a registered name, or with ``allow_unknown`` a name that is one plain path
+component (:func:`path_component`), so no record can write outside its output folder."""
 
 from __future__ import annotations
 
+import re
 from typing import Iterable
 
 from geocond.errors import InputError
@@ -17,6 +21,18 @@ def registered_names(field_name: str) -> tuple[str, ...]:
     if field_name == "condition":
         return tuple(POLICIES)
     return KNOCKOUT_MODES
+
+
+PATH_COMPONENT = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
+
+
+def path_component(name: str, where: str) -> str:
+    """``name`` if it is one plain file-name component (letters, digits, ``._+-``, not starting
+    with a dot: no ``/``, no ``..``, not absolute); otherwise an InputError naming ``where``."""
+    if not isinstance(name, str) or not PATH_COMPONENT.fullmatch(name):
+        raise InputError(f"{where}: {name!r} cannot name a file (expected letters, digits and ._+- , "
+                         "not starting with a dot)")
+    return name
 
 
 def check_names(records: Iterable[EpisodeRecord], allow_unknown: bool = False) -> list[str]:
@@ -35,6 +51,7 @@ def check_names(records: Iterable[EpisodeRecord], allow_unknown: bool = False) -
     warnings = []
     for (field_name, name), (where, count) in first.items():
         expected = ", ".join(registry[field_name])
+        path_component(name, f"{where}: field '{field_name}'")
         if not allow_unknown:
             raise InputError(
                 f"{where}: field '{field_name}' is {name!r}, not a registered name (expected one of "
