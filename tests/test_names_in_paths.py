@@ -39,3 +39,28 @@ def test_the_analysis_keeps_unknown_names_that_are_plain_components_and_refuses_
     assert cli_main(["analyze", str(records), "--out", str(tmp_path / "b"), "--allow-unknown-names",
                      "--no-contrasts"]) == 2
     assert "'../x' cannot name a file" in capsys.readouterr().err
+
+
+def test_analyze_into_a_papers_folder_replaces_its_own_files_and_keeps_hand_made_ones(tmp_path, capsys):
+    records = tmp_path / "r.jsonl"
+    records.write_text("".join(json.dumps(record(c)) + "\n" for c in ("c0", "c1")))
+    paper = tmp_path / "paper"
+    (paper / "figures").mkdir(parents=True)
+    (paper / "figures" / "hand-made.pdf").write_bytes(b"%PDF by hand")
+    (paper / "tables").mkdir()
+    (paper / "tables" / "main.tex").write_text("stale")
+    (paper / "notes.txt").write_text("mine")
+    assert cli_main(["analyze", str(records), "--out", str(paper), "--no-contrasts"]) == 0
+    assert (paper / "figures" / "hand-made.pdf").read_bytes() == b"%PDF by hand"
+    assert (paper / "notes.txt").read_text() == "mine"
+    assert (paper / "tables" / "main.tex").read_text() != "stale"  # the analysis's own file, replaced
+    assert "kept 1 file(s)" in capsys.readouterr().out
+
+
+def test_analyze_refuses_a_folder_where_it_writes_a_file_and_changes_nothing(tmp_path, capsys):
+    records = tmp_path / "r.jsonl"
+    records.write_text(json.dumps(record("c0")) + "\n")
+    (tmp_path / "out" / "summary.json").mkdir(parents=True)
+    assert cli_main(["analyze", str(records), "--out", str(tmp_path / "out"), "--no-contrasts"]) == 2
+    assert "is a folder where the analysis writes a file" in capsys.readouterr().err
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["summary.json"]

@@ -171,7 +171,7 @@ def test_checkpoint_of_a_run_with_other_settings_or_data_is_discarded_not_resume
     messages = []
     changed, result = run(tmp_path, workdir="w", log=messages.append, **change)
     fresh, fresh_result = run(tmp_path, workdir="fresh", **change)
-    assert any("made by another run; starting fresh" in m for m in messages), messages
+    assert any("made by another run" in m and m.endswith("; starting fresh") for m in messages), messages
     assert not any("resumed" in m for m in messages)
     assert result.summary["steps"] == fresh_result.summary["steps"] == change.get("steps", CFG["steps"])
     for n, p in trainable_state(fresh).items():

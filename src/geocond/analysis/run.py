@@ -44,6 +44,7 @@ class AnalysisResult:
     skipped_tables: list[str] = field(default_factory=list)  # names skipped (no records)
     figures: list[str] = field(default_factory=list)  # figure file names written
     warnings: list[str] = field(default_factory=list)  # e.g. names outside the registries (allowed)
+    kept: list[str] = field(default_factory=list)  # files already in --out that the analysis did not write
 
 
 def record_counts(records) -> dict:
@@ -89,32 +90,52 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
     except OSError as err:
         raise InputError(f"--out {out}: cannot write in {out.parent}: {err.strerror or err}") from None
     try:
-        (tmp / "summary.json").write_text(summary_text, encoding="utf-8")
-        (tmp / "tables").mkdir()
-        for name, (tex, page) in rendered.items():
-            (tmp / "tables" / f"{name}.tex").write_text(tex, encoding="utf-8")
-            (tmp / "tables" / f"{name}.html").write_text(page, encoding="utf-8")
-        result.figures = [p.name for p in figures.make_figures(summary, tmp / "figures")]
         try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise InputError(f"--out {out}: cannot create the folder: {err.strerror or err}") from None
-        for name in OUTPUT_NAMES:
-            target = out / name
-            if target.is_dir() and not target.is_symlink():
-                shutil.rmtree(target)
-            elif target.exists() or target.is_symlink():
-                target.unlink()
-            os.replace(tmp / name, target)
+            (tmp / "summary.json").write_text(summary_text, encoding="utf-8")
+            (tmp / "tables").mkdir()
+            for name, (tex, page) in rendered.items():
+                (tmp / "tables" / f"{name}.tex").write_text(tex, encoding="utf-8")
+                (tmp / "tables" / f"{name}.html").write_text(page, encoding="utf-8")
+            result.figures = [p.name for p in figures.make_figures(summary, tmp / "figures")]
+        except OSError as err:  # e.g. a full disk: everything so far is in the temporary folder
+            raise InputError(f"--out {out}: cannot write the analysis ({err.strerror or err}); "
+                             f"nothing in {out} was changed") from None
+        result.kept = move_into_place(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return result
+
+
+def move_into_place(made: Path, out: Path) -> list[str]:
+    """Move the files the analysis made (``made``: summary.json, tables/, figures/) into ``out``,
+    replacing only files of the same names: anything else already in ``out`` (a paper's hand-made
+    figures) is kept, and returned. A folder where the analysis writes a file is refused first."""
+    files = [p.relative_to(made) for p in sorted(made.rglob("*")) if p.is_file()]
+    for rel in files:
+        for part in [*reversed(rel.parents[:-1]), rel]:
+            target = out / part
+            wants_dir = part != rel
+            if target.exists() and target.is_dir() != wants_dir:
+                raise InputError(f"--out {out}: {target} is a {'file' if wants_dir else 'folder'} where the "
+                                 f"analysis writes a {'folder' if wants_dir else 'file'}; move it away first")
+    try:
+        for rel in files:
+            (out / rel).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(made / rel, out / rel)
+    except OSError as err:
+        raise InputError(f"--out {out}: cannot move the analysis into place ({err.strerror or err})") from None
+    ours = {out / rel for rel in files}
+    return sorted(str(p.relative_to(out)) for name in OUTPUT_NAMES for p in [out / name, *(out / name).rglob("*")]
+                  if p.is_file() and p not in ours)
 
 
 def format_report(result: AnalysisResult) -> str:
     """The short human summary printed to stdout."""
     s = result.summary
     lines = [f"warning: {w}" for w in result.warnings]
+    if result.kept:
+        lines.append(f"kept {len(result.kept)} file(s) in {result.out} that this analysis did not write: "
+                     + ", ".join(result.kept[:5]) + (" ..." if len(result.kept) > 5 else ""))
     counts = s["records"]
     if counts["no_observation"]:
         lines.append(f"{counts['no_observation']} of {counts['episodes']} episodes ended before their first "

@@ -1,19 +1,35 @@
 """Physical object displacement (Sec. 3.4).
 
 After ``env.reset`` (i.e. after settling), :func:`displace_object` moves the manipulated
-object by ``d_cm`` in the table plane along a deterministic per-episode diagonal:
-``DIAGONALS[(episode_index + k) % 4]`` for attempt k = 0, 1, 2, 3, with
-``DIAGONALS = ((+1,+1), (-1,+1), (-1,-1), (+1,-1)) / sqrt(2)`` (world x, y).
+object by ``d_cm`` in the table plane. The paper uses "a deterministic per-episode diagonal
+direction"; where that diagonal is blocked, further directions are tried in a fixed order,
+:func:`directions` (16 directions evenly covering the circle, in three rings):
+
+* attempts 1-4, the diagonals: ``DIAGONALS[(episode_index + k) % 4]``, k = 0..3, with
+  ``DIAGONALS = ((+1,+1), (-1,+1), (-1,-1), (+1,-1)) / sqrt(2)`` (world x, y; 45, 135, 225,
+  315 degrees). These are the only directions tried before the further rings existed, in the
+  same order, so every placement a diagonal accepts is exactly the one it always was;
+* attempts 5-8, the axes: ``AXES[(episode_index + k) % 4]``, ``AXES = (+x, +y, -x, -y)``
+  (0, 90, 180, 270 degrees);
+* attempts 9-16, the directions between them: ``BETWEEN[(episode_index + k) % 8]``,
+  ``BETWEEN[j]`` at 22.5 + 45 j degrees.
+
+Each ring starts at the episode's own index, as the diagonals do, so the fallback directions
+are spread over the episodes instead of all falling on the same one.
 
 One attempt: add (dx, dy) to the x/y of the object's free-joint qpos, zero its qvel,
 ``sim.forward()``, refresh observables, then check for interpenetration: any contact between a
 geom of the object and a geom of another body with distance < -1 mm that was not already
 present before the move counts as a collision. A colliding attempt is undone (the full sim
-state is restored) and the next diagonal is tried. A clean placement is then settled with
+state is restored) and the next direction is tried. A clean placement is then settled with
 ``settle_steps`` no-op steps (not counted in ``env.t``) and the achieved planar displacement is
 measured; if it deviates from the request by more than ``tolerance_m`` (the object slid or
-was ejected) the attempt is also undone and the next diagonal tried. If all four fail, the
-scene is left undisplaced and the episode is recorded ``valid=False`` (callers skip or report it).
+was ejected) the attempt is also undone and the next direction tried. If all 16 fail, the
+scene is left undisplaced and the episode is recorded ``valid=False`` with one reason per
+direction (the rollout records it as a failure without a rollout; the analysis leaves it out
+of n and of the distance means and counts it per cell as ``invalid_placements``). In
+LIBERO-Spatial task 4 the bowl stands in a drawer, and no direction leaves it a clean 10 cm
+placement (README, "Choices the paper leaves open").
 
 The 0 cm control gets the same ``settle_steps`` no-op steps as a displaced placement, so every
 shift of the layout diagnostic starts its rollout after the same settling.
@@ -28,7 +44,16 @@ import numpy as np
 from geocond.actions import NOOP_ACTION
 
 DIAGONALS = tuple(np.array(d, dtype=np.float64) / np.sqrt(2.0) for d in ((1, 1), (-1, 1), (-1, -1), (1, -1)))
+AXES = tuple(np.array(d, dtype=np.float64) for d in ((1, 0), (0, 1), (-1, 0), (0, -1)))
+BETWEEN = tuple(np.array([np.cos(a), np.sin(a)]) for a in np.deg2rad(22.5 + 45.0 * np.arange(8)))
+RINGS = (DIAGONALS, AXES, BETWEEN)  # tried in this order, each from the episode's own index
 PENETRATION_M = -0.001
+
+
+def directions(episode_index: int) -> list[np.ndarray]:
+    """The unit directions (world x, y) a displacement tries, in order (module docstring)."""
+    e = int(episode_index)
+    return [ring[(e + k) % len(ring)] for ring in RINGS for k in range(len(ring))]
 
 
 @dataclass
@@ -102,8 +127,8 @@ def displace_object(
     before = _penetrations(sim, root)
     reasons: list[str] = []
     d_m = float(d_cm) / 100.0
-    for k in range(len(DIAGONALS)):
-        direction = DIAGONALS[(int(episode_index) + k) % len(DIAGONALS)]
+    order = directions(episode_index)
+    for k, direction in enumerate(order):
         sim.data.qpos[qadr : qadr + 2] += d_m * direction
         sim.data.qvel[vadr : vadr + 6] = 0.0
         env.refresh()
@@ -135,4 +160,4 @@ def displace_object(
             reasons=reasons,
         )
     env.t = t_saved
-    return Displacement(float(d_cm), (0.0, 0.0), 0.0, False, len(DIAGONALS), reasons=reasons)
+    return Displacement(float(d_cm), (0.0, 0.0), 0.0, False, len(order), reasons=reasons)
