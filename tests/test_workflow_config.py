@@ -65,9 +65,11 @@ def test_shipped_configs_have_no_problems(profile):
          "n_train + n_heldout <= 50"),
         ({"data": {"demos_per_task": 51}}, "config data.demos_per_task: 51", "<= 50"),
         ({"data": {"source": "official", "official_dir": "x", "n_heldout": 60}}, "config data.n_heldout: 60", "<= 50"),
-        ({"frame": {"n_states": 5}}, "config frame.n_states: 5", "data.n_train = 4"),
-        ({"data": {"source": "official", "official_dir": "x", "n_heldout": 45}, "frame": {"n_states": 6}},
-         "config frame.n_states: 6", "<= 5"),
+        ({"frame": {"n_states": 5}}, "config frame.n_states: 5", "data.n_train = 4 training demonstrations"),
+        # official files too: the frame diagnostic starts from its training demonstrations' first states
+        ({"data": {"source": "official", "official_dir": "x", "n_train": 3}, "frame": {"n_states": 4}},
+         "config frame.n_states: 4", "<= 3"),
+        ({"fit": {"n_states": 5}}, "config fit.n_states: 5", "data.n_train = 4 training demonstrations"),
         # checkpoints on log steps, in every train section
         ({"train": {"log_every": 20, "checkpoint_every": 50}}, "config train.checkpoint_every: 50",
          "train.log_every (20)"),

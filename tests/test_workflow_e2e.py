@@ -54,7 +54,7 @@ def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
     fit = read_records(smoke_run / "results/eval/fit")
     assert list(summary["fit"]["conditions"]) == smoke["study"]["conditions"]
     assert sum(c["n"] for c in summary["fit"]["conditions"].values()) == len(fit) == len(main)  # one own state per cell
-    assert all(r["init_states_from"] == "train_init_states" for r in fit)
+    assert all(r["init_states_from"] == "train_demos" for r in fit)
     # The same numbers from the records and training summaries alone, without the workflow.
     contrasts = [tuple(c) for c in yaml.safe_load((smoke_run / "config/config.yaml").read_text())["analysis"]["contrasts"]]
     training = [smoke_run / f"results/train/{c}/seed{s}/summary.json"

@@ -4,7 +4,8 @@ One JSON object per line (``.jsonl``). :class:`EpisodeRecord` owns the fields:
 
 * key -- ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`), ``condition`` (the policy's
   registry name: a condition, or a state policy of the frame diagnostic), ``seed``, ``task``,
-  ``episode`` (the initial-state id) and the experiment's variant field (``angle_deg``,
+  ``episode`` (the initial-state id; for the experiments that start from training demonstrations,
+  fit and frame, the demonstration's index) and the experiment's variant field (``angle_deg``,
   ``shift_cm`` or ``knockout``), the *level* (:data:`KEY_FIELDS`);
 * outcome -- ``success``, the stages :data:`STAGES`, ``min_ee_obj_dist`` (m), ``steps``, ``error``
   (the episode's exception text, or null) and ``wall_s``;

@@ -303,12 +303,9 @@ def _experiment_states(config: dict) -> list[str]:
         if exp.init_states == "heldout":
             available = data["n_heldout"]
             where = f"data.n_heldout = {available} held-out states"
-        elif data["source"] == "scripted":
+        else:  # the first states of its training demonstrations, for scripted and official files alike
             available = data["n_train"]
-            where = f"data.n_train = {available} training states"
-        else:
-            available = LIBERO_SPATIAL_N_INIT_STATES - data["n_heldout"]
-            where = f"{LIBERO_SPATIAL_N_INIT_STATES} - data.n_heldout = {available} states that are not held out"
+            where = f"data.n_train = {available} training demonstrations"
         if n > available:
             problems.append(f"config {exp.n_states_key}: {n} initial states per cell for experiment {exp.name!r}, "
                             f"but a task has {where}; expected <= {available}")
