@@ -9,6 +9,10 @@ diagonals are the first four directions tried, so "diagonals" counts the placeme
 four attempts, the same placements as when only the diagonals were tried. ``--states`` limits the
 initial states (default: all of the task's, 50 in LIBERO-Spatial); ``--manifest`` takes a split
 manifest's held-out states instead. ``--json`` writes every state's attempts and direction.
+``--even N`` probes the room an object has instead: N evenly spaced directions (0, 360/N, ...
+degrees, from the episode's index on) replace the layout's order, e.g. task 4's drawer:
+
+    OMP_NUM_THREADS=1 python bench/probe_placements.py --tasks 4 --shifts 6 7 8 --even 36
 """
 
 from __future__ import annotations
@@ -17,6 +21,9 @@ import argparse
 import json
 import time
 
+import numpy as np
+
+from geocond.sim import displace
 from geocond.sim.configuration import SimConfig
 from geocond.sim.displace import DIAGONALS, directions, displace_object
 from geocond.sim.env import LiberoTaskEnv
@@ -29,7 +36,11 @@ def main() -> None:
     ap.add_argument("--states", type=int, nargs="*", default=None)
     ap.add_argument("--manifest", default=None, help="split manifest: probe its held-out states")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--even", type=int, default=None, help="N evenly spaced directions instead")
     args = ap.parse_args()
+    if args.even:
+        a = 2 * np.pi * np.arange(args.even) / args.even
+        displace.RINGS = (tuple(np.stack([np.cos(a), np.sin(a)], axis=1)),)
     manifest = json.load(open(args.manifest)) if args.manifest else None
     n_dirs = len(directions(0))
     rows, per_state = [], []
@@ -54,9 +65,10 @@ def main() -> None:
         finally:
             env.close()
         print(f"task {task}: {time.time() - t0:.0f} s", flush=True)
-    print(f"\ntask  shift  states  valid (diagonals only)  valid ({n_dirs} directions)")
+    first = "diagonals only" if not args.even else "first 4 tried"
+    print(f"\ntask  shift  states  valid ({first})  valid ({n_dirs} directions)")
     for task, d_cm, n, diag, every in rows:
-        print(f"{task:>4}  {d_cm:>4g} cm  {n:>6}  {diag:>22}  {every:>18}")
+        print(f"{task:>4}  {d_cm:>4g} cm  {n:>6}  {diag:>{len(first) + 8}}  {every:>{len(str(n_dirs)) + 16}}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"rows": [dict(zip(("task", "shift_cm", "states", "valid_diagonals", "valid_all"), r))

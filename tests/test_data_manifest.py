@@ -266,3 +266,86 @@ def test_changed_missing_or_extra_demo_stops_the_workflow_before_any_job(workdir
     assert named in proc.stderr and "delete results/data/manifest.json" in proc.stderr, proc.stderr[-3000:]
     assert (workdir / "results/data/manifest.json").read_bytes() == manifest
     assert not (workdir / "results/data/manifest.verified").exists()
+
+
+def _edit(path, change):
+    m = json.loads(Path(path).read_text())
+    change(m)
+    Path(path).write_text(json.dumps(m))
+
+
+def test_heldout_states_that_overlap_the_training_states_are_refused_wherever_the_manifest_is_read(
+        demo_dir, tmp_path, monkeypatch, capsys):
+    """Before: such a manifest passed `manifest verify` and its training states were evaluated as held-out."""
+    from geocond.data.manifest import load_manifest
+
+    monkeypatch.chdir(tmp_path)
+    make_manifest(["demos/task0.hdf5", "demos/task4.hdf5"], 3, 5, seed=0, out="m.json")
+    train_init = json.loads(Path("m.json").read_text())["tasks"]["4"]["train_init_states"]
+    _edit("m.json", lambda m: m["tasks"]["4"]["heldout_init_states"].__setitem__(0, train_init[1]))
+    with pytest.raises(InputError) as err:
+        load_manifest("m.json")  # the one reader: evaluate, cache, train and verify all use it
+    message = str(err.value)
+    assert message.startswith("m.json: task 4: held-out initial states") and f"[{train_init[1]}]" in message
+    assert "disjoint" in message
+    assert cli_main(["manifest", "verify", "m.json"]) == 2
+    assert f"task 4: held-out initial states [{train_init[1]}]" in capsys.readouterr().err
+
+
+def test_nulled_train_init_states_do_not_hide_an_overlap_from_manifest_verify(demo_dir, tmp_path, monkeypatch):
+    """verify reads the training demos' init_state_id from the demo file itself."""
+    from geocond.data.manifest import load_manifest
+
+    monkeypatch.chdir(tmp_path)
+    make_manifest(["demos/task0.hdf5"], 3, 5, seed=0, out="m.json")
+    split = json.loads(Path("m.json").read_text())["tasks"]["0"]
+    demo, state = split["train_demos"][0], split["train_init_states"][0]
+
+    def hide(m):
+        m["tasks"]["0"]["train_init_states"] = [None] * 3
+        m["tasks"]["0"]["heldout_init_states"][0] = state
+
+    _edit("m.json", hide)
+    load_manifest("m.json")  # nothing recorded to compare with
+    with pytest.raises(InputError, match=rf"task 0: held-out initial states \[{state}\] are the initial states of "
+                                         rf"training demos in demos/task0.hdf5 \(demo_{demo} started from {state}\)"):
+        verify_manifest("m.json")
+    _edit("m.json", lambda m: m["tasks"]["0"]["heldout_init_states"].__setitem__(0, 49))  # no overlap, still wrong
+    with pytest.raises(InputError, match=rf"task 0: train_init_states disagree .*\(demo_{demo}: None in the "
+                                         rf"manifest, {state} in the file"):
+        verify_manifest("m.json")
+
+
+@pytest.mark.parametrize("where, field", [("files", "sha256"), ("files", "path"),
+                                          ("tasks", "heldout_init_states"), ("tasks", "file")])
+def test_a_manifest_entry_without_a_field_names_the_file_the_entry_and_the_field(
+        demo_dir, tmp_path, monkeypatch, capsys, where, field):
+    """Before: a KeyError traceback (e.g. entry['sha256'] in verify_manifest)."""
+    monkeypatch.chdir(tmp_path)
+    make_manifest(["demos/task0.hdf5", "demos/task4.hdf5"], 3, 5, seed=0, out="m.json")
+    _edit("m.json", lambda m: (m["files"][1] if where == "files" else m["tasks"]["4"]).pop(field))
+    assert cli_main(["manifest", "verify", "m.json"]) == 2
+    message = capsys.readouterr().err
+    entry = "files[1] (demos/task4.hdf5)" if field == "sha256" else "files[1]" if where == "files" else "tasks['4']"
+    assert f"m.json: entry {entry}" in message and repr(field) in message and "Traceback" not in message
+    assert "geocond manifest make" in message
+
+
+def test_a_manifest_with_fields_of_the_wrong_type_is_refused(demo_dir, tmp_path, monkeypatch):
+    from geocond.data.manifest import load_manifest
+
+    monkeypatch.chdir(tmp_path)
+    make_manifest(["demos/task0.hdf5"], 3, 5, seed=0, out="m.json")
+    for change, match in [(lambda m: m["files"][0].__setitem__("sha256", 7), "field 'sha256' must be a string"),
+                          (lambda m: m["files"][0].__setitem__("sha256", "abc"), "not a SHA-256"),
+                          (lambda m: m.__setitem__("files", {}), "field 'files' must be a list"),
+                          (lambda m: m["tasks"]["0"].__setitem__("heldout_init_states", [1, 1]), "more than once"),
+                          (lambda m: m["tasks"]["0"].__setitem__("heldout_init_states", ["1"]), "list of initial"),
+                          (lambda m: m["tasks"]["0"]["train_init_states"].pop(), "3 train_demos but 2")]:
+        make_manifest(["demos/task0.hdf5"], 3, 5, seed=0, out="m.json")
+        _edit("m.json", change)
+        with pytest.raises(InputError, match=match):
+            load_manifest("m.json")
+    Path("m.json").write_text("[]")
+    with pytest.raises(InputError, match="expected a JSON object"):
+        load_manifest("m.json")

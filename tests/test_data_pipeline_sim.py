@@ -51,6 +51,19 @@ def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
     assert np.array_equal(ep.images["agentview"], demo.images["agentview"])
     assert np.array_equal(ep.images["wrist"], demo.images["wrist"])
     assert np.allclose(ep.actions, demo.actions, atol=1e-6)
+    # the cache is bound to the manifest's demos and to its own content (load_cache checked its digests)
+    from geocond.data.cache import check_cache_source
+    from geocond.hashing import sha256_file
+    from geocond.model.vision import load_vision_features, vision_source
+
+    check_cache_source("cache/task0.h5", "manifest.json")
+    with h5py.File("cache/task0.h5", "r") as f:
+        assert f.attrs["demos_sha256"] == sha256_file("demos/task0.hdf5")
+        assert len(f.attrs["arrays_sha256"]) == len(f.attrs["images_sha256"]) == 64
+    assert main(["vision-features", "--cache", "cache/task0.h5", "--settings", '{"backbone": {"source": "tiny"}}',
+                 "--out", "vision/task0.h5"]) == 0  # checks the cache's images digest as it reads them
+    assert vision_source("vision/task0.h5")["cache_sha256"] == sha256_file("cache/task0.h5")
+    assert load_vision_features("vision/task0.h5")["demo_0"].shape[0] == T
 
 
 def test_official_demos_replay_from_their_model_file_compiling_each_scene_once(monkeypatch):

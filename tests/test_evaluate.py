@@ -173,7 +173,7 @@ def test_checkpoint_hash_changes_with_the_weights(tmp_path):
 
 
 def test_a_blocked_displacement_is_a_failure_with_its_reason_and_a_distance(tmp_path):
-    # Task 4 at 10 cm: every diagonal pushes the bowl into the cabinet (see geocond.sim.displace).
+    # Task 4 at 10 cm: every direction pushes the bowl into the cabinet (see geocond.sim.displace).
     with LiberoTaskEnv(4, SimConfig(camera_size=32, max_steps=MAX_STEPS)) as env4:
         records = cell(env4, runner("c0"), [EpisodeSpec("layout", episode=0, seed=0, variant=10.0)],
                        {"condition": "c0", "task": 4}, tmp_path / "layout.jsonl")

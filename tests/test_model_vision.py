@@ -97,3 +97,25 @@ def test_vision_features_reads_top_level_demo_groups(tmp_path):
     with h5py.File(tmp_path / "vision.h5") as out:
         assert list(out["episodes"]) == ["demo_10", "demo_2"]
         assert out["episodes/demo_2/vision"].shape == (3, 64)
+
+
+def test_a_truncated_vision_file_is_an_input_error_naming_it_and_saying_to_rebuild_it(tmp_path, capsys):
+    """Before: an OSError from h5py (a killed copy, a full disk)."""
+    from geocond.errors import InputError
+    from geocond.model.vision import load_vision_features
+
+    _cache(tmp_path / "cache.h5", {"0": 3})
+    vision = tmp_path / "vision.h5"
+    assert main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--settings",
+                 '{"backbone": {"source": "tiny"}}', "--out", str(vision)]) == 0
+    assert load_vision_features(vision)["0"].shape == (3, 64)  # its digest holds
+    vision.write_bytes(vision.read_bytes()[:1000])
+    with pytest.raises(InputError, match="truncated or corrupt") as err:
+        load_vision_features(vision)
+    assert str(vision) in str(err.value) and "rule vision_features" in str(err.value)
+    (tmp_path / "cache.h5").write_bytes(b"not hdf5")
+    assert main(["vision-features", "--cache", str(tmp_path / "cache.h5"), "--settings",
+                 '{"backbone": {"source": "tiny"}}', "--out", str(tmp_path / "v2.h5")]) == 2
+    message = capsys.readouterr().err
+    assert f"{tmp_path / 'cache.h5'}: not a readable HDF5 file, truncated or corrupt" in message
+    assert "Traceback" not in message and not (tmp_path / "v2.h5").exists()

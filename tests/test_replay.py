@@ -18,10 +18,11 @@ from geocond.data.expert import WaypointExpert, rollout_to_demo, run_expert
 from geocond.data.hdf5 import write_demos
 from geocond.errors import InputError
 from geocond.evaluate.episode import load_demo_starts, record_start, start_scene
-from geocond.evaluate.replay import (find_episode, final_object_deviation, load_episode, position_deviation,
-                                     replay_differences, replay_episode, replay_sim_config)
+from geocond.evaluate.replay import (POSITION_TOLERANCE_M, find_episode, final_object_deviation, gripper_deviation,
+                                     load_episode, position_deviation, replay_differences, replay_episode,
+                                     replay_sim_config)
 from geocond.evaluate.rollout import EpisodeSpec, evaluate_cell, run_episode
-from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+from geocond.evaluate.trajectory import read_trajectories, trajectory_path, write_trajectories
 from geocond.experiments import EpisodeVariant
 from geocond.records import identity_key, load_records
 from geocond.sim.configuration import SimConfig
@@ -116,6 +117,7 @@ def test_a_replay_reproduces_the_recorded_success_stages_and_final_object_pose(r
     # Deterministic on one MuJoCo build: bit for bit, within the tolerance replay_differences allows.
     assert final_object_deviation(traj, replayed.trajectory) == 0.0
     assert position_deviation(traj, replayed.trajectory) == 0.0
+    assert gripper_deviation(traj, replayed.trajectory) == 0.0
 
 
 def test_a_replay_of_other_actions_is_reported_as_differing(recorded):
@@ -125,6 +127,40 @@ def test_a_replay_of_other_actions_is_reported_as_differing(recorded):
         problems = replay_differences(rec, traj, replay_episode(env, rec, traj))
     assert any(p.startswith("success: True recorded, False replayed") for p in problems), problems
     assert any(p.startswith("positions deviate") for p in problems), problems
+
+
+def test_a_replay_of_an_edited_gripper_command_is_reported_as_differing(recorded, tmp_path, capsys):
+    """Flipping the last stored gripper command moves the fingers (mm) but nothing else beyond the
+    position tolerance: the finger positions are compared too, so the replay names them and exits 1;
+    the cell's unedited episode still reproduces (exit 0)."""
+    import shutil
+
+    cell = tmp_path / "main.jsonl"
+    shutil.copy(recorded / "main.jsonl", cell)
+    stored = read_trajectories(trajectory_path(recorded / "main.jsonl"))
+    edited = stored[find_episode(load_records([cell]), "episode=1", str(cell)).identity]
+    edited.actions[-1, 6] = -edited.actions[-1, 6]
+    write_trajectories(trajectory_path(cell), list(stored.items()))
+
+    rec, traj = load_episode(cell, "episode=1")
+    assert traj.actions[-1, 6] == edited.actions[-1, 6]
+    with LiberoTaskEnv(rec.task, replay_sim_config(rec, 32, cameras=())) as env:
+        replayed = replay_episode(env, rec, traj)
+    # The case the poses alone let through: every position within the tolerance, the fingers not.
+    assert position_deviation(traj, replayed.trajectory) <= POSITION_TOLERANCE_M
+    assert gripper_deviation(traj, replayed.trajectory) > 100 * POSITION_TOLERANCE_M
+    problems = replay_differences(rec, traj, replayed)
+    assert len(problems) == 1 and problems[0].startswith("gripper finger positions deviate by up to "), problems
+    assert f"after step {rec.steps}" in problems[0] and f"tolerance {POSITION_TOLERANCE_M} m" in problems[0]
+
+    assert cli_main(["replay", str(cell), "--episode", "episode=1", "--out", str(tmp_path / "edited.mp4"),
+                     "--size", "32", "--frame-every", "50"]) == 1
+    err = capsys.readouterr().err
+    assert "DIFFERS from the record: gripper finger positions deviate" in err, err
+    assert (tmp_path / "edited.mp4").stat().st_size > 0  # the video is written anyway
+    assert cli_main(["replay", str(cell), "--episode", "episode=3", "--out", str(tmp_path / "unedited.mp4"),
+                     "--size", "32", "--frame-every", "50"]) == 0
+    assert "reproduces the record" in capsys.readouterr().err
 
 
 def test_geocond_replay_writes_a_video_of_both_cameras_with_the_overlay(recorded, tmp_path, capsys):

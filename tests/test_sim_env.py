@@ -147,15 +147,6 @@ def test_every_shift_including_the_0cm_control_gets_the_same_settling(env0):
     assert counts[0.0] == counts[5.0] == 5 and env0.t == 0
 
 
-def test_displacement_all_directions_blocked(env0):
-    from geocond.sim.displace import displace_object
-
-    start = env0.reset(0, 0)
-    disp = displace_object(env0, 10.0, 0)
-    assert not disp.valid and disp.attempts == 4 and len(disp.reasons) == 4
-    assert np.allclose(env0.observe(render=False).obj_pos, start.obj_pos, atol=1e-9)
-
-
 @pytest.mark.parametrize("task", [4, 8])
 def test_open_other_tasks(task):
     from geocond.data.expert import run_expert

@@ -172,6 +172,36 @@ def test_supplied_records_run_only_the_analysis(tmp_path, workdir):
     assert counts == {"all": 1, "analyze": 1, "keep_last_good_analysis": 1}
 
 
+def planned_outputs(output: str) -> list[str]:
+    """Every output of every job a dry-run plans."""
+    return [path for line in output.splitlines() if line.strip().startswith("output: ")
+            for path in line.strip().removeprefix("output: ").split(", ")]
+
+
+def test_supplied_records_keep_their_last_good_analysis_apart_from_the_workflows(tmp_path, workdir):
+    """An analysis of supplied records plans no job that writes the workflow's
+    results/analysis-last-good: it keeps its last good analysis in a folder of its own per records
+    folder (named after it), and the workflow's own records still keep theirs where they were."""
+    folders = [tmp_path / "a" / "recs", tmp_path / "b" / "recs"]  # the same name, two datasets
+    kept = []
+    for folder in folders:
+        folder.mkdir(parents=True)
+        (folder / "main.jsonl").write_text("{}\n")
+        override = write_config(tmp_path, analysis={"records_dir": str(folder), "baseline": "c0", "contrasts": []})
+        proc = snakemake("-n", "all", "--configfile", override, cwd=workdir)
+        outputs = planned_outputs(proc.stdout)
+        assert "results/analysis-last-good" not in outputs, proc.stdout
+        (mine,) = [p for p in outputs if "last-good" in p]
+        assert mine.startswith("results/analysis-last-good-supplied/recs-"), mine
+        kept.append(mine)
+        # Named explicitly, the workflow's folder is no target a supplied-records config can make.
+        proc = snakemake("-n", "results/analysis-last-good", "--configfile", override, cwd=workdir, check=False)
+        assert proc.returncode != 0
+        assert "No rule to produce results/analysis-last-good " in proc.stdout + proc.stderr, proc.stdout
+    assert kept[0] != kept[1]
+    assert "results/analysis-last-good" in planned_outputs(snakemake("-n", "all", cwd=workdir).stdout)
+
+
 def analyze_command(output: str) -> str:
     """The shell command of the analyze job in a ``-n -p`` dry-run."""
     lines = [line for line in output.splitlines() if "geocond analyze " in line]
@@ -374,7 +404,8 @@ def test_manifest_is_made_and_verified_in_folders_with_spaces(tmp_path):
 # ---- the last good analysis ---------------------------------------------------------------------
 def test_rejected_analysis_keeps_the_last_good_one(tmp_path):
     """Snakemake deletes results/analysis/summary.json before a rerun; a rejected rerun leaves the
-    previous accepted analysis in results/analysis-last-good/."""
+    previous accepted analysis of the same records in their last-good folder (supplied records:
+    results/analysis-last-good-supplied/<folder>-<hash>/), and the workflow's own is never touched."""
     from test_analysis_errors import good, grid, write
 
     workdir = copy_workflow(tmp_path / "work dir")
@@ -382,10 +413,15 @@ def test_rejected_analysis_keeps_the_last_good_one(tmp_path):
     records.mkdir()
     write(records / "main.jsonl", grid())
     supplied = write_config(tmp_path, analysis={"records_dir": str(records), "baseline": "c0", "contrasts": []})
+    # The workflow's own last good analysis (another dataset) is not the supplied records' to replace.
+    own = workdir / "results/analysis-last-good"
+    own.mkdir(parents=True)
+    (own / "summary.json").write_text('{"records": "the workflow\'s own"}')
     first = run_snakemake(workdir, "all", "--configfile", supplied)
     assert first.returncode == 0, first.stdout + first.stderr
     summary = (workdir / "results/analysis/summary.json").read_text()
-    kept = workdir / "results/analysis-last-good"
+    (kept,) = (workdir / "results/analysis-last-good-supplied").iterdir()
+    assert kept.name.startswith("my_records-")
     assert (kept / "summary.json").read_text() == summary
     assert sorted(p.name for p in (kept / "tables").iterdir()) == sorted(
         p.name for p in (workdir / "results/analysis/tables").iterdir())
@@ -397,6 +433,8 @@ def test_rejected_analysis_keeps_the_last_good_one(tmp_path):
     assert second.returncode != 0
     assert not (workdir / "results/analysis/summary.json").exists()
     assert (kept / "summary.json").read_text() == summary
+    assert sorted(p.name for p in own.iterdir()) == ["summary.json"]
+    assert (own / "summary.json").read_text() == '{"records": "the workflow\'s own"}'
 
 
 # ---- the device -------------------------------------------------------------------------------

@@ -65,14 +65,16 @@ rule trajectory_figures:
 
 
 # Snakemake deletes a job's outputs before it runs, so a rejected analysis would leave no summary.
-# After every accepted one, `all` copies it here, outside any rule's outputs until that copy runs.
+# After every accepted one, `all` copies it to last_good_analysis(), outside any rule's outputs until
+# that copy runs: results/analysis-last-good for the workflow's records, a folder per supplied
+# records folder otherwise (with records_dir set, no rule writes results/analysis-last-good).
 rule keep_last_good_analysis:
     input:
         summary=rules.analyze.output.summary,
         tables=rules.analyze.output.tables,
         figures=rules.analyze.output.figures,
     output:
-        directory(LAST_GOOD_ANALYSIS),
+        directory(last_good_analysis()),
     log:
         f"{RESULTS}/logs/analysis/keep_last_good.log",
     localrule: True

@@ -2,7 +2,9 @@
 # every rule calls one geocond command, the study's vocabulary (conditions, state policies,
 # experiments, knockout modes) comes from the library's registries, and what the config asks for
 # (cells, variants, settings, videos) from geocond.workflow_config, the one reader of its shape.
+import hashlib
 import json
+import re
 import shlex
 from pathlib import Path
 
@@ -292,10 +294,30 @@ def shell_words(*words):
 
 
 LAST_GOOD_ANALYSIS = f"{RESULTS}/analysis-last-good"
+SUPPLIED_LAST_GOOD_ANALYSES = f"{RESULTS}/analysis-last-good-supplied"
+
+
+def supplied_records_name(folder):
+    """A supplied records folder as one plain path component: its name (characters outside
+    letters, digits and ._+- replaced by _) and 8 hex digits of the SHA-256 of its absolute path,
+    so two folders of the same name keep apart."""
+    path = Path(folder).resolve()
+    name = re.sub(r"[^A-Za-z0-9._+-]+", "_", path.name).lstrip("._+-") or "records"
+    return f"{name}-{hashlib.sha256(str(path).encode()).hexdigest()[:8]}"
+
+
+def last_good_analysis():
+    """Where `all` keeps the last accepted analysis: the workflow's own records in
+    results/analysis-last-good; supplied records (analysis.records_dir) in a folder of their own per
+    records folder, so an analysis of another dataset never replaces the workflow's (or another's)."""
+    folder = config["analysis"]["records_dir"]
+    if folder is None:
+        return LAST_GOOD_ANALYSIS
+    return f"{SUPPLIED_LAST_GOOD_ANALYSES}/{supplied_records_name(folder)}"
 
 
 def all_targets():
-    targets = [LAST_GOOD_ANALYSIS]
+    targets = [last_good_analysis()]
     if not analysis_only():
         targets += training_curves() + video_targets() + trajectory_targets()
     return targets

@@ -22,6 +22,15 @@ and exclude nothing; the manifest says so in ``notes``. The experiments that sta
 (the fit check, the frame diagnostic) never need those ids: they start from each demo's own first
 simulator state (:func:`initial_states`, ``source="train"``).
 
+Every reader goes through :func:`load_manifest`, which checks the fields before anything is read
+(a listed file needs ``path`` and ``sha256``; a task needs ``heldout_init_states``, and one with
+``train_demos`` also ``file``; ``train_init_states`` has one entry per training demo) and that each
+task's held-out states are disjoint from its training demos' initial states (``train_init_states``):
+a manifest that would evaluate training states as held-out is refused, naming the file, the task
+and the shared states. :func:`verify_manifest` also reads the training demos' ``init_state_id`` from
+the demo files themselves (h5py attributes only) and refuses a manifest whose ``train_init_states``
+disagree with them, so nulling the recorded states does not hide an overlap.
+
 Paths are stored as given (relative paths are relative to the working directory, or to
 ``--root`` at verification). Verification fails on a changed or missing listed file and on an
 *extra* ``.hdf5`` in any folder that holds a listed file, unless geocond's own demo writer made that
@@ -125,6 +134,7 @@ def make_manifest(
 
 
 def load_manifest(path: str | Path) -> dict:
+    """Read a manifest and check it (:func:`check_manifest`); every reader of a manifest uses this."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: manifest not found")
@@ -132,12 +142,85 @@ def load_manifest(path: str | Path) -> dict:
         m = json.loads(path.read_text())
     except json.JSONDecodeError as err:
         raise InputError(f"{path}: not valid JSON ({err})") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: manifest not readable ({err})") from None
+    check_manifest(m, path)
+    return m
+
+
+REMAKE = ("remake it with geocond manifest make (in the workflow: delete {path}; the next run makes a new "
+          "one and redoes everything downstream of it)")
+
+
+def _is_id(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def check_manifest(m, path: str | Path = "manifest") -> None:
+    """InputError unless ``m`` has the fields its readers use, each of the right type, and every task's
+    held-out initial states are disjoint from its training demos' initial states."""
+    remake = REMAKE.format(path=path)
+    if not isinstance(m, dict):
+        raise InputError(f"{path}: expected a JSON object, got {type(m).__name__}")
     for key in ("version", "files", "tasks"):
         if key not in m:
             raise InputError(f"{path}: missing field {key!r}")
     if m["version"] != MANIFEST_VERSION:
         raise InputError(f"{path}: field 'version' is {m['version']!r}, expected {MANIFEST_VERSION}")
-    return m
+    if not isinstance(m["files"], list):
+        raise InputError(f"{path}: field 'files' must be a list of file entries, got {type(m['files']).__name__}")
+    if not isinstance(m["tasks"], dict):
+        raise InputError(f"{path}: field 'tasks' must be an object {{task: entry}}, got {type(m['tasks']).__name__}")
+    for i, entry in enumerate(m["files"]):
+        where = f"files[{i}]"
+        if not isinstance(entry, dict):
+            raise InputError(f"{path}: entry {where} must be an object, got {type(entry).__name__}; {remake}")
+        if isinstance(entry.get("path"), str):
+            where += f" ({entry['path']})"
+        for field in ("path", "sha256"):
+            if field not in entry:
+                raise InputError(f"{path}: entry {where} lacks field {field!r} (every listed file needs 'path' "
+                                 f"and 'sha256'); {remake}")
+            if not isinstance(entry[field], str):
+                raise InputError(f"{path}: entry {where}: field {field!r} must be a string, got {entry[field]!r}")
+        sha = entry["sha256"]
+        if len(sha) != 64 or any(c not in "0123456789abcdef" for c in sha):
+            raise InputError(f"{path}: entry {where}: field 'sha256' is {sha!r}, not a SHA-256 (64 hex digits)")
+    for t, split in m["tasks"].items():
+        where = f"tasks[{t!r}]"
+        if not str(t).isdigit():
+            raise InputError(f"{path}: entry {where}: a task key must be a task index (0, 1, ...)")
+        if not isinstance(split, dict):
+            raise InputError(f"{path}: entry {where} must be an object, got {type(split).__name__}; {remake}")
+        if "heldout_init_states" not in split:
+            raise InputError(f"{path}: entry {where} lacks field 'heldout_init_states'; {remake}")
+        heldout = split["heldout_init_states"]
+        if not isinstance(heldout, list) or not all(_is_id(s) for s in heldout):
+            raise InputError(f"{path}: entry {where}: field 'heldout_init_states' must be a list of initial-state "
+                             f"ids (integers >= 0), got {heldout!r}")
+        if len(set(heldout)) != len(heldout):
+            twice = sorted({s for s in heldout if heldout.count(s) > 1})
+            raise InputError(f"{path}: entry {where}: held-out initial states {twice} are listed more than once")
+        demos = split.get("train_demos", [])
+        if not isinstance(demos, list) or not all(_is_id(d) for d in demos):
+            raise InputError(f"{path}: entry {where}: field 'train_demos' must be a list of demo indices, got {demos!r}")
+        if demos and not isinstance(split.get("file"), str):
+            raise InputError(f"{path}: entry {where} lists training demos but lacks field 'file' (their demo "
+                             f"file, as given to manifest make); {remake}")
+        train_init = split.get("train_init_states", [])
+        if not isinstance(train_init, list) or not all(s is None or _is_id(s) for s in train_init):
+            raise InputError(f"{path}: entry {where}: field 'train_init_states' must be a list of initial-state "
+                             f"ids or null, got {train_init!r}")
+        if "train_demos" in split and "train_init_states" in split and len(train_init) != len(demos):
+            raise InputError(f"{path}: entry {where}: {len(demos)} train_demos but {len(train_init)} "
+                             "train_init_states (one per training demo, null when unknown)")
+        overlap = sorted(set(heldout) & {s for s in train_init if s is not None})
+        if overlap:
+            raise InputError(
+                f"{path}: task {t}: held-out initial states {overlap} are also initial states of its training "
+                f"demos (train_init_states {train_init}, heldout_init_states {heldout}); held-out states must be "
+                f"disjoint from the training states, or the evaluation reports training states as held-out; "
+                f"{remake}")
 
 
 def _resolve(p: str, root: str | Path | None) -> Path:
@@ -171,6 +254,46 @@ def verify_manifest(path: str | Path, root: str | Path | None = None) -> None:
                     f"{path}: extra file {extra} in demos folder {folder} is not listed "
                     f"(manifest sha256 none, file sha256 {sha256_file(extra)})"
                 )
+    for t, split in sorted(m["tasks"].items(), key=lambda kv: int(kv[0])):
+        demos = split.get("train_demos", [])
+        if not demos:
+            continue
+        f = _resolve(split["file"], root)
+        if f.resolve() not in listed:
+            raise InputError(f"{path}: task {t}: its demo file {split['file']} is not among the listed files "
+                             f"(so no sha256 pins it); {REMAKE.format(path=path)}")
+        recorded = _init_state_ids(f, demos)
+        shared = {d: r for d, r in zip(demos, recorded) if r is not None and r in split["heldout_init_states"]}
+        if shared:
+            raise InputError(
+                f"{path}: task {t}: held-out initial states {sorted(shared.values())} are the initial states of "
+                f"training demos in {f} ({', '.join(f'demo_{d} started from {r}' for d, r in shared.items())}); "
+                f"held-out states must be disjoint from the training states; {REMAKE.format(path=path)}")
+        stated = split.get("train_init_states", [None] * len(demos))
+        if recorded != stated:
+            differ = [f"demo_{d}: {s} in the manifest, {r} in the file"
+                      for d, s, r in zip(demos, stated, recorded) if s != r]
+            raise InputError(f"{path}: task {t}: train_init_states disagree with the init_state_id of the training "
+                             f"demos in {f} ({'; '.join(differ)}); {REMAKE.format(path=path)}")
+
+
+def _init_state_ids(path: Path, demos: list[int]) -> list[int | None]:
+    """The ``init_state_id`` attr of ``data/demo_<d>`` for each of ``demos`` (None where the demo has
+    none: official files); attributes only, without the task lookup of :func:`read_info`."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            out = []
+            for d in demos:
+                name = f"data/demo_{d}"
+                if name not in f:
+                    raise InputError(f"{path}: training demo {name} listed by the manifest is not in the file")
+                attrs = f[name].attrs
+                out.append(int(attrs["init_state_id"]) if "init_state_id" in attrs else None)
+            return out
+    except OSError as err:
+        raise InputError(f"{path}: not a readable HDF5 file ({err})") from None
 
 
 def _made_by_geocond(path: Path) -> bool:

@@ -124,7 +124,7 @@ def displacement_failure(variant, disp) -> str | None:
     """Why an episode cannot start after its displacement (None: it can)."""
     if disp is None or disp.valid:
         return None
-    # No clean placement on any diagonal (displace.py): a failure, with the reason.
+    # No clean placement in any direction (displace.py): a failure, with the reason.
     return f"displacement of {float(variant.shift_cm)} cm invalid: {'; '.join(disp.reasons)}"
 
 

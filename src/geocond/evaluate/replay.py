@@ -19,9 +19,12 @@ Only the cameras and their size differ from the evaluation's settings: rendering
 simulator's state and never changes it. The simulator is deterministic given the task, the
 initial state (or start state), the seed and the actions on one MuJoCo build, so on the machine that evaluated an
 episode its replay reproduces the stored poses bit for bit (the test measures a deviation of 0);
-:func:`replay_differences` allows :data:`POSITION_TOLERANCE_M` on every stored position and
+:func:`replay_differences` allows :data:`POSITION_TOLERANCE_M` on every stored position (EE,
+object, goal) and on both gripper fingers' joint positions (the trajectory's ``gripper``: an edited
+gripper command moves the fingers long before it moves anything else), and
 :data:`DISTANCE_TOLERANCE_M` on the minimum EE-object distance, margins for another CPU's rounding
-of the same build. Success and the stages must be equal.
+of the same build. Success and the stages must be equal. Each difference names what differs (the
+field, the body or finger, the step).
 
 Episode keys (``--episode``): ``FIELD=VALUE`` pairs joined by commas over the record's key fields
 (:data:`geocond.records.KEY_FIELDS`: experiment, condition, seed, task, episode and the variant
@@ -193,17 +196,68 @@ def replay_differences(rec: EpisodeRecord, stored: Trajectory, replayed: ReplayR
     else:
         dev = position_deviation(stored, replayed.trajectory)
         if dev > POSITION_TOLERANCE_M:
-            problems.append(f"positions deviate by up to {dev:.3g} m from the stored ones "
-                            f"(tolerance {POSITION_TOLERANCE_M} m)")
+            body, step = _largest_position_deviation(stored, replayed.trajectory)
+            problems.append(f"positions deviate by up to {dev:.3g} m from the stored ones (the {_BODY_NAMES[body]} "
+                            f"after step {step}; tolerance {POSITION_TOLERANCE_M} m)")
+    if replayed.trajectory.gripper.shape != stored.gripper.shape:
+        problems.append(f"gripper: {len(stored.gripper)} finger positions stored, "
+                        f"{len(replayed.trajectory.gripper)} replayed")
+    else:
+        dev = gripper_deviation(stored, replayed.trajectory)
+        if dev > POSITION_TOLERANCE_M:
+            finger, step = _largest_gripper_deviation(stored, replayed.trajectory)
+            first = _first_gripper_deviation(stored, replayed.trajectory)
+            problems.append(f"gripper finger positions deviate by up to {dev:.3g} m from the stored ones (the "
+                            f"{_FINGER_NAMES[finger]} after step {step}"
+                            + (f"; beyond the tolerance from step {first} on" if first != step else "")
+                            + f"; tolerance {POSITION_TOLERANCE_M} m)")
     return problems
+
+
+_BODY_NAMES = {"ee": "end effector", "obj": "object", "goal": "goal"}
+_FINGER_NAMES = ("left finger", "right finger")
+
+
+def _position_differences(a: Trajectory, b: Trajectory) -> np.ndarray:
+    """(T + 1, bodies) the largest coordinate difference of each body's position per observation (m)."""
+    return np.stack([np.max(np.abs(a.poses[:, POSE.pos(body)].astype(np.float64)
+                                   - b.poses[:, POSE.pos(body)].astype(np.float64)), axis=1)
+                     for body in POSE.bodies], axis=1)
 
 
 def position_deviation(a: Trajectory, b: Trajectory) -> float:
     """The largest difference of any stored position (EE, object, goal) between two trajectories (m)."""
-    cols = np.concatenate([np.arange(POSE.dim)[POSE.pos(body)] for body in POSE.bodies])
     if not len(a.poses):
         return 0.0
-    return float(np.max(np.abs(a.poses[:, cols].astype(np.float64) - b.poses[:, cols].astype(np.float64))))
+    return float(np.max(_position_differences(a, b)))
+
+
+def _largest_position_deviation(a: Trajectory, b: Trajectory) -> tuple[str, int]:
+    """The body and the step (0: the first observation) of the largest position difference."""
+    step, body = np.unravel_index(np.argmax(_position_differences(a, b)), (len(a.poses), len(POSE.bodies)))
+    return POSE.bodies[int(body)], int(step)
+
+
+def _gripper_differences(a: Trajectory, b: Trajectory) -> np.ndarray:
+    """(T + 1, 2) the difference of each finger's joint position per observation (m)."""
+    return np.abs(a.gripper.astype(np.float64) - b.gripper.astype(np.float64))
+
+
+def gripper_deviation(a: Trajectory, b: Trajectory) -> float:
+    """The largest difference of either gripper finger's joint position (the stored ``gripper``,
+    each finger's opening in m) between two trajectories (m)."""
+    if not len(a.gripper):
+        return 0.0
+    return float(np.max(_gripper_differences(a, b)))
+
+
+def _largest_gripper_deviation(a: Trajectory, b: Trajectory) -> tuple[int, int]:
+    step, finger = np.unravel_index(np.argmax(_gripper_differences(a, b)), a.gripper.shape)
+    return int(finger), int(step)
+
+
+def _first_gripper_deviation(a: Trajectory, b: Trajectory) -> int:
+    return int(np.flatnonzero(np.max(_gripper_differences(a, b), axis=1) > POSITION_TOLERANCE_M)[0])
 
 
 def final_object_deviation(a: Trajectory, b: Trajectory) -> float:

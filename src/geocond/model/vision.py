@@ -13,10 +13,28 @@ Qwen2-VL/Qwen3.5 processor exactly:
 The vision blocks' output (before the 2x2 merger, width = vision hidden size, 768 for 0.8B) is
 mean-pooled over each image's patches: ``encode`` returns (N, D_v). :func:`write_vision_features`
 stores them for every cached frame and :func:`load_vision_features` reads them back.
+
+A vision-features file is bound to the cache it was computed from and to its own content:
+
+* attrs ``cache_file`` (as given) and ``cache_sha256``, the SHA-256 of that cache file. Training
+  (:func:`geocond.train.run.check_training_files`) compares it with the SHA-256 of the cache it is
+  given, so features computed from another or an older cache are refused;
+* attr ``features_sha256``: SHA-256 over the root attrs other than itself (JSON, sorted keys), then
+  every ``episodes/<id>/vision`` in natural order of the ids (each: its name, dtype, shape, bytes).
+  :func:`load_vision_features` hashes the arrays it reads and refuses a file whose digest differs
+  (features changed in place: zeroed, say), and one without a digest (made before it was recorded);
+* when the cache is geocond's (attr ``geocond_cache_version``), :func:`write_vision_features`
+  hashes the images it reads as :mod:`geocond.data.cache` defines ``images_sha256``
+  (:func:`cache_images_digest`) and refuses a cache whose images changed after it was written.
+
+A truncated or corrupt file, a mismatch and a missing digest are InputErrors naming the file and
+saying to rebuild it (in the workflow: delete it; Snakemake rebuilds it, rule ``vision_features``
+or ``cache``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sys
@@ -27,6 +45,7 @@ import numpy as np
 import torch
 
 from geocond.errors import GeocondError, InputError
+from geocond.hashing import sha256_file
 
 DEFAULT_MEAN = (0.5, 0.5, 0.5)
 DEFAULT_STD = (0.5, 0.5, 0.5)
@@ -127,45 +146,139 @@ def _episode_groups(h5, path: Path) -> list[tuple[str, str]]:
     return [(eid, eid) for eid in sorted(ids, key=_natural)]
 
 
+REBUILD_VISION = ("delete it and rebuild it (in the workflow, Snakemake rebuilds it: rule vision_features; or run "
+                  "geocond vision-features --cache ... --out {path})")
+REBUILD_CACHE = ("delete it and rebuild it (in the workflow, Snakemake rebuilds it and its vision features: rule "
+                 "cache; or run geocond cache)")
+
+
+def _plain(value):
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _hash_array(h, name: str, array: np.ndarray) -> None:
+    array = np.ascontiguousarray(array)
+    h.update(f"{name}\0{array.dtype.str}\0{array.shape}\0".encode())
+    h.update(array.tobytes())
+
+
+def _features_digest(attrs, features) -> str:
+    """``features_sha256`` (module docstring) of root ``attrs`` and ``features`` [(episode id, array)]."""
+    h = hashlib.sha256()
+    h.update(json.dumps({k: _plain(attrs[k]) for k in attrs if k != "features_sha256"}, sort_keys=True).encode())
+    for eid, arr in sorted(features, key=lambda kv: _natural(kv[0])):
+        _hash_array(h, f"episodes/{eid}/vision", arr)
+    return h.hexdigest()
+
+
+def _group_images_sha256(name: str, images: dict) -> str:
+    h = hashlib.sha256()
+    for cam in sorted(images):
+        _hash_array(h, f"{name}/images/{cam}", images[cam])
+    return h.hexdigest()
+
+
+def _combine(per_group: list[tuple[str, str]]) -> str:
+    h = hashlib.sha256()
+    for _, hexdigest in sorted(per_group, key=lambda kv: int(kv[0].split("_", 1)[1])):
+        h.update(hexdigest.encode())
+    return h.hexdigest()
+
+
+def cache_images_digest(groups) -> str:
+    """A geocond cache's ``images_sha256`` (:mod:`geocond.data.cache`) of ``groups``: [(``demo_<N>``,
+    {camera: images})], in any order: per group, the SHA-256 of its cameras in name order (each
+    ``demo_<N>/images/<camera>``, dtype, shape, bytes); then one SHA-256 of those in the order of N."""
+    return _combine([(name, _group_images_sha256(name, images)) for name, images in groups])
+
+
+def _read(src, key: str, cache: Path) -> np.ndarray:
+    try:
+        return src[key][()]
+    except OSError as err:
+        raise InputError(f"--cache {cache}: cannot read {key}, truncated or corrupt ({err}); {REBUILD_CACHE}") from None
+
+
+def _open_cache(cache: Path):
+    import h5py
+
+    try:
+        return h5py.File(cache, "r")
+    except OSError as err:
+        raise InputError(f"--cache {cache}: not a readable HDF5 file, truncated or corrupt ({err}); "
+                         f"{REBUILD_CACHE}") from None
+
+
 def write_vision_features(cache, encoder: VisionEncoder, out, batch: int = 64) -> Path:
     """Encode every frame of a cache's episodes into ``out``: ``episodes/<id>/vision`` (T, 2 * D_v)
-    float32 (agent-view then wrist); read back with :func:`load_vision_features`."""
+    float32 (agent-view then wrist), with the cache's SHA-256 and the features' digest (module
+    docstring); read back with :func:`load_vision_features`."""
     import h5py
 
     cache, out = Path(cache), Path(out)
     if not cache.is_file():
         raise InputError(f"--cache {cache}: no such file")
+    cache_sha256 = sha256_file(cache)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + f".tmp{os.getpid()}")
     try:
-        with h5py.File(cache, "r") as src, h5py.File(tmp, "w") as dst:
-            groups = _episode_groups(src, cache)
-            dst.attrs["backbone"] = encoder.source
-            dst.attrs["vision_dim"] = encoder.dim
-            dst.attrs["cameras"] = json.dumps(["agentview", "wrist"])
-            dst.attrs["image_size"] = -1 if encoder.image_size is None else encoder.image_size
-            dst.attrs["pooling"] = "mean of pre-merger vision-block states per image"
-            grp = dst.create_group("episodes")
-            for k, (eid, gpath) in enumerate(groups):
-                t0 = time.time()
-                frames = {}
-                for cam in ("agentview", "wrist"):
-                    key = f"{gpath}/images/{cam}"
-                    if key not in src:
-                        raise InputError(f"{cache}: dataset {key} missing (expected uint8 (T, H, W, 3))")
-                    arr = src[key][()]
-                    if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[-1] != 3:
-                        raise InputError(f"{cache}: dataset {key} is {arr.dtype} {arr.shape}; expected uint8 (T, H, W, 3)")
-                    frames[cam] = arr
-                feats = encode_cameras(encoder, frames["agentview"], frames["wrist"], batch=batch)
-                g = grp.create_group(eid)
-                g.create_dataset("vision", data=feats)
-                print(
-                    f"vision-features: episode {eid} ({k + 1}/{len(groups)}): {len(feats)} steps, "
-                    f"{time.time() - t0:.1f} s",
-                    file=sys.stderr,
-                    flush=True,
-                )
+        with _open_cache(cache) as src:
+            ours = "geocond_cache_version" in src.attrs  # a geocond cache: its images carry a digest
+            if ours and "images_sha256" not in src.attrs:
+                raise InputError(f"--cache {cache}: attr 'images_sha256' missing (a cache made without its "
+                                 f"digests); {REBUILD_CACHE}")
+            try:
+                groups = _episode_groups(src, cache)
+                with h5py.File(tmp, "w") as dst:
+                    dst.attrs["backbone"] = encoder.source
+                    dst.attrs["vision_dim"] = encoder.dim
+                    dst.attrs["cameras"] = json.dumps(["agentview", "wrist"])
+                    dst.attrs["image_size"] = -1 if encoder.image_size is None else encoder.image_size
+                    dst.attrs["pooling"] = "mean of pre-merger vision-block states per image"
+                    dst.attrs["cache_file"] = str(cache)
+                    dst.attrs["cache_sha256"] = cache_sha256
+                    grp = dst.create_group("episodes")
+                    written, images_read = [], []
+                    for k, (eid, gpath) in enumerate(groups):
+                        t0 = time.time()
+                        frames = {}
+                        for cam in ("agentview", "wrist"):
+                            key = f"{gpath}/images/{cam}"
+                            if key not in src:
+                                raise InputError(f"{cache}: dataset {key} missing (expected uint8 (T, H, W, 3))")
+                            arr = _read(src, key, cache)
+                            if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[-1] != 3:
+                                raise InputError(f"{cache}: dataset {key} is {arr.dtype} {arr.shape}; expected uint8 (T, H, W, 3)")
+                            frames[cam] = arr
+                        if ours:  # every camera of the group, as the cache's digest covers them
+                            images = {cam: frames[cam] if cam in frames else _read(src, f"{gpath}/images/{cam}", cache)
+                                      for cam in src[f"{gpath}/images"]}
+                            images_read.append((gpath, _group_images_sha256(gpath, images)))
+                        feats = encode_cameras(encoder, frames["agentview"], frames["wrist"], batch=batch)
+                        g = grp.create_group(eid)
+                        g.create_dataset("vision", data=feats)
+                        written.append((eid, g["vision"][()]))
+                        print(
+                            f"vision-features: episode {eid} ({k + 1}/{len(groups)}): {len(feats)} steps, "
+                            f"{time.time() - t0:.1f} s",
+                            file=sys.stderr,
+                            flush=True,
+                        )
+                    dst.attrs["features_sha256"] = _features_digest(dst.attrs, written)
+            except OSError as err:
+                raise GeocondError(f"vision-features: {err}") from None
+            if ours:
+                recorded, actual = _plain(src.attrs["images_sha256"]), _combine(images_read)
+                if actual != recorded:
+                    raise InputError(f"--cache {cache}: its images do not match the digest recorded when it was "
+                                     f"written (images_sha256 {recorded}, images {actual}): the file was "
+                                     f"changed afterwards; {REBUILD_CACHE}")
         os.replace(tmp, out)
     except OSError as err:
         raise GeocondError(f"vision-features: {err}") from None
@@ -175,14 +288,55 @@ def write_vision_features(cache, encoder: VisionEncoder, out, batch: int = 64) -
     return out
 
 
-def load_vision_features(path) -> dict[str, np.ndarray]:
-    """``episodes/<demo group>/vision`` (T, cameras * D_v) of a :func:`write_vision_features` file."""
+def _open_vision(path: Path):
     import h5py
 
-    path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such vision-features file")
-    with h5py.File(path, "r") as h5:
-        if "episodes" not in h5:
-            raise InputError(f"{path}: no group 'episodes' (expected episodes/<demo>/vision)")
-        return {name: grp["vision"][()] for name, grp in h5["episodes"].items()}
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise InputError(f"{path}: not a readable HDF5 file, truncated or corrupt ({err}); "
+                         f"{REBUILD_VISION.format(path=path)}") from None
+
+
+def vision_source(path) -> dict:
+    """The cache a vision-features file was computed from: ``cache_file`` (as given) and ``cache_sha256``."""
+    path = Path(path)
+    try:
+        with _open_vision(path) as h5:
+            for key in ("cache_file", "cache_sha256"):
+                if key not in h5.attrs:
+                    raise InputError(f"{path}: attr {key!r} missing (a vision-features file made before they were "
+                                     f"bound to their cache); {REBUILD_VISION.format(path=path)}")
+            return {key: str(_plain(h5.attrs[key])) for key in ("cache_file", "cache_sha256")}
+    except OSError as err:
+        raise InputError(f"{path}: cannot read the file, truncated or corrupt ({err}); "
+                         f"{REBUILD_VISION.format(path=path)}") from None
+
+
+def load_vision_features(path) -> dict[str, np.ndarray]:
+    """``episodes/<demo group>/vision`` (T, cameras * D_v) of a :func:`write_vision_features` file, after
+    checking its ``features_sha256``."""
+    path = Path(path)
+    rebuild = REBUILD_VISION.format(path=path)
+    try:
+        with _open_vision(path) as h5:
+            if "episodes" not in h5:
+                raise InputError(f"{path}: no group 'episodes' (expected episodes/<demo>/vision); {rebuild}")
+            if "features_sha256" not in h5.attrs:
+                raise InputError(f"{path}: attr 'features_sha256' missing (a vision-features file made before its "
+                                 f"digest was recorded); {rebuild}")
+            out = {}
+            for name, grp in h5["episodes"].items():
+                if "vision" not in grp:
+                    raise InputError(f"{path}: dataset episodes/{name}/vision missing; {rebuild}")
+                out[name] = grp["vision"][()]
+            recorded, actual = _plain(h5.attrs["features_sha256"]), _features_digest(h5.attrs, out.items())
+    except OSError as err:
+        raise InputError(f"{path}: cannot read the file, truncated or corrupt ({err}); {rebuild}") from None
+    if actual != recorded:
+        raise InputError(f"{path}: its features do not match the digest recorded when they were computed "
+                         f"(features_sha256 {recorded}, features {actual}): the file was changed afterwards; "
+                         f"{rebuild}")
+    return out

@@ -7,8 +7,8 @@ direction"; where that diagonal is blocked, further directions are tried in a fi
 
 * attempts 1-4, the diagonals: ``DIAGONALS[(episode_index + k) % 4]``, k = 0..3, with
   ``DIAGONALS = ((+1,+1), (-1,+1), (-1,-1), (+1,-1)) / sqrt(2)`` (world x, y; 45, 135, 225,
-  315 degrees). These are the only directions tried before the further rings existed, in the
-  same order, so every placement a diagonal accepts is exactly the one it always was;
+  315 degrees), the paper's directions: tried first, in this order, so a placement a diagonal
+  accepts is exactly the one the diagonals alone make (the further rings never change it);
 * attempts 5-8, the axes: ``AXES[(episode_index + k) % 4]``, ``AXES = (+x, +y, -x, -y)``
   (0, 90, 180, 270 degrees);
 * attempts 9-16, the directions between them: ``BETWEEN[(episode_index + k) % 8]``,

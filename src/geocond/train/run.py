@@ -8,6 +8,14 @@ frame diagnostic's state-only policies read one task's cache and no vision. The 
 ``OUT/checkpoint.pt`` makes a killed run resumable: it is reused only by a run with the same
 fingerprint (settings, data, backbone; :func:`geocond.train.checkpoint.run_fingerprint`) and deleted
 once the outputs are written.
+
+Before anything is read for training, :func:`check_training_files` binds the derived files to the
+manifest: each cache must be replayed from the demo file the manifest pins for its task and hold that
+task's training demos (:func:`geocond.data.cache.check_cache_source`), and each vision-features file
+must record the SHA-256 of the very cache it is given with (:func:`geocond.model.vision.vision_source`).
+Reading them then checks their own content digests (:func:`geocond.data.cache.load_cache`,
+:func:`geocond.model.vision.load_vision_features`). Any mismatch stops the run naming the file and
+saying to delete it (Snakemake rebuilds it). These are checks only: what is trained on is unchanged.
 """
 
 from __future__ import annotations
@@ -16,7 +24,7 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-from geocond.data.cache import cache_rendering, load_cache
+from geocond.data.cache import cache_rendering, check_cache_source, load_cache
 from geocond.data.manifest import verify_manifest
 from geocond.errors import InputError
 from geocond.hashing import sha256_file
@@ -24,10 +32,27 @@ from geocond.inputs import INPUTS, training_episodes
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import create_policy, save_policy
 from geocond.model.saved_policy import policy_config
-from geocond.model.vision import load_vision_features
+from geocond.model.vision import REBUILD_VISION, load_vision_features, vision_source
 from geocond.policies import get_policy
 from geocond.train.checkpoint import CHECKPOINT_FILE, remove_checkpoint
 from geocond.train.loop import train_policy, write_summary
+
+
+def check_training_files(manifest, caches: list[str], visions: list[str] | None,
+                         cache_sha256: list[str]) -> None:
+    """InputError unless every cache comes from the manifest's demos and training demos of its task and
+    every vision file (``visions[k]`` for ``caches[k]``) was computed from that cache, whose SHA-256 is
+    ``cache_sha256[k]``."""
+    for cache_path in caches:
+        check_cache_source(cache_path, manifest)
+    for vision_path, cache_path, actual in zip(visions or [], caches, cache_sha256):
+        recorded = vision_source(vision_path)
+        if recorded["cache_sha256"] != actual:
+            raise InputError(
+                f"{vision_path}: computed from a cache with sha256 {recorded['cache_sha256']} "
+                f"({recorded['cache_file']}), but the cache it is trained with, {cache_path}, has sha256 {actual}: "
+                f"the cache changed after these features were computed, or they belong to another cache; "
+                f"{REBUILD_VISION.format(path=vision_path)}")
 
 
 def train_registered_policy(name: str, seed: int, manifest, caches: list[str], visions: list[str] | None,
@@ -46,6 +71,8 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
     # The control steps between the policy's frames, resolved from the policy values as the
     # configuration create_policy builds resolves it (open_loop_steps; None: the chunk).
     interval = int(policy_config(spec, seed, values, {}).open_loop_steps)
+    caches_sha256 = [sha256_file(p) for p in caches]
+    check_training_files(manifest, caches, visions if needs_vision else None, caches_sha256)
     episodes = []
     for k, cache_path in enumerate(caches):
         cached = load_cache(cache_path, images=False)
@@ -69,7 +96,7 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
     out = Path(out)
     provenance = {"policy": name, "backbone": asdict(backbone_cfg),
                   "manifest_sha256": sha256_file(manifest),
-                  "caches_sha256": [sha256_file(p) for p in caches],
+                  "caches_sha256": caches_sha256,
                   "visions_sha256": [sha256_file(p) for p in visions or []]}
     result = train_policy(loaded.model, episodes, loaded.tokenizer, train_cfg, seed, out, device=device,
                           provenance=provenance)
