@@ -178,3 +178,9 @@ def test_a_truncated_or_corrupt_cache_or_vision_file_is_an_input_error_naming_it
     assert f"{cache}: not a readable HDF5 file, truncated or corrupt" in capsys.readouterr().err
     assert main(["vision-features", "--cache", str(cache), "--settings", TINY, "--out", str(tmp_path / "v.h5")]) == 2
     assert "truncated or corrupt" in capsys.readouterr().err
+
+
+def test_a_missing_cache_is_named_before_anything_is_hashed(files, tmp_path, capsys):
+    manifest, _, vision = files
+    assert train(manifest, tmp_path / "missing.h5", vision, tmp_path / "c0") == 2
+    assert f"{tmp_path / 'missing.h5'}: cache file not found" in capsys.readouterr().err

@@ -64,3 +64,24 @@ def test_analyze_refuses_a_folder_where_it_writes_a_file_and_changes_nothing(tmp
     assert cli_main(["analyze", str(records), "--out", str(tmp_path / "out"), "--no-contrasts"]) == 2
     assert "is a folder where the analysis writes a file" in capsys.readouterr().err
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["summary.json"]
+
+
+def test_a_full_disk_during_analyze_leaves_out_unchanged_and_says_so(tmp_path, capsys, monkeypatch):
+    import errno
+
+    from geocond.analysis import figures
+
+    def full_disk(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    records = tmp_path / "r.jsonl"
+    records.write_text(json.dumps(record("c0")) + "\n")
+    out = tmp_path / "out"
+    (out / "tables").mkdir(parents=True)
+    (out / "tables" / "main.tex").write_text("the last analysis")
+    monkeypatch.setattr(figures, "make_figures", full_disk)
+    assert cli_main(["analyze", str(records), "--out", str(out), "--no-contrasts"]) == 2
+    assert f"--out {out}: cannot write the analysis (No space left on device); nothing in {out} was changed" \
+        in capsys.readouterr().err
+    assert (out / "tables" / "main.tex").read_text() == "the last analysis"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["out", "r.jsonl"]  # no temporary folder left

@@ -38,13 +38,13 @@ from geocond.train.checkpoint import CHECKPOINT_FILE, remove_checkpoint
 from geocond.train.loop import train_policy, write_summary
 
 
-def check_training_files(manifest, caches: list[str], visions: list[str] | None,
-                         cache_sha256: list[str]) -> None:
+def check_training_files(manifest, caches: list[str], visions: list[str] | None) -> list[str]:
     """InputError unless every cache comes from the manifest's demos and training demos of its task and
-    every vision file (``visions[k]`` for ``caches[k]``) was computed from that cache, whose SHA-256 is
-    ``cache_sha256[k]``."""
+    every vision file (``visions[k]`` for ``caches[k]``) was computed from that very cache; returns the
+    caches' SHA-256."""
     for cache_path in caches:
         check_cache_source(cache_path, manifest)
+    cache_sha256 = [sha256_file(p) for p in caches]
     for vision_path, cache_path, actual in zip(visions or [], caches, cache_sha256):
         recorded = vision_source(vision_path)
         if recorded["cache_sha256"] != actual:
@@ -53,6 +53,7 @@ def check_training_files(manifest, caches: list[str], visions: list[str] | None,
                 f"({recorded['cache_file']}), but the cache it is trained with, {cache_path}, has sha256 {actual}: "
                 f"the cache changed after these features were computed, or they belong to another cache; "
                 f"{REBUILD_VISION.format(path=vision_path)}")
+    return cache_sha256
 
 
 def train_registered_policy(name: str, seed: int, manifest, caches: list[str], visions: list[str] | None,
@@ -71,8 +72,7 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
     # The control steps between the policy's frames, resolved from the policy values as the
     # configuration create_policy builds resolves it (open_loop_steps; None: the chunk).
     interval = int(policy_config(spec, seed, values, {}).open_loop_steps)
-    caches_sha256 = [sha256_file(p) for p in caches]
-    check_training_files(manifest, caches, visions if needs_vision else None, caches_sha256)
+    caches_sha256 = check_training_files(manifest, caches, visions if needs_vision else None)
     episodes = []
     for k, cache_path in enumerate(caches):
         cached = load_cache(cache_path, images=False)
