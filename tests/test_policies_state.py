@@ -176,26 +176,12 @@ def test_mlp_saves_and_loads_with_identical_actions(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # The real simulator: expert demo -> cache -> geocond train -> geocond evaluate --experiment frame -> a record
 # ---------------------------------------------------------------------------------------------
-def _write_cache(path, episodes):
-    import h5py
-
-    from geocond.data.cache import CACHE_VERSION
-
-    with h5py.File(path, "w") as f:
-        f.attrs.update(geocond_cache_version=CACHE_VERSION, task_id=0, instruction=episodes[0].instruction)
-        for ep in episodes:
-            g = f.create_group(f"demo_{ep.demo_id}")
-            g.attrs.update(demo_id=ep.demo_id, init_state_id=ep.demo_id, task_id=0, instruction=ep.instruction,
-                           num_samples=len(ep.actions))
-            for name in ("actions", "proprio", "poses", "valid"):
-                g.create_dataset(name, data=getattr(ep, name))
-            g.create_group("images")
-
-
 @pytest.mark.sim
 def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     from geocond.cli import main
+    from geocond.data.cache import write_cache
     from geocond.data.expert import rollout_to_demo, run_expert
+    from geocond.hashing import sha256_file
     from geocond.data.hdf5 import write_demos
     from geocond.evaluate.trajectory import read_trajectories, trajectory_path
     from geocond.records import parse_record
@@ -212,9 +198,11 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
         write_demos(demos_file, demos, task_id=0, instruction=env.instruction, problem_name=env.problem_name,
                     bddl_file_name=env.bddl_file, layout="official")
     cache = tmp_path / "cache_task0.h5"
-    _write_cache(cache, episodes)
+    write_cache(cache, episodes, task=0, instruction=episodes[0].instruction, demos_file=demos_file,
+                demos_sha256=sha256_file(demos_file))
     manifest = tmp_path / "manifest.json"
-    manifest.write_text(json.dumps({"version": 1, "files": [], "tasks": {"0": {
+    files = [{"path": str(demos_file), "sha256": sha256_file(demos_file)}]
+    manifest.write_text(json.dumps({"version": 1, "files": files, "tasks": {"0": {
         "file": str(demos_file), "instruction": episodes[0].instruction, "train_demos": [0, 1],
         "train_init_states": [None, None], "heldout_init_states": [5], "n_init_states": 50}}}))
     train = {"steps": 4, "batch_size": 2, "lr": 1e-3, "warmup_steps": 1, "log_every": 2, "checkpoint_every": 2}

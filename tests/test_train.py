@@ -304,6 +304,7 @@ def test_training_a_policy_computes_its_features_at_its_open_loop_steps(monkeypa
                         lambda path: {f"demo_{ep.demo_id}": np.zeros((len(ep), 4), np.float32) for ep in demos})
     monkeypatch.setattr(run_module, "cache_rendering", lambda path: {})
     monkeypatch.setattr(run_module, "sha256_file", lambda path: "0" * 64)
+    monkeypatch.setattr(run_module, "check_training_files", lambda manifest, caches, visions: ["0" * 64] * len(caches))
     monkeypatch.setattr(run_module, "train_policy", train_policy)
     settings = RunSettings({"backbone": {"source": "tiny"}, "policy": policy})
     with pytest.raises(Stop):
