@@ -95,7 +95,7 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
                       "analyze": 1, "keep_last_good_analysis": 1, "all": 1,
                       "videos": 1, "trajectory_figures": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]
-    assert wildcards and all("condition=c1," in w or "name=c1," in w or w == "wildcards: experiment=main"
+    assert wildcards and all("condition=c1," in w or "policy=c1," in w or w == "wildcards: experiment=main"
                              for w in wildcards), wildcards
 
 
