@@ -53,6 +53,20 @@ def read_json_file(path, expected: str):
         raise InputError(f"{path}: not valid JSON ({err}); expected {expected}") from None
 
 
+def attr_value(value):
+    """An HDF5 attribute's value as JSON stores it (bytes as text, NumPy arrays and scalars as lists
+    and numbers), so digests hash attributes as written and as read back alike."""
+    import numpy as np
+
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
 def json_value(value):
     """``value`` as a JSON file stores it (tuples become lists), so settings compare with ``==``."""
     return json.loads(json.dumps(value))

@@ -62,6 +62,7 @@ import numpy as np
 from geocond.data.hdf5 import read_demos
 from geocond.data.manifest import load_manifest, training_split
 from geocond.errors import InputError
+from geocond.serialization import attr_value
 from geocond.features import CLOCK_HORIZON_STEPS
 from geocond.geometry import POSE
 from geocond.hashing import sha256_file
@@ -130,20 +131,9 @@ REBUILD = ("delete it and rebuild it (in the workflow, Snakemake rebuilds it: ru
            "--manifest ... --task ... --out {path})")
 
 
-def _plain(value):
-    """An HDF5 attr value as JSON (the digests hash attrs as written and as read back alike)."""
-    if isinstance(value, bytes):
-        return value.decode()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _hash_attrs(h, name: str, attrs) -> None:
     h.update(name.encode() + b"\0")
-    h.update(json.dumps({k: _plain(attrs[k]) for k in attrs if k not in DIGESTS}, sort_keys=True).encode() + b"\0")
+    h.update(json.dumps({k: attr_value(attrs[k]) for k in attrs if k not in DIGESTS}, sort_keys=True).encode() + b"\0")
 
 
 def _hash_array(h, name: str, array: np.ndarray) -> None:
@@ -298,7 +288,7 @@ def _unreadable(path, err) -> InputError:
 
 
 def _check_version(path, f) -> None:
-    version = _plain(f.attrs.get("geocond_cache_version"))
+    version = attr_value(f.attrs.get("geocond_cache_version"))
     if version != CACHE_VERSION:
         raise InputError(f"{path}: attr geocond_cache_version is {version}, expected {CACHE_VERSION} (see "
                          f"CACHE_VERSION); {REBUILD.format(path=path)}")
@@ -309,7 +299,7 @@ def _check_version(path, f) -> None:
 
 
 def _check_digest(path, f, key: str, actual: str) -> None:
-    recorded = _plain(f.attrs[key])
+    recorded = attr_value(f.attrs[key])
     if actual != recorded:
         what = "arrays and attrs" if key == "arrays_sha256" else "images"
         raise InputError(f"{path}: its {what} do not match the digest recorded when it was written ({key} "
@@ -328,7 +318,7 @@ def cache_rendering(path) -> dict:
     if text is None:
         raise InputError(f"{path}: attr 'rendering' missing (a cache made before render settings were "
                          f"recorded); {REBUILD.format(path=path)}")
-    return json.loads(_plain(text))
+    return json.loads(attr_value(text))
 
 
 def cache_source(path) -> dict:
@@ -340,8 +330,8 @@ def cache_source(path) -> dict:
             for key in ("task_id", "demos_file", "demos_sha256"):
                 if key not in f.attrs:
                     raise InputError(f"{path}: attr {key!r} missing; {REBUILD.format(path=path)}")
-            return {"task_id": int(_plain(f.attrs["task_id"])), "demos_file": str(_plain(f.attrs["demos_file"])),
-                    "demos_sha256": str(_plain(f.attrs["demos_sha256"])),
+            return {"task_id": int(attr_value(f.attrs["task_id"])), "demos_file": str(attr_value(f.attrs["demos_file"])),
+                    "demos_sha256": str(attr_value(f.attrs["demos_sha256"])),
                     "demo_ids": [int(n.split("_", 1)[1]) for n in _demo_names(f)]}
     except OSError as err:
         raise _unreadable(path, err) from None
@@ -394,11 +384,11 @@ def load_cache(path, *, images: bool = True) -> list[EpisodeFeatures]:
                 if images and "images" in g:
                     pictures = {cam: g["images"][cam][()] for cam in g["images"]}
                 digests.group(n, g.attrs, data, pictures if images else None)
-                init = int(_plain(g.attrs["init_state_id"]))
+                init = int(attr_value(g.attrs["init_state_id"]))
                 out.append(
                     EpisodeFeatures(
-                        task_id=int(_plain(g.attrs["task_id"])), demo_id=int(_plain(g.attrs["demo_id"])),
-                        instruction=str(_plain(g.attrs["instruction"])), **data, images=pictures,
+                        task_id=int(attr_value(g.attrs["task_id"])), demo_id=int(attr_value(g.attrs["demo_id"])),
+                        instruction=str(attr_value(g.attrs["instruction"])), **data, images=pictures,
                         init_state_id=None if init < 0 else init,
                     )
                 )

@@ -46,6 +46,7 @@ import torch
 
 from geocond.errors import GeocondError, InputError
 from geocond.hashing import sha256_file
+from geocond.serialization import attr_value
 
 DEFAULT_MEAN = (0.5, 0.5, 0.5)
 DEFAULT_STD = (0.5, 0.5, 0.5)
@@ -152,16 +153,6 @@ REBUILD_CACHE = ("delete it and rebuild it (in the workflow, Snakemake rebuilds 
                  "cache; or run geocond cache)")
 
 
-def _plain(value):
-    if isinstance(value, bytes):
-        return value.decode()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _hash_array(h, name: str, array: np.ndarray) -> None:
     array = np.ascontiguousarray(array)
     h.update(f"{name}\0{array.dtype.str}\0{array.shape}\0".encode())
@@ -171,7 +162,7 @@ def _hash_array(h, name: str, array: np.ndarray) -> None:
 def _features_digest(attrs, features) -> str:
     """``features_sha256`` (module docstring) of root ``attrs`` and ``features`` [(episode id, array)]."""
     h = hashlib.sha256()
-    h.update(json.dumps({k: _plain(attrs[k]) for k in attrs if k != "features_sha256"}, sort_keys=True).encode())
+    h.update(json.dumps({k: attr_value(attrs[k]) for k in attrs if k != "features_sha256"}, sort_keys=True).encode())
     for eid, arr in sorted(features, key=lambda kv: _natural(kv[0])):
         _hash_array(h, f"episodes/{eid}/vision", arr)
     return h.hexdigest()
@@ -274,7 +265,7 @@ def write_vision_features(cache, encoder: VisionEncoder, out, batch: int = 64) -
             except OSError as err:
                 raise GeocondError(f"vision-features: {err}") from None
             if ours:
-                recorded, actual = _plain(src.attrs["images_sha256"]), _combine(images_read)
+                recorded, actual = attr_value(src.attrs["images_sha256"]), _combine(images_read)
                 if actual != recorded:
                     raise InputError(f"--cache {cache}: its images do not match the digest recorded when it was "
                                      f"written (images_sha256 {recorded}, images {actual}): the file was "
@@ -309,7 +300,7 @@ def vision_source(path) -> dict:
                 if key not in h5.attrs:
                     raise InputError(f"{path}: attr {key!r} missing (a vision-features file made before they were "
                                      f"bound to their cache); {REBUILD_VISION.format(path=path)}")
-            return {key: str(_plain(h5.attrs[key])) for key in ("cache_file", "cache_sha256")}
+            return {key: str(attr_value(h5.attrs[key])) for key in ("cache_file", "cache_sha256")}
     except OSError as err:
         raise InputError(f"{path}: cannot read the file, truncated or corrupt ({err}); "
                          f"{REBUILD_VISION.format(path=path)}") from None
@@ -332,7 +323,7 @@ def load_vision_features(path) -> dict[str, np.ndarray]:
                 if "vision" not in grp:
                     raise InputError(f"{path}: dataset episodes/{name}/vision missing; {rebuild}")
                 out[name] = grp["vision"][()]
-            recorded, actual = _plain(h5.attrs["features_sha256"]), _features_digest(h5.attrs, out.items())
+            recorded, actual = attr_value(h5.attrs["features_sha256"]), _features_digest(h5.attrs, out.items())
     except OSError as err:
         raise InputError(f"{path}: cannot read the file, truncated or corrupt ({err}); {rebuild}") from None
     if actual != recorded:
