@@ -11,6 +11,7 @@ control steps), on the tiny host's real classes.
 
     python bench/bench_train.py                      # c0 and c2, batches 1 4 8; token layouts at batch 16
     python bench/bench_train.py --batches 4 --steps 20 --json train.json
+    python bench/bench_train.py --conditions c2 --batches 16 32 --open-loop-steps 8 --compile   # batch scaling; torch.compile
 
 Run it on a quiet machine (one torch thread; another process on the same cores distorts it).
 """
@@ -97,7 +98,7 @@ def bench(condition: str, batch_size: int, args) -> dict:
     episodes = random_episodes(max(batch_size, 8), args.min_len, args.max_len, pc.num_cameras * pc.vision_dim,
                                pc.proprio_dim)
     batcher = EpisodeBatcher(episodes, condition, pc.chunk, tokenizer, cfg, torch.Generator().manual_seed(0),
-                             prev_action_steps=pc.prev_action_steps)
+                             prev_action_steps=pc.prev_action_steps, open_loop_steps=args.open_loop_steps)
     params, optimizer, scheduler = make_optimizer(policy, cfg)
     parts: dict[int, list[dict]] = {DEFAULT_CHUNK: [], args.chunk: []}
     with DeltaRuleTimer() as timer:
@@ -153,6 +154,56 @@ def token_layouts(args) -> list[dict]:
              "ratio_to_bytes_every_step": base / statistics.median(t)} for (tokens, n), t in times.items()]
 
 
+def compiled_step(args) -> dict:
+    """Eager vs ``torch.compile`` (inductor, static shapes) on one fixed batch of the default run's
+    layout (c2, batch ``--layout-batch``, 18 instruction tokens, a token per 8-step query): the
+    one-off compile time, both steady-state step times, and the steps a run needs to earn the
+    compile back. Dynamic shapes do not compile on this torch (an inductor stride-order error), and a
+    run's batches vary in length, so a real run would compile per batch shape."""
+    import torch
+
+    from bench_gpu_paper import FixedLengthInstructions, random_episodes
+    from geocond.model.backbone import load_backbone
+    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_geocond import GeocondConfig
+    from geocond.model.modeling_geocond import GeocondPolicy
+    from geocond.model.tokenizer import InstructionTokenizer
+    from geocond.train.batching import EpisodeBatcher
+    from geocond.train.configuration import TrainConfig
+    from geocond.train.loop import make_optimizer, optimization_step
+
+    backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
+    policy = GeocondPolicy(GeocondConfig(condition="c2"), backbone).train()
+    pc = policy.config
+    cfg = TrainConfig(batch_size=args.layout_batch, steps=10_000, warmup_steps=1)
+    episodes = random_episodes(args.layout_batch, args.min_len, args.max_len, pc.num_cameras * pc.vision_dim,
+                               pc.proprio_dim)
+    batch = EpisodeBatcher(episodes, "c2", pc.chunk,
+                           InstructionTokenizer(FixedLengthInstructions(backbone.text_config.vocab_size, 18)),
+                           cfg, torch.Generator().manual_seed(0), open_loop_steps=8).sample()
+    params, optimizer, scheduler = make_optimizer(policy, cfg)
+
+    def median_step() -> float:
+        for _ in range(args.warmup):
+            optimization_step(policy, batch, params, optimizer, scheduler, cfg)
+        times = []
+        for _ in range(args.steps):
+            t0 = time.perf_counter()
+            optimization_step(policy, batch, params, optimizer, scheduler, cfg)
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times)
+
+    eager = median_step()
+    policy.forward = torch.compile(policy.forward, dynamic=False)
+    t0 = time.perf_counter()
+    optimization_step(policy, batch, params, optimizer, scheduler, cfg)  # compiles forward and backward
+    compile_s = time.perf_counter() - t0
+    compiled = median_step()
+    return {"batch": args.layout_batch, "eager_step_s": eager, "compiled_step_s": compiled,
+            "speedup": eager / compiled, "compile_s": compile_s,
+            "break_even_steps": compile_s / max(eager - compiled, 1e-9)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--conditions", nargs="+", default=["c0", "c2"])
@@ -162,6 +213,9 @@ def main(argv=None) -> int:
     ap.add_argument("--min-len", type=int, default=110)
     ap.add_argument("--max-len", type=int, default=180)
     ap.add_argument("--layout-batch", type=int, default=16, help="batch of the token-layout comparison (0: skip it)")
+    ap.add_argument("--open-loop-steps", type=int, default=1,
+                    help="control steps per token in the batch-size rows (1: a token per step; the runs use 8)")
+    ap.add_argument("--compile", action="store_true", help="also time torch.compile against eager (c2, --layout-batch)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -172,7 +226,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     args.chunk = CPU_DELTA_RULE_CHUNK
     rows = [bench(c, b, args) for c in args.conditions for b in args.batches]
-    print(f"tiny host, CPU, 1 thread, episodes of {args.min_len}-{args.max_len} steps, median of {args.steps} steps; "
+    print(f"tiny host, CPU, 1 thread, episodes of {args.min_len}-{args.max_len} steps, a token per "
+          f"{args.open_loop_steps} control step(s), median of {args.steps} steps; "
           f"ms per step (forward / backward / optimizer; delta rule = its share of the forward)")
     print(f"{'cond':5s} {'B':>3s} {'chunk':>5s} {'step':>7s} {'fwd':>7s} {'bwd':>7s} {'opt':>6s} {'delta rule':>10s} "
           f"{'per episode':>11s} {'64/' + str(args.chunk):>6s}")
@@ -189,8 +244,15 @@ def main(argv=None) -> int:
         for r in layouts:
             print(f"instruction {r['instruction_tokens']:2d} tokens, open_loop_steps {r['open_loop_steps']}: "
                   f"{1e3 * r['step_s']:7.1f} ms  {r['ratio_to_bytes_every_step']:5.2f}x")
+    compiled = compiled_step(args) if args.compile else None
+    if compiled:
+        print(f"\ntorch.compile, c2, batch {compiled['batch']}, an 8-step query per token: eager "
+              f"{1e3 * compiled['eager_step_s']:.1f} ms, compiled {1e3 * compiled['compiled_step_s']:.1f} ms "
+              f"({compiled['speedup']:.2f}x) after {compiled['compile_s']:.0f} s of compiling: "
+              f"{compiled['break_even_steps']:.0f} steps to break even")
     if args.json:
-        Path(args.json).write_text(json.dumps({"chunks": rows, "token_layouts": layouts}, indent=1))
+        Path(args.json).write_text(json.dumps({"chunks": rows, "token_layouts": layouts, "compile": compiled},
+                                              indent=1))
     return 0
 
 

@@ -61,14 +61,16 @@ frame:
   n_states: 2             # training initial states per angle (paper: 10)
   seed: 0
   policy:                 # the state policies' own policy section (not the study's `policy`)
-    open_loop_steps: 1    # a query every control step
+    open_loop_steps: 8    # the whole chunk per query, as the study's policies
+  # Chosen from the state policies' curves: state-rel's L1 flattens by 1,000-1,200 steps (0.016 ->
+  # 0.015 over the last 200); docs/benchmarks.md, "The frame diagnostic's budget (issue 22)".
   train:
-    steps: 150
-    batch_size: 4
-    lr: 0.001
-    warmup_steps: 10
-    log_every: 10
-    checkpoint_every: 50
+    steps: 1200
+    batch_size: 16
+    lr: 0.003
+    warmup_steps: 20
+    log_every: 50
+    checkpoint_every: 400
     threads: 1
 
 layout:

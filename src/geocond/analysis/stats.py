@@ -11,9 +11,12 @@ statsmodels bit for bit.
 
 from __future__ import annotations
 
+import functools
 from typing import Hashable, Mapping
 
 PairKey = tuple[int, int, int]  # (seed, task, episode)
+ALPHA = 0.05  # the level the detectable difference is computed at (two-sided)
+POWER = 0.8
 
 
 def wilson_pct(successes: int, n: int) -> list[float]:
@@ -43,6 +46,56 @@ def mcnemar_p(wins: int, losses: int) -> float:
     # Concordant cells do not enter the exact test. As statsmodels: twice the smaller tail of
     # Binomial(wins + losses, 1/2), at most 1.
     return float(min(binom.cdf(float(min(wins, losses)), int(wins + losses), 0.5) * 2, 1.0))
+
+
+@functools.lru_cache(maxsize=16)
+def _mcnemar_rejects(n_pairs: int, alpha: float):
+    """A boolean (d, w) array for d = 0..n_pairs discordant pairs and w = 0..n_pairs wins: True
+    where w <= d and the exact test (``mcnemar_p``'s arithmetic) gives p <= alpha."""
+    import numpy as np
+    from scipy.stats import binom
+
+    d, w = np.arange(n_pairs + 1)[:, None], np.arange(n_pairs + 1)[None, :]
+    with np.errstate(invalid="ignore"):
+        p = np.minimum(binom.cdf(np.minimum(w, d - w), d, 0.5) * 2, 1.0)
+    rejects = (w <= d) & (d > 0) & (p <= alpha)
+    rejects.setflags(write=False)
+    return rejects
+
+
+def mcnemar_power(n_pairs: int, p_win: float, p_loss: float, alpha: float = ALPHA) -> float:
+    """Probability that the exact McNemar test over ``n_pairs`` independent pairs rejects at
+    ``alpha``, when a pair is a win with probability ``p_win`` and a loss with ``p_loss``: the
+    discordant count d is Binomial(n, p_win + p_loss), the wins given d Binomial(d, p_win / (p_win +
+    p_loss)), summed exactly over both."""
+    import numpy as np
+    from scipy.stats import binom
+
+    discordant = p_win + p_loss
+    if discordant <= 0:
+        return 0.0
+    d = np.arange(n_pairs + 1)
+    wins_given_d = binom.pmf(d[None, :], d[:, None], p_win / discordant)  # rows d, columns w
+    rejected_given_d = (wins_given_d * _mcnemar_rejects(n_pairs, alpha)).sum(axis=1)
+    return float((binom.pmf(d, n_pairs, discordant) * rejected_given_d).sum())
+
+
+def detectable_difference_pp(n_pairs: int, discordant_rate: float, alpha: float = ALPHA,
+                             power: float = POWER) -> float | None:
+    """The smallest paired difference (p_win - p_loss, percentage points) that the exact McNemar
+    test over ``n_pairs`` detects with probability ``power`` at ``alpha``, holding the share of
+    discordant pairs at ``discordant_rate`` (a contrast's observed (wins + losses) / n). None when
+    even a one-sided discordance (every discordant pair a win) is not detected that often."""
+    if n_pairs <= 0 or discordant_rate <= 0 or mcnemar_power(n_pairs, discordant_rate, 0.0, alpha) < power:
+        return None
+    lo, hi = 0.0, discordant_rate  # power rises with the difference at a fixed discordance
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        if mcnemar_power(n_pairs, (discordant_rate + mid) / 2, (discordant_rate - mid) / 2, alpha) >= power:
+            hi = mid
+        else:
+            lo = mid
+    return hi * 100.0
 
 
 def sign_test_p(wins: int, losses: int) -> float:
@@ -102,6 +155,7 @@ def contrast_stats(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool]) -> dict
     """
     keys = sorted(a)
     out = paired_test(a, b, keys)
+    out["detectable_diff_pp"] = detectable_difference_pp(len(keys), (out["wins"] + out["losses"]) / len(keys))
     seeds = sorted({k[0] for k in keys})
     out["per_seed_pp"] = {s: diff_pp(a, b, [k for k in keys if k[0] == s]) for s in seeds}
     loso = _leave_one_out(keys, 0, lambda rest: paired_test(a, b, rest))

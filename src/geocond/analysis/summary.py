@@ -193,6 +193,7 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
             "losses": cs["losses"],
             "p": cs["p"],
             "diff_pp": cs["diff_pp"],
+            "detectable_diff_pp": cs["detectable_diff_pp"],
             "per_seed_pp": {key_str(s): v for s, v in cs["per_seed_pp"].items()},
             "loso": {key_str(s): v for s, v in cs["loso"].items()},
             "loso_range_pp": cs["loso_range_pp"],
