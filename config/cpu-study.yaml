@@ -6,16 +6,19 @@
 # tasks 0/4/8 x 10 held-out = 90 paired episodes per condition (540 in all); the frame diagnostic at
 # 3 policies x 3 angles x 10 training states (90); the layout shift at 20 episodes per condition
 # and shift (tasks 0 and 4 x 10 held-out states; 240). Beyond the paper: the fit check on 3 own
-# training states per (condition, seed, task), and the gate knockout on all three seeds.
+# training states per (condition, seed, task), and the default's gate knockout (seed 0: 30 paired
+# episodes per mode; all three seeds would add ~16 min to the two hours).
 data:
   demos_per_task: 45      # 35 train + 10 held out
   n_train: 35
   n_heldout: 10
 
-# Chosen from the training curves and the fit check of a probe on this data (docs/cpu-study.md,
-# "The training budget"), not from held-out rates.
+# Chosen from the training curves and the fit check of a probe on this data (c2, seed 0; docs/cpu-study.md,
+# "The training budget"), not from held-out rates: at 2,400 steps L1 0.018 and still falling, own
+# training states 8/9; at 4,800 L1 0.013, 9/9, but 18 runs of it do not fit in two hours. 3,000 is the
+# paper's step count (at batch 16, not 32).
 train:
-  steps: 2400
+  steps: 3000
   batch_size: 16
   lr: 0.003
   warmup_steps: 40
@@ -27,8 +30,3 @@ fit:
 
 frame:
   n_states: 10
-
-knockout:
-  conditions: [f0, f0-shuffled]
-  seeds: [0, 1, 2]
-  modes: [zero, shuffle]

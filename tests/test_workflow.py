@@ -171,12 +171,12 @@ def test_cpu_study_dry_run_plans_the_papers_episode_counts(workdir):
     assert "--n-train 35 --n-heldout 10" in out
     assert counts["train"] == 6 * 3 and counts["train_state_policy"] == 3
     # main: 6 conditions x 3 seeds x tasks 0/4/8, each cell every held-out state (10): 540 episodes;
-    # layout: 4 conditions x tasks 0, 4 (x 10 held-out = 20 per shift); knockout on all three seeds
-    assert planned_cells(out) == {"main": 54, "fit": 54, "layout": 4 * 2, "knockout": 2 * 3 * 3, "frame": 3}
+    # layout: 4 conditions x tasks 0, 4 (x 10 held-out = 20 per shift); knockout: f0, f0-shuffled, seed 0
+    assert planned_cells(out) == {"main": 54, "fit": 54, "layout": 4 * 2, "knockout": 2 * 3, "frame": 3}
     fit_commands = [line for line in out.splitlines() if "geocond evaluate --experiment fit " in line]
     assert len(fit_commands) == 18 and all("--episodes 3 " in line for line in fit_commands)
     assert out.count("--variants 0 45 90 --episodes 10") == 3  # 3 policies x 3 angles x 10 training states
-    assert '"steps":2400' in out and '"steps":1200' in out  # the study's and the state policies' budgets
+    assert '"steps":3000' in out and '"steps":1200' in out  # the study's and the state policies' budgets
 
 
 def test_supplied_records_run_only_the_analysis(tmp_path, workdir):

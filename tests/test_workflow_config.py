@@ -73,8 +73,8 @@ def test_shipped_configs_have_no_problems(profile):
         # checkpoints on log steps, in every train section
         ({"train": {"log_every": 20, "checkpoint_every": 50}}, "config train.checkpoint_every: 50",
          "train.log_every (20)"),
-        ({"frame": {"train": {"log_every": 3}}}, "config frame.train.checkpoint_every: 50",
-         "frame.train.log_every (3)"),
+        ({"frame": {"train": {"log_every": 30}}}, "config frame.train.checkpoint_every: 400",
+         "frame.train.log_every (30)"),
         ({"condition_overrides": {"f0": {"train": {"checkpoint_every": 15}}}},
          "config condition_overrides.f0.train.checkpoint_every: 15", "multiple"),
         ({"policy": {"open_loop_steps": 9}}, "config policy.open_loop_steps: 9", "expected 1..chunk (8)"),
@@ -172,7 +172,7 @@ def test_a_condition_gets_the_shared_settings_with_its_overrides_and_no_threads(
 
 def test_the_state_policies_get_the_frame_sections_not_the_studys_policy_section():
     settings = state_policy_settings(merged({"policy": {"open_loop_steps": 4}}))
-    assert settings["policy"] == DEFAULT["frame"]["policy"] == {"open_loop_steps": 1}
+    assert settings["policy"] == DEFAULT["frame"]["policy"] == {"open_loop_steps": 8}
     assert settings["train"] == {k: v for k, v in DEFAULT["frame"]["train"].items() if k != "threads"}
 
 
