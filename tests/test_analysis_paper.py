@@ -487,3 +487,23 @@ def test_summary_json_is_strict_json(run):
                          "failed_runs"}
     assert data["records"]["no_observation"] == 0 and data["records"]["invalid_placements"] == 0
     assert data["knockout"] == {} and data["fit"] == {}
+
+
+def test_compare_paper_shows_the_papers_numbers_in_both_columns_for_the_papers_records(run):
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "bench" / "compare_paper.py"
+    proc = subprocess.run([sys.executable, str(script), str(run / "summary.json")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    tables = proc.stdout.split("### ")
+    main_rows = [[c.strip() for c in line.strip("|").split("|")] for line in tables[1].splitlines()
+                 if line.startswith("| ") and "/90" in line]
+    assert len(main_rows) == 6
+    for name, success, _rate, vs_c0, paper_success, paper_vs_c0 in main_rows:
+        assert success == paper_success, name
+        assert vs_c0.replace(" ", "") == paper_vs_c0.replace(" ", ""), name  # wins-losses and p
+    frame = {row[0]: row for row in ([c.strip() for c in line.strip("|").split("|")]
+                                     for line in tables[4].splitlines() if line.startswith("| state"))}
+    assert frame["state-abs"][1] == "4/10 / 0/10 / 0/10" and frame["state-abs"][4] == "4 / 0 / 0"
+    assert frame["state-rel"][1] == "7/10 / 7/10 / 7/10"
+    assert "Kendall's tau between the two success counts: 1.00" in proc.stdout
