@@ -15,8 +15,8 @@ data:
 
 # Chosen from the training curves and the fit check of a probe on this data (c2, seed 0; docs/cpu-study.md,
 # "The training budget"), not from held-out rates: at 2,400 steps L1 0.018 and still falling, own
-# training states 8/9; at 4,800 L1 0.013, 9/9, but 18 runs of it do not fit in two hours. 3,000 is the
-# paper's step count (at batch 16, not 32).
+# training states 8/9; at 4,800 L1 0.013, 9/9, but 18 runs of it would bring the study to ~119 of its
+# 120 minutes. 3,000 is the paper's step count (at batch 16, not 32).
 train:
   steps: 3000
   batch_size: 16

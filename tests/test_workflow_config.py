@@ -34,7 +34,7 @@ def merged(*overrides: dict) -> dict:
     return config
 
 
-@pytest.mark.parametrize("profile", ["config/smoke.yaml", "config/paper.yaml"])
+@pytest.mark.parametrize("profile", ["config/smoke.yaml", "config/cpu-study.yaml", "config/paper.yaml"])
 def test_shipped_configs_have_no_problems(profile):
     assert config_problems(DEFAULT) == []
     assert config_problems(merged(yaml.safe_load((ROOT / profile).read_text()))) == []
