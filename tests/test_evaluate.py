@@ -195,14 +195,14 @@ def test_a_policy_is_not_evaluated_on_images_rendered_otherwise_than_its_trainin
     save_policy(trained, tmp_path / "policy")
     (tmp_path / "manifest.json").write_text(json.dumps(
         {"version": 1, "files": [], "tasks": {"0": {"heldout_init_states": [3], "train_init_states": [0]}}}))
-    from geocond.evaluate.rollout import evaluate_saved_policy
+    from geocond.evaluate.rollout import ExperimentRun, evaluate_saved_policy
 
     settings = RunSettings({"backbone": {"source": "tiny"}, "sim": {"camera_size": 32, "multisample": True}})
     with pytest.raises(InputError, match=r"sim.multisample: False in training vs True here"):
-        evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", [0], 0, [], None,
-                              settings, torch.device("cpu"), [tmp_path / "cell.jsonl"])
+        evaluate_saved_policy([ExperimentRun("main", outs=(tmp_path / "cell.jsonl",))], tmp_path / "policy",
+                              tmp_path / "manifest.json", [0], 0, settings, torch.device("cpu"))
     saved = json.loads((tmp_path / "policy" / "config.json").read_text())
     (tmp_path / "policy" / "config.json").write_text(json.dumps({**saved, "rendering": None}))
     with pytest.raises(InputError, match="config.json: field 'rendering' is null"):
-        evaluate_saved_policy("main", tmp_path / "policy", tmp_path / "manifest.json", [0], 0, [], None,
-                              settings, torch.device("cpu"), [tmp_path / "cell.jsonl"])
+        evaluate_saved_policy([ExperimentRun("main", outs=(tmp_path / "cell.jsonl",))], tmp_path / "policy",
+                              tmp_path / "manifest.json", [0], 0, settings, torch.device("cpu"))

@@ -254,7 +254,24 @@ def test_evaluate_needs_one_out_file_per_task_before_loading_anything(tmp_path, 
     args = list(EVALUATE)
     args.insert(args.index("--task") + 2, "8")  # --task 0 8
     assert cli_main(args + ["--out", str(tmp_path / "task0.jsonl")]) == 2
-    assert "2 --task values but 1 --out files (one per task, same order)" in capsys.readouterr().err
+    assert "1 --experiment x 2 --task values but 1 --out files (one per experiment and task" in capsys.readouterr().err
     assert cli_main(args + ["--out", str(tmp_path / "a.jsonl"), str(tmp_path / "a.jsonl")]) == 2
     assert "must not repeat a task or a file" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_evaluate_of_several_experiments_needs_their_out_files_and_episodes_before_loading_anything(tmp_path, capsys):
+    args = list(EVALUATE)
+    args[args.index("main") + 1:args.index("main") + 1] = ["fit"]  # --experiment main fit
+    outs = [str(tmp_path / f"{e}.jsonl") for e in ("main", "fit")]
+    assert cli_main(args + ["--out", outs[0]]) == 2
+    assert "2 --experiment x 1 --task values but 1 --out files" in capsys.readouterr().err
+    assert cli_main(args + ["--episodes", "3", "--out", *outs]) == 2
+    assert "--episodes 3: expected one value per --experiment (2: main fit)" in capsys.readouterr().err
+    both = [a if a != "fit" else "layout" for a in args]
+    both[both.index("main")] = "knockout"
+    assert cli_main(both + ["--variants", "zero", "--out", *outs]) == 2
+    assert "knockout and layout both take --variants" in capsys.readouterr().err
+    assert cli_main([a if a != "fit" else "main" for a in args] + ["--out", *outs]) == 2
+    assert "an experiment twice" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []

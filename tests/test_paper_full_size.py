@@ -68,8 +68,8 @@ def test_full_size_overlay_keeps_the_papers_sizes_and_plans_every_rule(tmp_path)
     n_tasks = len(config["study"]["tasks"])
     assert counts["train"] == 6 and counts["train_state_policy"] == 3
     assert counts["cache"] == counts["vision_features"] == n_tasks
-    # one evaluation job per (experiment, policy, seed): main and fit, frame, layout, knockout
-    assert counts["evaluate"] == 2 * 6 + len(config["knockout"]["conditions"])
+    # one evaluation job per (experiment, policy, seed): main with fit, frame, layout, knockout
+    assert counts["evaluate_main"] == 6 and counts["evaluate"] == len(config["knockout"]["conditions"])
     assert counts["evaluate_frame"] == 3 and counts["evaluate_layout"] == len(config["layout"]["conditions"])
 
 

@@ -176,18 +176,18 @@ def test_mlp_saves_and_loads_with_identical_actions(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # The real simulator: expert demo -> cache -> geocond train -> geocond evaluate --experiment frame -> a record
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.sim
-def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
+@pytest.fixture(scope="module")
+def trained_state_rel(tmp_path_factory):
+    """A state-rel policy trained 4 steps through ``geocond train`` on two scripted demos of task 0."""
     from geocond.cli import main
     from geocond.data.cache import write_cache
     from geocond.data.expert import rollout_to_demo, run_expert
     from geocond.hashing import sha256_file
     from geocond.data.hdf5 import write_demos
-    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
-    from geocond.records import parse_record
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
 
+    tmp_path = tmp_path_factory.mktemp("state-rel")
     demos_file = tmp_path / "demos.hdf5"  # as LIBERO's official files: the scenes come from model_file
     with LiberoTaskEnv(0, SimConfig(cameras=(), max_steps=30)) as env:
         episodes, demos = [], []
@@ -216,10 +216,20 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     saved = json.loads((out / "policy" / "config.json").read_text())
     assert (saved["type"], saved["policy"], saved["rendering"]) == ("geocond", "state-rel", None)
     assert saved["backbone"]["source"] == "tiny" and saved["config"]["seed"] == 1
+    return {"policy": out / "policy", "manifest": manifest, "demos": demos, "demos_file": demos_file, "cache": cache}
 
+
+@pytest.mark.sim
+def test_state_policy_trains_and_evaluates_through_the_study_commands(trained_state_rel, tmp_path):
+    from geocond.cli import main
+    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+    from geocond.records import parse_record
+
+    policy, manifest = trained_state_rel["policy"], trained_state_rel["manifest"]
+    demos, demos_file = trained_state_rel["demos"], trained_state_rel["demos_file"]
     records_path = tmp_path / "frame.jsonl"
     eval_settings = json.dumps({"backbone": {"source": "tiny"}, "sim": {"max_steps": 20}})
-    assert main(["evaluate", "--experiment", "frame", "--policy", str(out / "policy"), "--manifest", str(manifest),
+    assert main(["evaluate", "--experiment", "frame", "--policy", str(policy), "--manifest", str(manifest),
                  "--task", "0", "--seed", "1", "--variants", "45", "--episodes", "1",
                  "--settings", eval_settings, "--out", str(records_path)]) == 0
     lines = records_path.read_text().splitlines()
@@ -239,12 +249,41 @@ def test_state_policy_trains_and_evaluates_through_the_study_commands(tmp_path):
     assert parsed.level == 45 and parsed.min_ee_obj_dist > 0
 
     # A state policy has no gate to knock out (refused before any rollout); unknown settings keys are named.
-    assert main(["evaluate", "--experiment", "knockout", "--policy", str(out / "policy"), "--manifest", str(manifest),
+    assert main(["evaluate", "--experiment", "knockout", "--policy", str(policy), "--manifest", str(manifest),
                  "--task", "0", "--seed", "1", "--variants", "zero", "--settings", eval_settings,
                  "--out", str(tmp_path / "ko.jsonl")]) == 2
     assert not (tmp_path / "ko.jsonl").exists()
-    assert main(["train", "--policy", "state-rel", "--manifest", str(manifest), "--cache", str(cache), "--seed", "1",
+    assert main(["train", "--policy", "state-rel", "--manifest", str(manifest), "--cache",
+                 str(trained_state_rel["cache"]), "--seed", "1",
                  "--settings", json.dumps({"train": {"stepz": 1}}), "--out", str(tmp_path / "x")]) == 2
+
+
+def _without_wall_time(path) -> list[dict]:
+    return [{k: v for k, v in json.loads(line).items() if k != "wall_s"} for line in path.read_text().splitlines()]
+
+
+@pytest.mark.sim
+def test_fit_cells_rolled_out_in_the_main_jobs_simulators_are_those_of_a_job_of_their_own(trained_state_rel, tmp_path):
+    """The workflow's main job rolls out the fit check after each task's held-out episodes, on the
+    same simulator and host: its fit records and trajectories are a fit-only job's, episode for episode."""
+    from geocond.cli import main
+    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+
+    common = ["--policy", str(trained_state_rel["policy"]), "--manifest", str(trained_state_rel["manifest"]),
+              "--task", "0", "--seed", "1", "--settings", json.dumps({"backbone": {"source": "tiny"},
+                                                                      "sim": {"max_steps": 20}})]
+    shared = [tmp_path / "shared" / "main.jsonl", tmp_path / "shared" / "fit.jsonl"]
+    assert main(["evaluate", "--experiment", "main", "fit", *common, "--episodes", "all", "2",
+                 "--out", *map(str, shared)]) == 0
+    alone = tmp_path / "alone" / "fit.jsonl"
+    assert main(["evaluate", "--experiment", "fit", *common, "--episodes", "2", "--out", str(alone)]) == 0
+    assert [r["experiment"] for r in _without_wall_time(shared[0])] == ["main"]
+    assert len(_without_wall_time(alone)) == 2 and _without_wall_time(shared[1]) == _without_wall_time(alone)
+    together, apart = read_trajectories(trajectory_path(shared[1])), read_trajectories(trajectory_path(alone))
+    assert together.keys() == apart.keys()
+    for key in apart:
+        np.testing.assert_array_equal(together[key].poses, apart[key].poses)
+        np.testing.assert_array_equal(together[key].actions, apart[key].actions)
 
 
 @pytest.mark.parametrize("steps", [1, 7])

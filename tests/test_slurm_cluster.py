@@ -229,6 +229,8 @@ def test_memory_cpus_runtime_and_gpus_reach_sbatch(slurm_run):
                   per_rule["train"]["gpu_model"]),
         "evaluate": (config_resources["evaluate_mem_mb"], per_rule["evaluate"]["cpus_per_task"], defaults["runtime"],
                      per_rule["evaluate"]["gpu_model"]),
+        "evaluate_main": (config_resources["evaluate_mem_mb"], per_rule["evaluate_main"]["cpus_per_task"],
+                          defaults["runtime"], per_rule["evaluate_main"]["gpu_model"]),
         "demos": (defaults["mem_mb"], 1, defaults["runtime"], None),
         "analyze": (defaults["mem_mb"], 1, defaults["runtime"], None),
     }

@@ -66,8 +66,9 @@ def test_default_config_dry_run_plans_the_whole_study(workdir):
     assert counts["train"] == 6 * 3 and counts["train_state_policy"] == 3
     assert planned_cells(proc.stdout) == {"main": 6 * 3 * 3, "fit": 6 * 3 * 3, "layout": 4 * 2, "knockout": 2 * 3,
                                           "frame": 3}
-    # one job per (experiment, policy, seed) on all of its experiment's tasks
-    assert evaluation_jobs(counts) == 18 + 18 + 4 + 2 + 3
+    # one job per (experiment, policy, seed) on all of its experiment's tasks; main's also rolls out fit
+    assert evaluation_jobs(counts) == 18 + 4 + 2 + 3
+    assert counts["evaluate_main"] == 18 and counts["evaluate"] == 2
     assert counts["evaluate_layout"] == 4 and counts["evaluate_frame"] == 3
     assert counts["verify_manifest"] == 1 and counts["analyze"] == 1
     assert counts["videos"] == 3 and counts["trajectory_figures"] == 2  # main, layout, frame; main, frame
@@ -103,11 +104,14 @@ def test_smoke_config_dry_run_runs_every_rule_and_experiment(workdir):
     assert set(planned_cells(proc.stdout)) == {"main", "fit", "frame", "layout", "knockout"}
 
 
-def test_one_main_cell_is_made_by_the_job_of_its_policy_on_every_study_task(workdir):
+def test_one_main_cell_is_made_by_the_job_of_its_policy_on_every_study_task_with_its_fit_check(workdir):
     cell = "results/eval/main/f0/seed1/task4.jsonl"
     proc = snakemake("-n", "-p", cell, cwd=workdir)
-    assert planned_cells(proc.stdout) == {"main": 3} and evaluation_jobs(job_counts(proc.stdout)) == 1
-    assert "--task 0 4 8 " in proc.stdout
+    assert planned_cells(proc.stdout) == {"main": 3, "fit": 3} and evaluation_jobs(job_counts(proc.stdout)) == 1
+    assert "--experiment main fit " in proc.stdout and "--task 0 4 8 " in proc.stdout
+    assert "--episodes all 1 " in proc.stdout  # every held-out state; fit.n_states own training states
+    fit_cell = snakemake("-n", "-p", "results/eval/fit/f0/seed1/task4.jsonl", cwd=workdir).stdout
+    assert job_counts(fit_cell).get("evaluate_main") == 1 and "--experiment main fit " in fit_cell
 
 
 def test_rules_read_the_vocabulary_from_the_registries():
@@ -173,8 +177,8 @@ def test_cpu_study_dry_run_plans_the_papers_episode_counts(workdir):
     # main: 6 conditions x 3 seeds x tasks 0/4/8, each cell every held-out state (10): 540 episodes;
     # layout: 4 conditions x tasks 0, 4 (x 10 held-out = 20 per shift); knockout: f0, f0-shuffled, seed 0
     assert planned_cells(out) == {"main": 54, "fit": 54, "layout": 4 * 2, "knockout": 2 * 3, "frame": 3}
-    fit_commands = [line for line in out.splitlines() if "geocond evaluate --experiment fit " in line]
-    assert len(fit_commands) == 18 and all("--episodes 3 " in line for line in fit_commands)
+    fit_commands = [line for line in out.splitlines() if "geocond evaluate --experiment main fit " in line]
+    assert len(fit_commands) == 18 and all("--episodes all 3 " in line for line in fit_commands)
     assert out.count("--variants 0 45 90 --episodes 10") == 3  # 3 policies x 3 angles x 10 training states
     assert '"steps":3000' in out and '"steps":1200' in out  # the study's and the state policies' budgets
 

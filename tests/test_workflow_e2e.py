@@ -78,7 +78,7 @@ def test_targeted_rerun_recomputes_only_that_cell_and_its_consumers(smoke_run):
     cell = "results/eval/main/f0/seed0/task0.jsonl"
     counts = job_counts(snakemake(smoke_run, "-n", "all", "--forcerun", cell).stdout)
     # its consumers: the analysis, the main videos (seed 0 is filmed) and main trajectory figures
-    assert counts == {"evaluate": 1, "analyze": 1, "keep_last_good_analysis": 1, "all": 1, "videos": 1,
+    assert counts == {"evaluate_main": 1, "analyze": 1, "keep_last_good_analysis": 1, "all": 1, "videos": 1,
                       "trajectory_figures": 1}
     before = (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns
     snakemake(smoke_run, "-j2", cell, "--forcerun", cell)
@@ -91,7 +91,7 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
     counts = job_counts(proc.stdout)
     tasks = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]["tasks"]
-    assert len(tasks) > 1 and counts == {"train": 1, "evaluate": 2,  # its main and fit jobs, every task each
+    assert len(tasks) > 1 and counts == {"train": 1, "evaluate_main": 1,  # its main and fit cells, every task
                       "analyze": 1, "keep_last_good_analysis": 1, "all": 1,
                       "videos": 1, "trajectory_figures": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]

@@ -27,9 +27,10 @@ set-resources:
     runtime: 480
   vision_features:
     gpu_model: "a100"
-  evaluate: &evaluate           # one job per (experiment, policy, seed): main, fit, knockout
+  evaluate: &evaluate           # one job per (experiment, policy, seed): knockout
     gpu_model: "a100"
     cpus_per_task: 2
+  evaluate_main: *evaluate      # the same per (condition, seed): main and fit
   evaluate_layout: *evaluate    # the same, on the layout tasks
   evaluate_frame: *evaluate     # the same, on the frame task
   train_state_policy:

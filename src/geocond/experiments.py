@@ -15,7 +15,10 @@ task's initial states, once per *variant*. An entry says
 * which workflow config keys list its policies, seeds, tasks and variants, and limit its initial
   states per cell (``*_key``; :mod:`geocond.workflow_config` reads them: the one module that knows
   the config's shape). One evaluation job rolls a policy out on every task at ``tasks_key``, so the
-  simulator's and the host's start-up is paid once per policy, not once per task.
+  simulator's and the host's start-up is paid once per policy, not once per task;
+* which experiment's job also rolls it out (``rolls_out_with``): the fit check runs in the main
+  matrix's job of the same policy, after each task's held-out states, on the same simulator
+  (:func:`job_experiments`). Its cells are files of their own; only the start-up is shared.
 
 The evaluation command, the rules and the analysis all read this registry; adding an experiment
 is one entry here (and its mechanism in :func:`geocond.evaluate.rollout.run_episode`).
@@ -67,6 +70,10 @@ class Experiment:
     tasks_key: str
     variants_key: str | None = None  # None: one rollout per initial state, unchanged
     n_states_key: str | None = None  # initial states per cell; None: all of the source's
+    # Another experiment of the same policies, seeds and tasks whose evaluation job also runs this
+    # one's cells (None: a job of its own). Each job start costs ~15 s on a CPU (the host's imports,
+    # one simulator and renderer per task), as much as the fit check's own rollouts.
+    rolls_out_with: str | None = None
 
     def parse_variant(self, text: str):
         """A command-line variant value as the record stores it: a finite number (angle_deg,
@@ -108,7 +115,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "demonstrations: a policy that fails these cannot fit, whatever its held-out rate (beyond the paper)",
             "train", None, None, lambda v: EpisodeVariant(),
             policies_key="study.conditions", seeds_key="study.seeds", tasks_key="study.tasks",
-            n_states_key="fit.n_states",
+            n_states_key="fit.n_states", rolls_out_with="main",
         ),
         Experiment(
             "frame", "state-only policies from their training demonstrations' first states, world frame rotated (Sec. 3.3)",
@@ -137,3 +144,24 @@ def get_experiment(name: str) -> Experiment:
         return EXPERIMENTS[name]
     except KeyError:
         raise InputError(f"unknown experiment {name!r}; expected one of {', '.join(EXPERIMENTS)}") from None
+
+
+def job_experiments(name: str) -> list[str]:
+    """The experiments one evaluation job of ``name`` runs, in order: ``name`` and those that roll
+    out with it (empty for an experiment that rolls out in another's job)."""
+    if get_experiment(name).rolls_out_with is not None:
+        return []
+    return [name] + [e.name for e in EXPERIMENTS.values() if e.rolls_out_with == name]
+
+
+def _check_shared_jobs() -> None:
+    """An experiment shares a job only with one of its own cells' grid that has a job of its own."""
+    for e in EXPERIMENTS.values():
+        host = EXPERIMENTS.get(e.rolls_out_with) if e.rolls_out_with is not None else e
+        grid = lambda x: (x.policies_key, x.seeds_key, x.tasks_key)  # noqa: E731
+        if host is None or host.rolls_out_with is not None or grid(host) != grid(e):
+            raise AssertionError(f"experiment {e.name!r}: rolls_out_with {e.rolls_out_with!r} must name an "
+                                 "experiment of the same policies, seeds and tasks that has a job of its own")
+
+
+_check_shared_jobs()

@@ -15,7 +15,7 @@ try:
     from geocond.conditions import CONDITIONS
     from geocond.errors import InputError
     from geocond.evaluate.trajectory import trajectory_path
-    from geocond.experiments import EXPERIMENTS
+    from geocond.experiments import EXPERIMENTS, job_experiments
     from geocond.policies import POLICIES, STATE_POLICIES
     from geocond.workflow_config import (
         VIDEO_SELECTIONS,
@@ -179,7 +179,9 @@ def filmed_training_first(wildcards):
 
 
 def filmed_cells_first(wildcards):
-    return int((wildcards.experiment, wildcards.policy, int(wildcards.seed)) in filmed_cells(config))
+    """An evaluation job: {experiment}, or a shared job's first experiment (``job``)."""
+    experiment = getattr(wildcards, "experiment", None) or job_experiments_of(wildcards)[0]
+    return int((experiment, wildcards.policy, int(wildcards.seed)) in filmed_cells(config))
 
 
 def train_dir(policy, seed):
@@ -191,16 +193,33 @@ def eval_settings():
     return {"backbone": config["backbone"], "sim": config["sim"]}
 
 
+def job_experiments_of(wildcards):
+    """The experiments an evaluation job runs: {experiment}'s, or those of a shared job's rule."""
+    if hasattr(wildcards, "experiment"):
+        return job_experiments(wildcards.experiment)
+    return SHARED_JOB_EXPERIMENTS
+
+
+def job_experiment_names(wildcards):
+    return " ".join(job_experiments_of(wildcards))
+
+
 def experiment_args(wildcards):
-    """The experiment's variants and number of initial states, at its registry entry's keys."""
-    args = [str(v) for v in experiment_variants(config, wildcards.experiment)]
-    n = experiment_n_states(config, wildcards.experiment)
-    return (f"--variants {' '.join(args)}" if args else "") + (f" --episodes {n}" if n is not None else "")
+    """The job's variants and initial states per cell, at its experiments' registry entries' keys
+    (--episodes: one value per experiment, ``all`` for every state of its source)."""
+    experiments = job_experiments_of(wildcards)
+    variants = [str(v) for e in experiments for v in experiment_variants(config, e)]
+    counts = [experiment_n_states(config, e) for e in experiments]
+    args = [f"--variants {' '.join(variants)}"] if variants else []
+    if any(n is not None for n in counts):
+        args.append("--episodes " + " ".join("all" if n is None else str(n) for n in counts))
+    return " ".join(args)
 
 
 def experiments_on_tasks(tasks_key):
-    """The experiments whose tasks are the config list at ``tasks_key`` (their registry entries')."""
-    return [e.name for e in EXPERIMENTS.values() if e.tasks_key == tasks_key]
+    """The experiments with an evaluation job of their own (not one they share with another: the
+    main matrix's rolls out the fit check too) whose tasks are the config list at ``tasks_key``."""
+    return [e.name for e in EXPERIMENTS.values() if e.tasks_key == tasks_key and job_experiments(e.name) == [e.name]]
 
 
 def eval_job_outputs(tasks_key, suffix):
@@ -211,8 +230,22 @@ def eval_job_outputs(tasks_key, suffix):
     ]
 
 
+# The one shared evaluation job: the main matrix's, which also rolls out the fit check
+# (geocond.experiments: fit's rolls_out_with).
+SHARED_JOB_EXPERIMENTS = job_experiments("main")
+
+
+def shared_job_outputs(suffix):
+    """The shared job's files: a cell per experiment and task (the first experiment's tasks first)."""
+    return [
+        f"{RESULTS}/eval/{e}/{{policy}}/seed{{seed}}/task{t}{suffix}"
+        for e in SHARED_JOB_EXPERIMENTS
+        for t in experiment_tasks(config, SHARED_JOB_EXPERIMENTS[0])
+    ]
+
+
 def eval_job_tasks(wildcards):
-    return " ".join(str(t) for t in experiment_tasks(config, wildcards.experiment))
+    return " ".join(str(t) for t in experiment_tasks(config, job_experiments_of(wildcards)[0]))
 
 
 def eval_record_file(experiment, policy, seed, task):

@@ -4,7 +4,8 @@
 # geocond.experiments.EXPERIMENTS entry, read by geocond.workflow_config. One job rolls a policy out on every task of its experiment (the
 # host and the simulator start once per policy, not once per task); each cell also stores every
 # episode's actions and poses (.traj.npz), from which `videos` replays a selection. The rules differ
-# only in the config key of their experiments' tasks (the entries' tasks_key).
+# only in the config key of their experiments' tasks (the entries' tasks_key), and the main matrix's
+# job also rolls out the fit check, on the same simulators (its entry's rolls_out_with).
 
 
 rule evaluate:
@@ -26,14 +27,30 @@ rule evaluate:
         mem_mb=config["resources"]["evaluate_mem_mb"],
         gpu=config["resources"]["gpu"],
     params:
+        experiments=job_experiment_names,
         settings=shell_json(eval_settings()),
         experiment=experiment_args,
         tasks=eval_job_tasks,
         device=config["device"],
     shell:
-        "geocond evaluate --experiment {wildcards.experiment} --policy {input.policy:q} --manifest {input.manifest:q} "
+        "geocond evaluate --experiment {params.experiments} --policy {input.policy:q} --manifest {input.manifest:q} "
         "--task {params.tasks} --seed {wildcards.seed} {params.experiment} --settings {params.settings} "
         "--device {params.device:q} --threads {threads} --out {output.records:q} > {log:q} 2>&1"
+
+
+# The main matrix and the fit check, one job per (condition, seed): each task's simulator and the host
+# start once for both (~15 s a job on a CPU). Their cells are files of their own, but a change of
+# fit.n_states reruns the whole job, the main cells too (the same records).
+use rule evaluate as evaluate_main with:
+    output:
+        records=shared_job_outputs(".jsonl"),
+        trajectories=shared_job_outputs(".traj.npz"),
+    log:
+        f"{RESULTS}/logs/eval/{'+'.join(SHARED_JOB_EXPERIMENTS)}/{{policy}}_seed{{seed}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/eval/{'+'.join(SHARED_JOB_EXPERIMENTS)}/{{policy}}_seed{{seed}}.tsv"
+    wildcard_constraints:
+        policy=_alternatives(CONDITIONS),
 
 
 use rule evaluate as evaluate_layout with:

@@ -1,4 +1,5 @@
-"""``geocond evaluate``: one cell of any experiment (main, frame, layout, knockout);
+"""``geocond evaluate``: the cells of one saved policy in one or more experiments (main, fit,
+frame, layout, knockout), one per task each;
 ``geocond replay``: one recorded episode re-simulated into a video; ``geocond videos``: the
 workflow's selection of videos of some cells (:mod:`geocond.evaluate.videos`)."""
 
@@ -20,16 +21,28 @@ def positive_int(text: str) -> int:
     return value
 
 
+def episodes_value(text: str) -> int | None:
+    """An argparse type for one experiment's --episodes: a positive whole number, or ``all``."""
+    return None if text == "all" else positive_int(text)
+
+
 def register(subparsers) -> None:
-    p = subparsers.add_parser("evaluate", help="closed-loop rollouts of one saved policy on one or more tasks (one cell each)")
-    p.add_argument("--experiment", required=True, help="main | frame | layout | knockout (geocond.experiments)")
+    p = subparsers.add_parser("evaluate", help="closed-loop rollouts of one saved policy on one or more tasks "
+                                               "(one cell per experiment and task)")
+    p.add_argument("--experiment", nargs="+", required=True,
+                   help="main | fit | frame | layout | knockout (geocond.experiments); several share the host's "
+                        "and each task's simulator start-up")
     p.add_argument("--policy", required=True, help="a saved policy folder (geocond train's OUT/policy)")
     p.add_argument("--task", type=int, nargs="+", required=True, help="one or more tasks, one cell each")
     p.add_argument("--seed", type=int, required=True, help="the policy's training seed (also seeds the simulator)")
-    p.add_argument("--variants", nargs="+", default=[], help="the experiment's variant values (angles, shifts in cm, knockout modes)")
-    p.add_argument("--episodes", type=positive_int, default=None, help="only the first N initial states (required by frame)")
-    add_run_options(p, ("backbone", "sim"), "episode records (.jsonl), one file per --task, same order",
-                    manifest="split manifest (initial states)", several_outs=True)
+    p.add_argument("--variants", nargs="+", default=[],
+                   help="the variant values (angles, shifts in cm, knockout modes) of the one --experiment that has them")
+    p.add_argument("--episodes", type=episodes_value, nargs="+", default=None,
+                   help="only the first N initial states (required by frame); with several --experiment, one "
+                        "value each (N or all), same order")
+    add_run_options(p, ("backbone", "sim"), "episode records (.jsonl), one file per --experiment and --task: "
+                    "the first experiment's per task, then the next's", manifest="split manifest (initial states)",
+                    several_outs=True)
     p.set_defaults(func=run)
 
     from geocond.evaluate.videos import DEFAULT_SIZE
@@ -113,11 +126,35 @@ def run_videos(args: argparse.Namespace) -> int:
     return 0
 
 
+def experiment_runs(args: argparse.Namespace) -> list:
+    """One :class:`~geocond.evaluate.rollout.ExperimentRun` per ``--experiment``: its --episodes
+    value, the --variants if it has a variant field, and its share of the --out files."""
+    from geocond.errors import InputError
+    from geocond.evaluate.rollout import ExperimentRun
+    from geocond.experiments import get_experiment
+
+    names, n_tasks = args.experiment, len(args.task)
+    episodes = args.episodes if args.episodes is not None else [None] * len(names)
+    if len(episodes) != len(names):
+        raise InputError(f"evaluate --episodes {' '.join('all' if e is None else str(e) for e in episodes)}: "
+                         f"expected one value per --experiment ({len(names)}: {' '.join(names)})")
+    if len(args.out) != len(names) * n_tasks:
+        raise InputError(f"evaluate: {len(names)} --experiment x {n_tasks} --task values but {len(args.out)} "
+                         "--out files (one per experiment and task: the first experiment's per task, then the next's)")
+    with_variants = [n for n in names if get_experiment(n).variant_field is not None]
+    if len(with_variants) > 1:
+        raise InputError(f"evaluate --experiment {' '.join(names)}: {' and '.join(with_variants)} both take "
+                         "--variants; evaluate them in separate runs")
+    return [ExperimentRun(name, tuple(args.variants) if name in with_variants or not with_variants else (), n,
+                          tuple(args.out[i * n_tasks:(i + 1) * n_tasks]))
+            for i, (name, n) in enumerate(zip(names, episodes))]
+
+
 def run(args: argparse.Namespace) -> int:
     from geocond.evaluate.rollout import evaluate_saved_policy
     from geocond.settings import resolve_device, run_settings
 
     settings = run_settings(args)
-    evaluate_saved_policy(args.experiment, args.policy, args.manifest, args.task, args.seed, args.variants,
-                          args.episodes, settings, resolve_device(args.device), args.out)
+    evaluate_saved_policy(experiment_runs(args), args.policy, args.manifest, args.task, args.seed, settings,
+                          resolve_device(args.device))
     return 0

@@ -273,44 +273,68 @@ def check_policy_fits_the_cells(exp, policy_dir, seed: int, values: list) -> Non
                          f"({', '.join(c for c, spec in CONDITIONS.items() if spec.uses_gate)})")
 
 
-def evaluate_saved_policy(experiment: str, policy_dir, manifest_path, tasks: list[int], seed: int,
-                          variants: list[str], n_states: int | None, settings, device,
-                          outs: list) -> dict[int, list[EpisodeRecord]]:
-    """The cells of ``experiment`` (:data:`geocond.experiments.EXPERIMENTS`) of one saved policy:
-    for each task, the policy saved in ``policy_dir`` on that task's initial states (as the
-    experiment says), once per variant, with ``seed`` seeding the simulator's resets; the task's
-    records go to its ``outs`` entry (same order). The policy is loaded once for all tasks."""
-    exp = get_experiment(experiment)
-    tasks, outs = [int(t) for t in tasks], [Path(o) for o in outs]
-    if exp.variant_field is None and variants:
-        raise InputError(f"evaluate --experiment {experiment}: takes no --variants (got {variants})")
-    if exp.variant_field is not None and not variants:
-        raise InputError(f"evaluate --experiment {experiment}: needs --variants (values of {exp.variant_field})")
+@dataclass(frozen=True)
+class ExperimentRun:
+    """One experiment's part of an evaluation job: its variant values (as on the command line),
+    its initial states per cell (None: all of the source's) and one output file per task."""
+
+    experiment: str
+    variants: tuple[str, ...] = ()
+    n_states: int | None = None
+    outs: tuple[Path, ...] = ()
+
+
+def _checked_run(run: ExperimentRun, n_tasks: int):
+    """``run``'s registry entry and parsed variant values; a bad run stops before anything loads."""
+    exp, name = get_experiment(run.experiment), run.experiment
+    if exp.variant_field is None and run.variants:
+        raise InputError(f"evaluate --experiment {name}: takes no --variants (got {list(run.variants)})")
+    if exp.variant_field is not None and not run.variants:
+        raise InputError(f"evaluate --experiment {name}: needs --variants (values of {exp.variant_field})")
     try:
-        values = [exp.parse_variant(v) for v in variants]
+        values = [exp.parse_variant(v) for v in run.variants]
     except InputError as err:
         raise InputError(f"evaluate --variants: {err}") from None
     if (why := exp.variant_problem(values)) is not None:
         raise InputError(f"evaluate --variants: {why}")
-    if n_states is not None and n_states < 1:
-        raise InputError(f"evaluate --episodes {n_states}: expected a positive number of initial states")
-    if len(outs) != len(tasks):
-        raise InputError(f"evaluate: {len(tasks)} --task values but {len(outs)} --out files (one per task, same order)")
+    if run.n_states is not None and run.n_states < 1:
+        raise InputError(f"evaluate --episodes {run.n_states}: expected a positive number of initial states")
+    if len(run.outs) != n_tasks:
+        raise InputError(f"evaluate --experiment {name}: {n_tasks} --task values but {len(run.outs)} --out files "
+                         "(one per task, same order)")
+    return exp, values
+
+
+def evaluate_saved_policy(runs: list[ExperimentRun], policy_dir, manifest_path, tasks: list[int], seed: int,
+                          settings, device) -> dict[tuple[str, int], list[EpisodeRecord]]:
+    """The cells of one saved policy in each of ``runs`` (experiments of
+    :data:`geocond.experiments.EXPERIMENTS`): for each task, the policy saved in ``policy_dir`` on
+    that task's initial states (as each experiment says), once per variant, with ``seed`` seeding
+    the simulator's resets; each run's records for a task go to its ``outs`` entry (same order as
+    ``tasks``). The policy is loaded once, and each task's simulator built once, for all of them."""
+    tasks = [int(t) for t in tasks]
+    runs = [ExperimentRun(r.experiment, tuple(r.variants), r.n_states, tuple(Path(o) for o in r.outs))
+            for r in runs]
+    if not runs:
+        raise InputError("evaluate: expected at least one --experiment")
+    if len({r.experiment for r in runs}) != len(runs):
+        raise InputError(f"evaluate --experiment {' '.join(r.experiment for r in runs)}: an experiment twice")
+    checked = [_checked_run(r, len(tasks)) for r in runs]
+    outs = [o for r in runs for o in r.outs]
     if len(set(tasks)) != len(tasks) or len({o.resolve() for o in outs}) != len(outs):
         raise InputError(f"evaluate: --task {tasks} and --out must not repeat a task or a file")
     # The locks and writable --out files first: a second run on a cell stops before loading anything.
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     with contextlib.ExitStack() as stack:
-        cells = [stack.enter_context(CellOutput(out, log)) for out in outs]
-        check_policy_fits_the_cells(exp, policy_dir, seed, values)
-        return _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_states, settings,
-                                device, cells, log)
+        cells = {out: stack.enter_context(CellOutput(out, log)) for out in outs}
+        for exp, values in checked:
+            check_policy_fits_the_cells(exp, policy_dir, seed, values)
+        plan = [(exp, values, r.n_states, [cells[o] for o in r.outs]) for (exp, values), r in zip(checked, runs)]
+        return _evaluate_locked(plan, policy_dir, manifest_path, tasks, seed, settings, device, log)
 
 
-def _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_states, settings, device,
-                     cells: list[CellOutput], log) -> dict[int, list[EpisodeRecord]]:
-
-    experiment = exp.name
+def _evaluate_locked(plan, policy_dir, manifest_path, tasks, seed, settings, device,
+                     log) -> dict[tuple[str, int], list[EpisodeRecord]]:
     manifest = load_manifest(manifest_path)
     backbone_cfg = settings.backbone()
     loaded = load_policy(policy_dir, backbone_cfg)
@@ -331,24 +355,33 @@ def _evaluate_locked(exp, policy_dir, manifest_path, tasks, seed, variants, n_st
         encoder = VisionEncoder(loaded.backbone, device=device)
     runner = PolicyRunner(loaded, encoder)
     checkpoint = checkpoint_sha256(Path(policy_dir))
-    values = [exp.parse_variant(v) for v in variants] or [None]
+    several = sum(len(cells) for *_, cells in plan) > 1
     results = {}
-    for task, cell in zip(tasks, cells):
-        states, source = initial_states(manifest, task, exp.init_states, n_states)
-        # Fit and frame start from the training demonstrations' own first states (ids: demo indices).
-        starts = (load_demo_starts(training_split(manifest, task)["file"], states) if exp.init_states == "train"
-                  else [None] * len(states))
-        provenance = {"condition": loaded.spec.name, "task": task, "checkpoint_sha256": checkpoint,
-                      "eval_settings": {"backbone": dataclass_to_dict(backbone_cfg)}}
-        if source is not None:
-            provenance["init_states_from"] = source
-        specs = [EpisodeSpec(experiment=experiment, episode=int(s), seed=int(seed), variant=v, start=start)
-                 for v in values for s, start in zip(states, starts)]
-        log(f"[evaluate] {experiment}: {loaded.spec.name} seed {seed} task {task}, states {states}"
-            + (f" ({source})" if source else "") + (f", {exp.variant_field} {values}" if exp.variant_field else ""))
+    for i, task in enumerate(tasks):
         with LiberoTaskEnv(task, sim_cfg) as env:
-            results[task] = evaluate_cell(env, runner, specs, provenance, cell.out, log=log, output=cell,
-                                          keep_partial=len(cells) > 1)
-    for cell in cells:  # every cell is complete: nothing left to continue from
-        cell.discard_partial()
+            for exp, values, n_states, cells in plan:
+                specs, provenance = _cell_episodes(exp, values or [None], n_states, manifest, task, seed,
+                                                   loaded.spec.name, checkpoint, backbone_cfg, log)
+                results[exp.name, task] = evaluate_cell(env, runner, specs, provenance, cells[i].out, log=log,
+                                                        output=cells[i], keep_partial=several)
+    for *_, cells in plan:  # every cell is complete: nothing left to continue from
+        for cell in cells:
+            cell.discard_partial()
     return results
+
+
+def _cell_episodes(exp, values, n_states, manifest, task, seed, condition, checkpoint, backbone_cfg, log):
+    """One cell's episode specs and provenance (the records' shared fields)."""
+    states, source = initial_states(manifest, task, exp.init_states, n_states)
+    # Fit and frame start from the training demonstrations' own first states (ids: demo indices).
+    starts = (load_demo_starts(training_split(manifest, task)["file"], states) if exp.init_states == "train"
+              else [None] * len(states))
+    provenance = {"condition": condition, "task": task, "checkpoint_sha256": checkpoint,
+                  "eval_settings": {"backbone": dataclass_to_dict(backbone_cfg)}}
+    if source is not None:
+        provenance["init_states_from"] = source
+    specs = [EpisodeSpec(experiment=exp.name, episode=int(s), seed=int(seed), variant=v, start=start)
+             for v in values for s, start in zip(states, starts)]
+    log(f"[evaluate] {exp.name}: {condition} seed {seed} task {task}, states {states}"
+        + (f" ({source})" if source else "") + (f", {exp.variant_field} {values}" if exp.variant_field else ""))
+    return specs, provenance
