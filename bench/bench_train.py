@@ -77,36 +77,60 @@ def timed_step(policy, batch, params, optimizer, scheduler, cfg, timer) -> dict:
             "delta_rule_forward": timer.seconds}
 
 
+class TrainingSetup:
+    """The tiny host's policy of ``condition`` in training mode (its real classes), random episodes
+    of LIBERO lengths, and the trainer's optimizer: what each measurement below steps."""
+
+    def __init__(self, condition: str, batch_size: int, n_episodes: int, args):
+        from bench_gpu_paper import random_episodes
+        from geocond.model.backbone import load_backbone
+        from geocond.model.configuration import BackboneConfig
+        from geocond.model.configuration_geocond import GeocondConfig
+        from geocond.model.modeling_geocond import GeocondPolicy
+        from geocond.train.configuration import TrainConfig
+        from geocond.train.loop import make_optimizer
+
+        self.condition = condition
+        self.backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
+        self.policy = GeocondPolicy(GeocondConfig(condition=condition), self.backbone).train()
+        pc = self.policy.config
+        self.cfg = TrainConfig(batch_size=batch_size, steps=10_000, warmup_steps=1)
+        self.episodes = random_episodes(n_episodes, args.min_len, args.max_len, pc.num_cameras * pc.vision_dim,
+                                        pc.proprio_dim)
+        self.params, self.optimizer, self.scheduler = make_optimizer(self.policy, self.cfg)
+
+    def batcher(self, instruction_tokens: int, open_loop_steps: int):
+        """Batches as the trainer draws them, with the instruction as ``instruction_tokens`` tokens."""
+        import torch
+
+        from bench_gpu_paper import FixedLengthInstructions
+        from geocond.model.tokenizer import InstructionTokenizer
+        from geocond.train.batching import EpisodeBatcher
+
+        pc = self.policy.config
+        tokenizer = InstructionTokenizer(FixedLengthInstructions(self.backbone.text_config.vocab_size,
+                                                                 instruction_tokens))
+        return EpisodeBatcher(self.episodes, self.condition, pc.chunk, tokenizer, self.cfg,
+                              torch.Generator().manual_seed(0), prev_action_steps=pc.prev_action_steps,
+                              open_loop_steps=open_loop_steps)
+
+    def step(self, batch) -> None:
+        from geocond.train.loop import optimization_step
+
+        optimization_step(self.policy, batch, self.params, self.optimizer, self.scheduler, self.cfg)
+
+
 def bench(condition: str, batch_size: int, args) -> dict:
-    import torch
-
-    from bench_gpu_paper import FixedLengthInstructions, random_episodes
-    from geocond.model.backbone import load_backbone
-    from geocond.model.configuration import BackboneConfig
-    from geocond.model.configuration_geocond import GeocondConfig
-    from geocond.model.modeling_geocond import GeocondPolicy
-    from geocond.model.tokenizer import InstructionTokenizer
-    from geocond.train.batching import EpisodeBatcher
-    from geocond.train.configuration import TrainConfig
-    from geocond.train.loop import make_optimizer
-
-    backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
-    policy = GeocondPolicy(GeocondConfig(condition=condition), backbone).train()
-    pc = policy.config
-    tokenizer = InstructionTokenizer(FixedLengthInstructions(backbone.text_config.vocab_size, 18))
-    cfg = TrainConfig(batch_size=batch_size, steps=10_000, warmup_steps=1)
-    episodes = random_episodes(max(batch_size, 8), args.min_len, args.max_len, pc.num_cameras * pc.vision_dim,
-                               pc.proprio_dim)
-    batcher = EpisodeBatcher(episodes, condition, pc.chunk, tokenizer, cfg, torch.Generator().manual_seed(0),
-                             prev_action_steps=pc.prev_action_steps, open_loop_steps=args.open_loop_steps)
-    params, optimizer, scheduler = make_optimizer(policy, cfg)
+    setup = TrainingSetup(condition, batch_size, max(batch_size, 8), args)
+    batcher = setup.batcher(18, args.open_loop_steps)
     parts: dict[int, list[dict]] = {DEFAULT_CHUNK: [], args.chunk: []}
     with DeltaRuleTimer() as timer:
         for i in range(args.warmup + args.steps):
             batch = batcher.sample()
             for chunk in parts:  # the same batch under both chunk sizes, alternating
                 timer.chunk = chunk
-                row = timed_step(policy, batch, params, optimizer, scheduler, cfg, timer)
+                row = timed_step(setup.policy, batch, setup.params, setup.optimizer, setup.scheduler, setup.cfg,
+                                 timer)
                 if i >= args.warmup:
                     parts[chunk].append(row)
     med = {chunk: {k: statistics.median(r[k] for r in rows) for k in rows[0]} for chunk, rows in parts.items()}
@@ -119,34 +143,14 @@ def token_layouts(args) -> list[dict]:
     instruction as 90 bytes (the tiny host's byte tokenizer before) or as 18 BPE tokens, and a
     token per control step (``open_loop_steps`` 1) or per query of an 8-step open-loop chunk.
     The four are timed alternating on the same policy, so their ratios come from the same rounds."""
-    import torch
-
-    from bench_gpu_paper import FixedLengthInstructions, random_episodes
-    from geocond.model.backbone import load_backbone
-    from geocond.model.configuration import BackboneConfig
-    from geocond.model.configuration_geocond import GeocondConfig
-    from geocond.model.modeling_geocond import GeocondPolicy
-    from geocond.model.tokenizer import InstructionTokenizer
-    from geocond.train.batching import EpisodeBatcher
-    from geocond.train.configuration import TrainConfig
-    from geocond.train.loop import make_optimizer, optimization_step
-
-    backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
-    policy = GeocondPolicy(GeocondConfig(condition="c0"), backbone).train()
-    pc = policy.config
-    cfg = TrainConfig(batch_size=args.layout_batch, steps=10_000, warmup_steps=1)
-    episodes = random_episodes(16, args.min_len, args.max_len, pc.num_cameras * pc.vision_dim, pc.proprio_dim)
-    params, optimizer, scheduler = make_optimizer(policy, cfg)
-    layouts = {(tokens, n): EpisodeBatcher(episodes, "c0", pc.chunk,
-                                           InstructionTokenizer(FixedLengthInstructions(backbone.text_config.vocab_size, tokens)),
-                                           cfg, torch.Generator().manual_seed(0), open_loop_steps=n)
-               for tokens in (90, 18) for n in (1, 8)}
+    setup = TrainingSetup("c0", args.layout_batch, 16, args)
+    layouts = {(tokens, n): setup.batcher(tokens, n) for tokens in (90, 18) for n in (1, 8)}
     times: dict[tuple, list[float]] = {k: [] for k in layouts}
     for i in range(args.warmup + args.steps):
         for key, batcher in layouts.items():
             batch = batcher.sample()
             t0 = time.perf_counter()
-            optimization_step(policy, batch, params, optimizer, scheduler, cfg)
+            setup.step(batch)
             if i >= args.warmup:
                 times[key].append(time.perf_counter() - t0)
     base = statistics.median(times[(90, 1)])
@@ -162,41 +166,23 @@ def compiled_step(args) -> dict:
     run's batches vary in length, so a real run would compile per batch shape."""
     import torch
 
-    from bench_gpu_paper import FixedLengthInstructions, random_episodes
-    from geocond.model.backbone import load_backbone
-    from geocond.model.configuration import BackboneConfig
-    from geocond.model.configuration_geocond import GeocondConfig
-    from geocond.model.modeling_geocond import GeocondPolicy
-    from geocond.model.tokenizer import InstructionTokenizer
-    from geocond.train.batching import EpisodeBatcher
-    from geocond.train.configuration import TrainConfig
-    from geocond.train.loop import make_optimizer, optimization_step
-
-    backbone = load_backbone(BackboneConfig(source="tiny", seed=0))
-    policy = GeocondPolicy(GeocondConfig(condition="c2"), backbone).train()
-    pc = policy.config
-    cfg = TrainConfig(batch_size=args.layout_batch, steps=10_000, warmup_steps=1)
-    episodes = random_episodes(args.layout_batch, args.min_len, args.max_len, pc.num_cameras * pc.vision_dim,
-                               pc.proprio_dim)
-    batch = EpisodeBatcher(episodes, "c2", pc.chunk,
-                           InstructionTokenizer(FixedLengthInstructions(backbone.text_config.vocab_size, 18)),
-                           cfg, torch.Generator().manual_seed(0), open_loop_steps=8).sample()
-    params, optimizer, scheduler = make_optimizer(policy, cfg)
+    setup = TrainingSetup("c2", args.layout_batch, args.layout_batch, args)
+    batch = setup.batcher(18, 8).sample()
 
     def median_step() -> float:
         for _ in range(args.warmup):
-            optimization_step(policy, batch, params, optimizer, scheduler, cfg)
+            setup.step(batch)
         times = []
         for _ in range(args.steps):
             t0 = time.perf_counter()
-            optimization_step(policy, batch, params, optimizer, scheduler, cfg)
+            setup.step(batch)
             times.append(time.perf_counter() - t0)
         return statistics.median(times)
 
     eager = median_step()
-    policy.forward = torch.compile(policy.forward, dynamic=False)
+    setup.policy.forward = torch.compile(setup.policy.forward, dynamic=False)
     t0 = time.perf_counter()
-    optimization_step(policy, batch, params, optimizer, scheduler, cfg)  # compiles forward and backward
+    setup.step(batch)  # compiles forward and backward
     compile_s = time.perf_counter() - t0
     compiled = median_step()
     return {"batch": args.layout_batch, "eager_step_s": eager, "compiled_step_s": compiled,

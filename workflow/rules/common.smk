@@ -179,7 +179,7 @@ def filmed_training_first(wildcards):
 
 
 def filmed_cells_first(wildcards):
-    """An evaluation job: {experiment}, or a shared job's first experiment (``job``)."""
+    """An evaluation job's priority: its {experiment}'s (the shared job's: its first experiment's)."""
     experiment = getattr(wildcards, "experiment", None) or job_experiments_of(wildcards)[0]
     return int((experiment, wildcards.policy, int(wildcards.seed)) in filmed_cells(config))
 

@@ -41,23 +41,28 @@ def mcnemar_p(wins: int, losses: int) -> float:
     """Exact two-sided McNemar p from the discordant counts (1.0 when there are none)."""
     if wins + losses == 0:
         return 1.0
+    return float(_exact_mcnemar_p(float(min(wins, losses)), int(wins + losses)))
+
+
+def _exact_mcnemar_p(smaller, discordant):
+    """The exact two-sided McNemar p from the smaller discordant count and their total (numbers or
+    numpy arrays). Concordant cells do not enter the exact test. As statsmodels: twice the smaller
+    tail of Binomial(discordant, 1/2), at most 1."""
+    import numpy as np
     from scipy.stats import binom
 
-    # Concordant cells do not enter the exact test. As statsmodels: twice the smaller tail of
-    # Binomial(wins + losses, 1/2), at most 1.
-    return float(min(binom.cdf(float(min(wins, losses)), int(wins + losses), 0.5) * 2, 1.0))
+    return np.minimum(binom.cdf(smaller, discordant, 0.5) * 2, 1.0)
 
 
 @functools.lru_cache(maxsize=16)
 def _mcnemar_rejects(n_pairs: int, alpha: float):
     """A boolean (d, w) array for d = 0..n_pairs discordant pairs and w = 0..n_pairs wins: True
-    where w <= d and the exact test (``mcnemar_p``'s arithmetic) gives p <= alpha."""
+    where w <= d and the exact test (:func:`mcnemar_p`'s) gives p <= alpha."""
     import numpy as np
-    from scipy.stats import binom
 
     d, w = np.arange(n_pairs + 1)[:, None], np.arange(n_pairs + 1)[None, :]
     with np.errstate(invalid="ignore"):
-        p = np.minimum(binom.cdf(np.minimum(w, d - w), d, 0.5) * 2, 1.0)
+        p = _exact_mcnemar_p(np.minimum(w, d - w), d)
     rejects = (w <= d) & (d > 0) & (p <= alpha)
     rejects.setflags(write=False)
     return rejects
