@@ -449,7 +449,7 @@ def check_booktabs(tex: str) -> None:
 
 def test_tables_are_booktabs_with_balanced_columns_and_html(run):
     names = {p.stem for p in (run / "tables").glob("*.tex")}
-    assert names == {"conditions", "main", "sensitivity", "cells", "layout", "frame"}  # no knockout records
+    assert names == {"conditions", "main", "sensitivity", "seeds", "cells", "layout", "frame"}  # no knockout records
     for name in names:
         check_booktabs((run / "tables" / f"{name}.tex").read_text())
         page = (run / "tables" / f"{name}.html").read_text()

@@ -183,3 +183,101 @@ def cell_signs(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool], keys) -> di
     losses = sum(1 for x, y in cells.values() if x < y)
     ties = len(cells) - wins - losses
     return {"wins": wins, "ties": ties, "losses": losses, "p": sign_test_p(wins, losses)}
+
+
+# ---------------------------------------------------------------- the seed as the unit
+# The McNemar test above treats a contrast's pairs as independent. They are not: every episode of a
+# (condition, seed) comes from one training run, so a good or bad seed moves all its episodes at
+# once. With the seed as the unit, a contrast is S per-seed differences (the pairs of runs that share
+# a seed, over the same (task, episode) keys). Under "no condition effect" the two runs of a seed are
+# exchangeable, so each per-seed difference is as likely positive as negative: the exact sign-flip
+# randomization test needs nothing else (no normality, no independence within a seed). A mixed
+# model's Wald test would assume the normal limit, which three to six seeds are far from.
+MAX_EXACT_SEEDS = 20  # 2**20 sign assignments: exact enumeration stays under a second
+
+
+def sign_flip_p(differences) -> float:
+    """Exact two-sided p of the sign-flip randomization test of mean(differences) = 0: the share of
+    all 2**S sign assignments whose |mean| is at least the observed one."""
+    import numpy as np
+
+    d = np.asarray(differences, dtype=float)
+    if d.size == 0 or not np.any(d):
+        return 1.0
+    if d.size > MAX_EXACT_SEEDS:
+        raise ValueError(f"sign_flip_p: {d.size} units; exact enumeration is limited to {MAX_EXACT_SEEDS}")
+    signs = 1 - 2 * ((np.arange(2**d.size)[:, None] >> np.arange(d.size)[None, :]) & 1)
+    means = np.abs(signs @ d) / d.size
+    observed = abs(d.sum()) / d.size
+    # a relative tolerance: sums of the same numbers in another order may differ in the last bits
+    return float(np.mean(means >= observed * (1 - 1e-12)))
+
+
+def t_interval(differences, confidence: float = 0.95) -> list[float] | None:
+    """Student t interval of the mean of ``differences`` (df S - 1); None for fewer than 2."""
+    import numpy as np
+    from scipy.stats import t
+
+    d = np.asarray(differences, dtype=float)
+    if d.size < 2:
+        return None
+    half = t.ppf(0.5 + confidence / 2, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size)
+    return [float(d.mean() - half), float(d.mean() + half)]
+
+
+def seed_level_test(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool], keys, confidence: float = 0.95) -> dict:
+    """The contrast a - b with the training seed as the unit (see above): ``per_seed_pp`` (a's rate
+    minus b's over the seed's keys), their ``mean_pp`` and ``sd_pp``, the exact sign-flip ``p``,
+    ``min_attainable_p`` (2 / 2**S: three seeds can never give less than 0.25), the t ``interval_pp``
+    at ``confidence`` and ``within_seed_var_pp2``, the binomial part of a per-seed difference's
+    variance (the share of discordant pairs minus the squared difference, over the pairs a seed has),
+    so that ``between_seed_sd_pp`` is what the seeds add beyond it (0 where the spread is all
+    binomial)."""
+    import numpy as np
+
+    keys = list(keys)
+    seeds = sorted({k[0] for k in keys})
+    per_seed = {s: diff_pp(a, b, [k for k in keys if k[0] == s]) for s in seeds}
+    d = np.array(list(per_seed.values()))
+    within = []
+    for s in seeds:
+        ks = [k for k in keys if k[0] == s]
+        wins, losses = paired_counts(a, b, ks)
+        share = (wins + losses) / len(ks)
+        within.append((share - ((wins - losses) / len(ks)) ** 2) / len(ks) * 1e4)
+    sd = float(d.std(ddof=1)) if d.size > 1 else None
+    within_var = float(np.mean(within)) if within else None
+    between = None if sd is None else float(np.sqrt(max(sd**2 - within_var, 0.0)))
+    return {
+        "unit": "seed",
+        "method": "exact sign-flip randomization of the per-seed differences; Student t interval",
+        "n_seeds": len(seeds),
+        "per_seed_pp": per_seed,
+        "mean_pp": float(d.mean()) if d.size else None,
+        "sd_pp": sd,
+        "p": sign_flip_p(d),
+        "min_attainable_p": min(1.0, 2.0 / 2 ** len(seeds)) if seeds else None,
+        "confidence": confidence,
+        "interval_pp": t_interval(d, confidence),
+        "within_seed_var_pp2": within_var,
+        "between_seed_sd_pp": between,
+    }
+
+
+def seed_level_power(n_seeds: int, pairs_per_seed: int, diff_pp: float, between_seed_sd_pp: float,
+                     discordant_rate: float, alpha: float = ALPHA) -> float:
+    """Power of a two-sided t test on ``n_seeds`` per-seed differences (the sign-flip test's large-S
+    twin) to detect a true ``diff_pp``, when the runs' seeds add ``between_seed_sd_pp`` of spread and
+    each seed contributes ``pairs_per_seed`` pairs at ``discordant_rate`` (noncentral t, exact)."""
+    import numpy as np
+    from scipy.stats import nct, t
+
+    if n_seeds < 2:
+        return 0.0
+    delta = diff_pp / 100.0
+    var_seed = (between_seed_sd_pp / 100.0) ** 2 + max(discordant_rate - delta**2, 0.0) / pairs_per_seed
+    if var_seed <= 0:
+        return 1.0
+    ncp = delta / np.sqrt(var_seed / n_seeds)
+    crit = t.ppf(1 - alpha / 2, n_seeds - 1)
+    return float(nct.sf(crit, n_seeds - 1, ncp) + nct.cdf(-crit, n_seeds - 1, ncp))

@@ -200,9 +200,17 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
             "without_task_pp": {key_str(t): v for t, v in cs["without_task_pp"].items()},
             "cell_signs": cs["cell_signs"],
             "excluding_failed": without,
+            "seed_level": _seed_level(success[a], success[b], keys),
         })
     return {"baseline": baseline, "conditions": out_conditions, "contrasts": contrasts,
             "skipped_contrasts": skipped}
+
+
+def _seed_level(a: Mapping[tuple, bool], b: Mapping[tuple, bool], keys: Sequence[tuple]) -> dict:
+    """:func:`geocond.analysis.stats.seed_level_test` with string seed keys."""
+    out = stats.seed_level_test(a, b, keys)
+    out["per_seed_pp"] = {key_str(s): v for s, v in out["per_seed_pp"].items()}
+    return out
 
 
 def summarize_levels(recs: Sequence[EpisodeRecord], placements: bool = False) -> dict:

@@ -334,6 +334,38 @@ def sensitivity_table(summary: dict) -> Table | None:
                        "leave-one-seed-out (LOSO) range, and without each task.")
 
 
+def seeds_table(summary: dict) -> Table | None:
+    """Beyond the paper: each contrast with the training seed as the unit, beside Table 2's McNemar
+    test over pairs (``seed_level`` in summary.json, :func:`geocond.analysis.stats.seed_level_test`)."""
+    main = summary["main"]
+    if not main or not main["contrasts"]:
+        return None
+    rows = []
+    seen = set()
+    for c in main["contrasts"]:
+        label = f"{c['a']} {MINUS} {c['b']}"
+        sl = c.get("seed_level")
+        if label in seen or sl is None:
+            continue
+        seen.add(label)
+        ci = sl["interval_pp"]
+        rows.append([
+            label,
+            format_number(c["diff_pp"]),
+            f"{format_wins_losses(c['wins'], c['losses'])}, {format_p_value(c['p'])}",
+            str(sl["n_seeds"]),
+            format_number(sl["sd_pp"]),
+            NONE if ci is None else f"[{format_number(ci[0])}, {format_number(ci[1])}]",
+            f"{format_p_value(sl['p'])} ({DASH if sl['min_attainable_p'] is None else format_p_value(sl['min_attainable_p'])})",
+        ])
+    return Table("seeds", ["contrast", "difference", "McNemar over pairs (wins\u2013losses, p)", "seeds",
+                           "sd over seeds", "95% t interval over seeds", "sign-flip p (smallest possible)"],
+                 rows, "lrcrrcc",
+                 notes=["Beyond the paper. The seed is the unit: one difference per seed, tested by exact "
+                        "sign flips; the smallest possible p is 2/2^seeds."],
+                 title="Seed-level tests. Differences in percentage points, with the training seed as the unit.")
+
+
 def cells_table(summary: dict) -> Table | None:
     """Appendix C: successes per (seed, task) cell, grouped by seed, with the totals per seed
     (App. C's "c2: 13/12/6") and over all seeds."""
@@ -499,6 +531,7 @@ BUILDERS = {
     "main": main_table,
     "sensitivity": sensitivity_table,
     "cells": cells_table,
+    "seeds": seeds_table,
     "layout": layout_table,
     "frame": frame_table,
     "knockout": knockout_table,
