@@ -1,0 +1,23 @@
+# The powered CPU study (beyond the paper): the CPU study's conditions, tasks and diagnostics with
+# enough seeds and held-out states for every contrast against c0 to detect a 10-point difference.
+# Layered over the CPU study, which is layered over config/config.yaml:
+#   snakemake -j2 all --configfile config/cpu-study.yaml config/cpu-study-powered.yaml
+#
+# Sizes, from the paper-count CPU study's discordance (docs/results.md): its contrasts against c0
+# had 9-20% discordant pairs, the paper's 20-34%. The exact McNemar test at 80% power and alpha
+# 0.05 (geocond.analysis.stats.detectable_difference_pp) detects 10 pp or less over 270 pairs up to
+# 30% discordance (9.6 pp), over 225 pairs only up to 25% (9.6 pp; 10.5 at 30%). Seeds: the
+# seed-level sign-flip test's smallest possible p is 2/2^seeds, 0.0625 with five seeds: it could
+# never reject at 0.05. Six seeds (0.031) x 3 tasks x 15 held-out states = 270 pairs per condition.
+study:
+  seeds: [0, 1, 2, 3, 4, 5]
+
+data:
+  demos_per_task: 50      # 35 train + 15 held out: all 50 of LIBERO-Spatial's initial states per task
+  n_train: 35
+  n_heldout: 15
+
+# The paper's policy inputs (Sec. 2, Table 1): 7 previous actions, no input-projection bias.
+policy:
+  prev_action_steps: 7
+  input_proj_bias: false
