@@ -489,6 +489,11 @@ def test_summary_json_is_strict_json(run):
     assert data["knockout"] == {} and data["fit"] == {}
 
 
+def _markdown_rows(table: str, first_cell: str) -> dict[str, list[str]]:
+    rows = ([c.strip() for c in line.strip("|").split("|")] for line in table.splitlines() if line.startswith("| "))
+    return {row[0]: row for row in rows if row[0].startswith(first_cell)}
+
+
 def test_compare_paper_shows_the_papers_numbers_in_both_columns_for_the_papers_records(run):
     import subprocess
 
@@ -502,8 +507,34 @@ def test_compare_paper_shows_the_papers_numbers_in_both_columns_for_the_papers_r
     for name, success, _rate, vs_c0, paper_success, paper_vs_c0 in main_rows:
         assert success == paper_success, name
         assert vs_c0.replace(" ", "") == paper_vs_c0.replace(" ", ""), name  # wins-losses and p
-    frame = {row[0]: row for row in ([c.strip() for c in line.strip("|").split("|")]
-                                     for line in tables[4].splitlines() if line.startswith("| state"))}
+    assert {row[0]: row[5] for row in main_rows}["b1"] == "3-15, 0.0075"  # the paper's digits, not 0.008
+    # Table 3: the paper's p as printed (0.28, 1.0), its per-seed differences and its LOSO ranges, which
+    # the paper's records reproduce in the run's columns
+    sensitivity = _markdown_rows(tables[2], "c")
+    sensitivity.update(_markdown_rows(tables[2], "f0"))
+    sensitivity.update(_markdown_rows(tables[2], "b1"))
+    assert sensitivity["f0 - f0-shuffled"][7] == "12-19, 0.28" and sensitivity["c1 - f0"][7] == "13-14, 1.0"
+    assert sensitivity["b1 - c0"][9] == "[-16.7, -8.3]" and sensitivity["c1 - f0"][9] == "[-8.3, +3.3]"
+    for contrast in ("c1 - f0", "c2 - c0", "f0 - f0-shuffled", "f0 - b1", "b1 - c0"):
+        row = sensitivity[contrast]
+        assert row[1].split(",")[0] == row[7].split(",")[0], contrast  # wins-losses
+        assert row[4] == row[8] and row[5] == row[9] and row[6] == row[10], contrast  # seeds, LOSO, without task 8
+    layout = _markdown_rows(tables[3], "f0-shuffled")["f0-shuffled"]
+    assert layout[7] == "0.050 / 0.062 / 0.094" and layout[3] == layout[7]  # 0.050, not 0.05
+    frame = _markdown_rows(tables[4], "state")
     assert frame["state-abs"][1] == "4/10 / 0/10 / 0/10" and frame["state-abs"][4] == "4 / 0 / 0"
-    assert frame["state-rel"][1] == "7/10 / 7/10 / 7/10"
+    assert frame["state-rel"][1] == "7/10 / 7/10 / 7/10" and frame["state-rel"][6] == "100 / 100 / 100"
     assert "Kendall's tau between the two success counts: 1.00" in proc.stdout
+
+
+def test_compare_paper_writes_equal_success_counts_as_a_tie():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "compare_paper.py"
+    spec = importlib.util.spec_from_file_location("compare_paper", path)
+    compare_paper = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(compare_paper)
+    counts = {"c0": 75, "c1": 68, "c2": 76, "f0": 74, "f0-shuffled": 68, "b1": 72}
+    summary = {"main": {"conditions": {n: {"successes": k} for n, k in counts.items()}}}
+    run_order = compare_paper.ordering(summary)[0]
+    assert run_order == "- run: c2 (76) > c0 (75) > f0 (74) > b1 (72) > f0-shuffled (68) = c1 (68)"
