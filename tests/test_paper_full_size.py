@@ -68,9 +68,11 @@ def test_full_size_overlay_keeps_the_papers_sizes_and_plans_every_rule(tmp_path)
     n_tasks = len(config["study"]["tasks"])
     assert counts["train"] == 6 and counts["train_state_policy"] == 3
     assert counts["cache"] == counts["vision_features"] == n_tasks
-    # one evaluation job per (experiment, policy, seed): main with fit, frame, layout, knockout
-    assert counts["evaluate_main"] == 6 and counts["evaluate"] == len(config["knockout"]["conditions"])
-    assert counts["evaluate_frame"] == 3 and counts["evaluate_layout"] == len(config["layout"]["conditions"])
+    # one evaluation job per (experiment, policy, seed, task) cell: main with fit, frame, layout, knockout
+    assert counts["evaluate_main"] == 6 * n_tasks
+    assert counts["evaluate"] == len(config["knockout"]["conditions"]) * len(config["knockout"]["seeds"]) * n_tasks
+    assert counts["evaluate_frame"] == 3
+    assert counts["evaluate_layout"] == len(config["layout"]["conditions"]) * len(config["layout"]["tasks"])
 
 
 @pytest.fixture(scope="module")

@@ -66,10 +66,10 @@ def test_default_config_dry_run_plans_the_whole_study(workdir):
     assert counts["train"] == 6 * 3 and counts["train_state_policy"] == 3
     assert planned_cells(proc.stdout) == {"main": 6 * 3 * 3, "fit": 6 * 3 * 3, "layout": 4 * 2, "knockout": 2 * 3,
                                           "frame": 3}
-    # one job per (experiment, policy, seed) on all of its experiment's tasks; main's also rolls out fit
-    assert evaluation_jobs(counts) == 18 + 4 + 2 + 3
-    assert counts["evaluate_main"] == 18 and counts["evaluate"] == 2
-    assert counts["evaluate_layout"] == 4 and counts["evaluate_frame"] == 3
+    # one job per (experiment, policy, seed, task) cell; main's also rolls out its task's fit cell
+    assert evaluation_jobs(counts) == 54 + 8 + 6 + 3
+    assert counts["evaluate_main"] == 54 and counts["evaluate"] == 6
+    assert counts["evaluate_layout"] == 8 and counts["evaluate_frame"] == 3
     assert counts["verify_manifest"] == 1 and counts["analyze"] == 1
     assert counts["videos"] == 3 and counts["trajectory_figures"] == 2  # main, layout, frame; main, frame
 
@@ -104,14 +104,114 @@ def test_smoke_config_dry_run_runs_every_rule_and_experiment(workdir):
     assert set(planned_cells(proc.stdout)) == {"main", "fit", "frame", "layout", "knockout"}
 
 
-def test_one_main_cell_is_made_by_the_job_of_its_policy_on_every_study_task_with_its_fit_check(workdir):
-    cell = "results/eval/main/f0/seed1/task4.jsonl"
-    proc = snakemake("-n", "-p", cell, cwd=workdir)
-    assert planned_cells(proc.stdout) == {"main": 3, "fit": 3} and evaluation_jobs(job_counts(proc.stdout)) == 1
-    assert "--experiment main fit " in proc.stdout and "--task 0 4 8 " in proc.stdout
-    assert "--episodes all 1 " in proc.stdout  # every held-out state; fit.n_states own training states
-    fit_cell = snakemake("-n", "-p", "results/eval/fit/f0/seed1/task4.jsonl", cwd=workdir).stdout
-    assert job_counts(fit_cell).get("evaluate_main") == 1 and "--experiment main fit " in fit_cell
+def evaluate_commands(output: str) -> list[str]:
+    return [line.split("geocond evaluate ", 1)[1] for line in output.splitlines() if "geocond evaluate " in line]
+
+
+@pytest.mark.parametrize("configfiles, cell", [
+    ((), "results/eval/main/c2/seed1/task4.jsonl"),
+    (("config/smoke.yaml",), "results/eval/main/c2/seed0/task8.jsonl"),
+])
+def test_one_main_cell_plans_exactly_its_job_with_its_fit_cell_and_the_upstream_it_lacks(workdir, configfiles, cell):
+    args = [a for f in configfiles for a in ("--configfile", f)]
+    proc = snakemake("-n", "-p", cell, *args, cwd=workdir)
+    counts = job_counts(proc.stdout)
+    assert evaluation_jobs(counts) == counts["evaluate_main"] == 1
+    assert planned_cells(proc.stdout) == {"main": 1, "fit": 1}
+    # upstream: the data pipeline and the one training run this cell's policy needs
+    assert set(counts) == {"evaluate_main", "train", "demos", "manifest", "verify_manifest", "cache", "vision_features"}
+    assert counts["train"] == 1 and "output: results/train/c2/seed" in proc.stdout
+    (command,) = evaluate_commands(proc.stdout)
+    task = cell.split("task")[-1].split(".")[0]
+    assert command.startswith("--experiment main fit ") and f" --task {task} " in command
+    assert "--episodes all 1 " in command  # every held-out state; fit.n_states own training states
+    assert command.split("--out ")[1].split(" >")[0].split() == [cell, cell.replace("/main/", "/fit/")]
+    fit_cell = snakemake("-n", "-p", cell.replace("/main/", "/fit/"), *args, cwd=workdir).stdout
+    assert job_counts(fit_cell)["evaluate_main"] == 1 and evaluate_commands(fit_cell) == [command]
+
+
+def test_one_cell_of_every_experiment_plans_exactly_its_job(workdir):
+    """The last cell of each experiment in the smoke config, as a target: one evaluation job, on
+    its one task; a task outside the experiment's tasks has no rule."""
+    from geocond.workflow_config import experiment_cells
+    from snakemake.utils import update_config
+
+    config = yaml.safe_load((workdir / "config/config.yaml").read_text())
+    update_config(config, yaml.safe_load((workdir / "config/smoke.yaml").read_text()))
+    rules = {"main": "evaluate_main", "fit": "evaluate_main", "knockout": "evaluate", "layout": "evaluate_layout",
+             "frame": "evaluate_frame"}
+    for experiment, rule in rules.items():
+        policy, seed, task = experiment_cells(config, experiment)[-1]
+        cell = f"results/eval/{experiment}/{policy}/seed{seed}/task{task}.jsonl"
+        proc = snakemake("-n", "-p", cell, "--configfile", "config/smoke.yaml", cwd=workdir)
+        counts = job_counts(proc.stdout)
+        assert evaluation_jobs(counts) == counts[rule] == 1, (experiment, counts)
+        (command,) = evaluate_commands(proc.stdout)
+        assert f" --task {task} --seed {seed} " in command and f"--policy results/train/{policy}/" in command
+    layout_task_outside = "results/eval/layout/c0/seed0/task8.jsonl"  # smoke's layout.tasks: [0]
+    proc = snakemake("-n", layout_task_outside, "--configfile", "config/smoke.yaml", cwd=workdir, check=False)
+    assert proc.returncode != 0 and "MissingRuleException" in proc.stdout + proc.stderr
+
+
+def test_analysis_and_videos_read_every_cell_the_evaluation_jobs_make(workdir):
+    proc = snakemake("-n", "-p", "all", "--configfile", "config/smoke.yaml", cwd=workdir)
+    made = {p for p in planned_outputs(proc.stdout) if p.startswith("results/eval/") and p.endswith(".jsonl")}
+    analyzed = analyze_command(proc.stdout).split("geocond analyze ")[1].split(" --")[0].split()
+    assert len(analyzed) == len(set(analyzed)) and set(analyzed) == made
+    filmed = {p for line in proc.stdout.splitlines() if "geocond videos " in line
+              for p in line.split("geocond videos ")[1].split(" --size")[0].split()}
+    assert filmed and filmed <= made
+
+
+def group_jobs(output: str) -> list[tuple[str, list[str]]]:
+    """Each group job a dry-run plans: its group's name and its records files."""
+    groups, current = [], None
+    for line in output.splitlines():
+        if "Group job " in line:
+            current = []
+            groups.append((line.split("Group job ")[1].split(" ")[0], current))
+        elif line.startswith(("rule ", "localrule ")):
+            current = None
+        elif current is not None and line.strip().startswith("output: "):
+            current += [p for p in line.strip().removeprefix("output: ").split(", ") if p.endswith(".jsonl")]
+    return groups
+
+
+def slurm_group_components() -> list[str]:
+    """The --group-components lines the SLURM profile documents (commented out there)."""
+    lines = (ROOT / "profiles/slurm/config.yaml").read_text().splitlines()
+    start = lines.index("# group-components:")
+    block = [line.removeprefix("#") for line in lines[start:] if line.startswith(("# group-components:", "#   - "))]
+    return yaml.safe_load("\n".join(block))["group-components"]
+
+
+def test_the_slurm_profiles_groups_hold_the_cells_of_one_experiment_policy_and_seed(tmp_path, workdir):
+    """profiles/slurm/config.yaml's group-components, uncommented: each group job holds at most N
+    cells, all of one (experiment, policy, seed), and every cell is in one. Without them, and in
+    local runs, every cell is a job of its own."""
+    components = slurm_group_components()
+    n = {int(c.rsplit("=", 1)[1]) for c in components}
+    assert len(n) == 1 and n.pop() == 3
+    profile = yaml.safe_load((ROOT / "profiles/slurm/config.yaml").read_text())
+    (tmp_path / "grouped").mkdir()
+    (tmp_path / "grouped/config.yaml").write_text(yaml.safe_dump({**profile, "group-components": components}))
+    args = ["-n", "all", "--configfile", "config/cpu-study.yaml"]
+    grouped = snakemake(*args, "--workflow-profile", str(tmp_path / "grouped"), cwd=workdir).stdout
+    groups = group_jobs(grouped)
+    cells = [c for _, g in groups for c in g]
+    made = [p for p in planned_outputs(grouped) if p.startswith("results/eval/") and p.endswith(".jsonl")]
+    assert sorted(cells) == sorted(made) and len(made) == 54 + 54 + 8 + 6 + 3
+    for name, files in groups:
+        policies = {tuple(f.split("/")[2:5]) for f in files if not f.startswith("results/eval/fit/")}
+        assert len(policies) == 1 and 1 <= len({f.replace("/fit/", "/main/") for f in files}) <= 3, (name, files)
+        experiment, policy, seed = policies.pop()
+        assert name.startswith(f"eval-{experiment}") and name.endswith(f"-{policy}-seed{seed.removeprefix('seed')}")
+    # main+fit of a policy: 3 tasks in one group job; the training jobs stay jobs of their own
+    assert len([name for name, _ in groups if name.startswith("eval-main+fit-")]) == 6 * 3
+    assert job_counts(grouped) == job_counts(snakemake(*args, cwd=workdir).stdout)
+    ungrouped = group_jobs(snakemake(*args, "--workflow-profile", "profiles/slurm", cwd=workdir).stdout)
+    assert len(ungrouped) == 54 + 8 + 6 + 3 and all(len({f.replace("/fit/", "/main/") for f in g}) == 1
+                                                  for _, g in ungrouped)
 
 
 def test_rules_read_the_vocabulary_from_the_registries():
@@ -178,7 +278,8 @@ def test_cpu_study_dry_run_plans_the_papers_episode_counts(workdir):
     # layout: 4 conditions x tasks 0, 4 (x 10 held-out = 20 per shift); knockout: f0, f0-shuffled, seed 0
     assert planned_cells(out) == {"main": 54, "fit": 54, "layout": 4 * 2, "knockout": 2 * 3, "frame": 3}
     fit_commands = [line for line in out.splitlines() if "geocond evaluate --experiment main fit " in line]
-    assert len(fit_commands) == 18 and all("--episodes all 3 " in line for line in fit_commands)
+    assert len(fit_commands) == 54 and all("--episodes all 3 " in line for line in fit_commands)
+    assert counts["evaluate_main"] == 54 and counts["evaluate"] == 6 and counts["evaluate_layout"] == 8
     assert out.count("--variants 0 45 90 --episodes 10") == 3  # 3 policies x 3 angles x 10 training states
     assert '"steps":3000' in out and '"steps":1200' in out  # the study's and the state policies' budgets
 

@@ -27,11 +27,22 @@ set-resources:
     runtime: 480
   vision_features:
     gpu_model: "a100"
-  evaluate: &evaluate           # one job per (experiment, policy, seed): knockout
+  evaluate: &evaluate           # one job per (experiment, policy, seed, task) cell: knockout
     gpu_model: "a100"
     cpus_per_task: 2
-  evaluate_main: *evaluate      # the same per (condition, seed): main and fit
+  evaluate_main: *evaluate      # the same per (condition, seed, task): its main and fit cells
   evaluate_layout: *evaluate    # the same, on the layout tasks
   evaluate_frame: *evaluate     # the same, on the frame task
   train_state_policy:
     gpu_model: "a100"
+# Where start-up dominates a cell (short cells: the queue wait, the job's Snakemake and geocond
+# start), submit up to N cells of one (experiment, policy, seed) as one SLURM job: uncomment the
+# lines below (or pass them as --group-components). Each names the `group:` of the evaluation
+# rules, wildcards left in (workflow/rules/common.smk: EVAL_GROUP, SHARED_EVAL_GROUP); local runs
+# ignore groups. Each cell still runs its own `geocond evaluate` (its own host and simulator
+# start); the group saves the submissions. Its cells run side by side, so a group job asks for the
+# sum of their mem_mb, cpus_per_task and gpu (N of each, on one node: N at most what a node has),
+# and each cell's process takes the first GPU it sees (device: auto), so group CPU cells.
+# group-components:
+#   - "eval-{experiment}-{policy}-seed{seed}=3"
+#   - "eval-main+fit-{policy}-seed{seed}=3"

@@ -26,7 +26,6 @@ try:
         config_tasks,
         experiment_cells,
         experiment_n_states,
-        experiment_tasks,
         experiment_variants,
         filmed_cells,
         snakemake_internal,
@@ -179,9 +178,11 @@ def filmed_training_first(wildcards):
 
 
 def filmed_cells_first(wildcards):
-    """An evaluation job's priority: its {experiment}'s (the shared job's: its first experiment's)."""
-    experiment = getattr(wildcards, "experiment", None) or job_experiments_of(wildcards)[0]
-    return int((experiment, wildcards.policy, int(wildcards.seed)) in filmed_cells(config))
+    """An evaluation job's priority: 1 when the videos film its cell (the shared job's: its first
+    experiment's cell), else 0."""
+    experiment = job_experiments_of(wildcards)[0]
+    cell = (wildcards.policy, int(wildcards.seed), int(wildcards.task))
+    return int(experiment in config["videos"]["experiments"] and cell in video_cells(config, experiment))
 
 
 def train_dir(policy, seed):
@@ -222,30 +223,27 @@ def experiments_on_tasks(tasks_key):
     return [e.name for e in EXPERIMENTS.values() if e.tasks_key == tasks_key and job_experiments(e.name) == [e.name]]
 
 
-def eval_job_outputs(tasks_key, suffix):
-    """One evaluation job's files: a cell per task at ``tasks_key``, for any experiment/policy/seed."""
-    return [
-        f"{RESULTS}/eval/{{experiment}}/{{policy}}/seed{{seed}}/task{t}{suffix}"
-        for t in config_tasks(config, tasks_key)
-    ]
+def tasks_at(tasks_key):
+    """A {task} constraint: the tasks of the config list at ``tasks_key`` (none: a pattern that
+    matches nothing), so a job is planned only for a configured cell."""
+    return _alternatives(str(t) for t in config_tasks(config, tasks_key)) or r"(?!)"
 
 
 # The one shared evaluation job: the main matrix's, which also rolls out the fit check
 # (geocond.experiments: fit's rolls_out_with).
 SHARED_JOB_EXPERIMENTS = job_experiments("main")
 
-
-def shared_job_outputs(suffix):
-    """The shared job's files: a cell per experiment and task (the first experiment's tasks first)."""
-    return [
-        f"{RESULTS}/eval/{e}/{{policy}}/seed{{seed}}/task{t}{suffix}"
-        for e in SHARED_JOB_EXPERIMENTS
-        for t in experiment_tasks(config, SHARED_JOB_EXPERIMENTS[0])
-    ]
+# The group of an evaluation job, one per (experiment, policy, seed): Snakemake forms groups only
+# on a cluster (and in dry-runs), where --group-components with these names (wildcards left in)
+# submits several of a policy's cells as one job (profiles/slurm/config.yaml).
+EVAL_GROUP = "eval-{experiment}-{policy}-seed{seed}"
+SHARED_EVAL_GROUP = f"eval-{'+'.join(SHARED_JOB_EXPERIMENTS)}-{{policy}}-seed{{seed}}"
 
 
-def eval_job_tasks(wildcards):
-    return " ".join(str(t) for t in experiment_tasks(config, job_experiments_of(wildcards)[0]))
+def cell_records(experiments):
+    """One evaluation job's records files: its (policy, seed, task) cell of each experiment, with
+    the wildcards left in ({experiment} for a job of one experiment)."""
+    return [eval_record_file(e, "{policy}", "{seed}", "{task}") for e in experiments]
 
 
 def eval_record_file(experiment, policy, seed, task):

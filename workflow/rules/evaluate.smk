@@ -1,11 +1,13 @@
-# Closed-loop rollouts, one cell per (experiment, policy, seed, task): the main matrix, the closed-loop
-# fit check, the frame relabeling (Sec. 3.3), the layout shift (Sec. 3.4) and the gate knockout.
-# Which cells, variants and initial states each experiment has: the config keys of its
-# geocond.experiments.EXPERIMENTS entry, read by geocond.workflow_config. One job rolls a policy out on every task of its experiment (the
-# host and the simulator start once per policy, not once per task); each cell also stores every
-# episode's actions and poses (.traj.npz), from which `videos` replays a selection. The rules differ
-# only in the config key of their experiments' tasks (the entries' tasks_key), and the main matrix's
-# job also rolls out the fit check, on the same simulators (its entry's rolls_out_with).
+# Closed-loop rollouts, one job per (experiment, policy, seed, task) cell: the main matrix, the
+# closed-loop fit check, the frame relabeling (Sec. 3.3), the layout shift (Sec. 3.4) and the gate
+# knockout. Which cells, variants and initial states each experiment has: the config keys of its
+# geocond.experiments.EXPERIMENTS entry, read by geocond.workflow_config. A job starts the host
+# and its task's simulator for its one cell, so a one-cell target reruns that cell alone; each cell
+# also stores every episode's actions and poses (.traj.npz), from which `videos` replays a
+# selection. The rules differ only in the config key of their experiments' tasks (the entries'
+# tasks_key), and the main matrix's job also rolls out its task's fit cell, on the same simulator
+# (its entry's rolls_out_with). On a cluster, `group:` names each (experiment, policy, seed), whose
+# cells --group-components can submit together (profiles/slurm/config.yaml).
 
 
 rule evaluate:
@@ -13,15 +15,18 @@ rule evaluate:
         policy=f"{train_dir('{policy}', '{seed}')}/policy",
         manifest=MANIFEST,
     output:
-        records=eval_job_outputs("study.tasks", ".jsonl"),
-        trajectories=eval_job_outputs("study.tasks", ".traj.npz"),
+        records=cell_records(["{experiment}"]),
+        trajectories=trajectory_files(cell_records(["{experiment}"])),
     log:
-        f"{RESULTS}/logs/eval/{{experiment}}/{{policy}}_seed{{seed}}.log",
+        f"{RESULTS}/logs/eval/{{experiment}}/{{policy}}_seed{{seed}}_task{{task}}.log",
     benchmark:
-        f"{RESULTS}/benchmarks/eval/{{experiment}}/{{policy}}_seed{{seed}}.tsv"
+        f"{RESULTS}/benchmarks/eval/{{experiment}}/{{policy}}_seed{{seed}}_task{{task}}.tsv"
     wildcard_constraints:
         experiment=_alternatives(experiments_on_tasks("study.tasks")),
+        task=tasks_at("study.tasks"),
     priority: filmed_cells_first
+    group:
+        EVAL_GROUP
     threads: config["evaluate"]["threads"]
     resources:
         mem_mb=config["resources"]["evaluate_mem_mb"],
@@ -30,43 +35,41 @@ rule evaluate:
         experiments=job_experiment_names,
         settings=shell_json(eval_settings()),
         experiment=experiment_args,
-        tasks=eval_job_tasks,
         device=config["device"],
     shell:
         "geocond evaluate --experiment {params.experiments} --policy {input.policy:q} --manifest {input.manifest:q} "
-        "--task {params.tasks} --seed {wildcards.seed} {params.experiment} --settings {params.settings} "
+        "--task {wildcards.task} --seed {wildcards.seed} {params.experiment} --settings {params.settings} "
         "--device {params.device:q} --threads {threads} --out {output.records:q} > {log:q} 2>&1"
 
 
-# The main matrix and the fit check, one job per (condition, seed): each task's simulator and the host
-# start once for both (~15 s a job on a CPU). Their cells are files of their own, but a change of
-# fit.n_states reruns the whole job, the main cells too (the same records).
+# The main matrix and the fit check, one job per (condition, seed, task): the host and the task's
+# simulator start once for both cells (~15 s a job on a CPU). The cells are files of their own, but
+# a change of fit.n_states reruns the job, the main cell too (the same records).
 use rule evaluate as evaluate_main with:
     output:
-        records=shared_job_outputs(".jsonl"),
-        trajectories=shared_job_outputs(".traj.npz"),
+        records=cell_records(SHARED_JOB_EXPERIMENTS),
+        trajectories=trajectory_files(cell_records(SHARED_JOB_EXPERIMENTS)),
     log:
-        f"{RESULTS}/logs/eval/{'+'.join(SHARED_JOB_EXPERIMENTS)}/{{policy}}_seed{{seed}}.log",
+        f"{RESULTS}/logs/eval/{'+'.join(SHARED_JOB_EXPERIMENTS)}/{{policy}}_seed{{seed}}_task{{task}}.log",
     benchmark:
-        f"{RESULTS}/benchmarks/eval/{'+'.join(SHARED_JOB_EXPERIMENTS)}/{{policy}}_seed{{seed}}.tsv"
+        f"{RESULTS}/benchmarks/eval/{'+'.join(SHARED_JOB_EXPERIMENTS)}/{{policy}}_seed{{seed}}_task{{task}}.tsv"
     wildcard_constraints:
         policy=_alternatives(CONDITIONS),
+        task=tasks_at("study.tasks"),
+    group:
+        SHARED_EVAL_GROUP
 
 
 use rule evaluate as evaluate_layout with:
-    output:
-        records=eval_job_outputs("layout.tasks", ".jsonl"),
-        trajectories=eval_job_outputs("layout.tasks", ".traj.npz"),
     wildcard_constraints:
         experiment=_alternatives(experiments_on_tasks("layout.tasks")),
+        task=tasks_at("layout.tasks"),
 
 
 use rule evaluate as evaluate_frame with:
-    output:
-        records=eval_job_outputs("frame.task", ".jsonl"),
-        trajectories=eval_job_outputs("frame.task", ".traj.npz"),
     wildcard_constraints:
         experiment=_alternatives(experiments_on_tasks("frame.task")),
+        task=tasks_at("frame.task"),
 
 
 # Replays of a fixed selection of recorded episodes (geocond.workflow_config.VIDEO_SELECTIONS), both
