@@ -63,7 +63,7 @@ frame:
   policy:                 # the state policies' own policy section (not the study's `policy`)
     open_loop_steps: 8    # the whole chunk per query, as the study's policies
   # Chosen from the state policies' curves: state-rel's L1 flattens by 1,000-1,200 steps (0.016 ->
-  # 0.015 over the last 200); docs/benchmarks.md, "The frame diagnostic's budget (issue 22)".
+  # 0.015 over the last 200); docs/design.md, "Training budgets".
   train:
     steps: 1200
     batch_size: 16

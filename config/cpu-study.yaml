@@ -1,5 +1,5 @@
 # CPU study (issue 22): the paper's protocol at its own episode counts on one 2-core CPU machine,
-# with the tiny random-init host and scripted demonstrations (nothing downloaded). docs/cpu-study.md
+# with the tiny random-init host and scripted demonstrations (nothing downloaded). docs/results.md
 # has its measured results beside the paper's. Merged over config/config.yaml:
 #   snakemake -j2 all --configfile config/cpu-study.yaml
 # Paper sizes: 35 training demos and 10 held-out initial states per task; 6 conditions x 3 seeds x
@@ -13,8 +13,8 @@ data:
   n_train: 35
   n_heldout: 10
 
-# Chosen from the training curves and the fit check of a probe on this data (c2, seed 0; docs/cpu-study.md,
-# "The training budget"), not from held-out rates: at 2,400 steps L1 0.018 and still falling, own
+# Chosen from the training curves and the fit check of a probe on this data (c2, seed 0; docs/design.md,
+# "Training budgets"), not from held-out rates: at 2,400 steps L1 0.018 and still falling, own
 # training states 8/9; at 4,800 L1 0.013, 9/9, but 18 runs of it would bring the study to ~119 of its
 # 120 minutes. 3,000 is the paper's step count (at batch 16, not 32).
 train:

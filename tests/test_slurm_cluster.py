@@ -248,7 +248,7 @@ def test_memory_cpus_runtime_and_gpus_reach_sbatch(slurm_run):
                 assert tres.get(f"gres/gpu:{gpu_model}") == "1" and tres.get("gres/gpu") == "1", (rule, row)
             else:
                 assert "gres/gpu" not in tres, (rule, row)
-    # The line the plugin builds for a training job with the profile's settings (README: cluster section).
+    # The line the plugin builds for a training job with the profile's settings (docs/cluster.md).
     train_calls = [c for c in slurm_run["sbatch_calls"] if "--comment rule_train_wildcards" in c]
     assert train_calls
     call = train_calls[0].split(" --wrap=")[0]

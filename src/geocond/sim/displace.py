@@ -29,7 +29,7 @@ scene is left undisplaced and the episode is recorded ``valid=False`` with one r
 direction (the rollout records it as a failure without a rollout; the analysis leaves it out
 of n and of the distance means and counts it per cell as ``invalid_placements``). In
 LIBERO-Spatial task 4 the bowl stands in a drawer, and no direction leaves it a clean 10 cm
-placement (README, "Choices the paper leaves open").
+placement (docs/design.md, "Choices the paper leaves open").
 
 The 0 cm control gets the same ``settle_steps`` no-op steps as a displaced placement, so every
 shift of the layout diagnostic starts its rollout after the same settling.
