@@ -286,6 +286,45 @@ def test_fit_cells_rolled_out_in_the_main_jobs_simulators_are_those_of_a_job_of_
         np.testing.assert_array_equal(together[key].actions, apart[key].actions)
 
 
+def _without_wall_time_bytes(path) -> list[str]:
+    """Each record line as written, with only its wall time cut out."""
+    import re
+
+    lines = path.read_text().splitlines()
+    assert all(line.count('"wall_s": ') == 1 for line in lines), lines
+    return [re.sub(r'"wall_s": [0-9.e+-]+', '"wall_s": null', line) for line in lines]
+
+
+@pytest.mark.sim
+def test_a_cell_rolled_out_alone_is_the_cell_of_a_job_over_every_task_of_its_policy(trained_state_rel, tmp_path):
+    """The workflow rolls out one cell per job: a cell's records (every byte but the wall time) and
+    trajectories are those of the cell in one job over several tasks of the same policy, whichever
+    task comes first (episodes are seeded by the policy's seed and their own initial state)."""
+    from geocond.cli import main
+    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+
+    manifest = json.loads(trained_state_rel["manifest"].read_text())
+    manifest["tasks"]["4"] = {**manifest["tasks"]["0"], "heldout_init_states": [2, 7]}  # held-out states only
+    manifest_path = tmp_path / "manifest.json"
+    manifest_path.write_text(json.dumps(manifest))
+    common = ["--experiment", "main", "--policy", str(trained_state_rel["policy"]), "--manifest", str(manifest_path),
+              "--seed", "1", "--settings", json.dumps({"backbone": {"source": "tiny"}, "sim": {"max_steps": 12}})]
+    together = [tmp_path / "policy" / "task4.jsonl", tmp_path / "policy" / "task0.jsonl"]
+    assert main(["evaluate", *common, "--task", "4", "0", "--out", *map(str, together)]) == 0
+    for task, shared in zip((4, 0), together):
+        alone = tmp_path / "cells" / f"task{task}.jsonl"
+        assert main(["evaluate", *common, "--task", str(task), "--out", str(alone)]) == 0
+        records = _without_wall_time_bytes(alone)
+        n_states = len(manifest["tasks"][str(task)]["heldout_init_states"])
+        assert len(records) == n_states and _without_wall_time_bytes(shared) == records
+        assert [json.loads(r)["task"] for r in records] == [task] * n_states
+        a, b = read_trajectories(trajectory_path(alone)), read_trajectories(trajectory_path(shared))
+        assert a.keys() == b.keys()
+        for key in a:
+            np.testing.assert_array_equal(a[key].poses, b[key].poses)
+            np.testing.assert_array_equal(a[key].actions, b[key].actions)
+
+
 @pytest.mark.parametrize("steps", [1, 7])
 def test_rollout_feeds_the_policy_the_same_action_history_as_training(steps):
     """The runner's previous-action input is previous_actions() of the executed actions, each in the

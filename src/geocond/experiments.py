@@ -14,10 +14,11 @@ task's initial states, once per *variant*. An entry says
   object's position (layout, Sec. 3.4) or the gate's input (knockout, beyond the paper);
 * which workflow config keys list its policies, seeds, tasks and variants, and limit its initial
   states per cell (``*_key``; :mod:`geocond.workflow_config` reads them: the one module that knows
-  the config's shape). One evaluation job rolls a policy out on every task at ``tasks_key``, so the
-  simulator's and the host's start-up is paid once per policy, not once per task;
+  the config's shape). The workflow runs one evaluation job per cell (policy, seed and one task at
+  ``tasks_key``), so one cell reruns alone; a cell's records do not depend on which cells share
+  its job (each episode is seeded by the policy's seed and its own initial state);
 * which experiment's job also rolls it out (``rolls_out_with``): the fit check runs in the main
-  matrix's job of the same policy, after each task's held-out states, on the same simulator
+  matrix's job of the same policy and task, after its held-out states, on the same simulator
   (:func:`job_experiments`). Its cells are files of their own; only the start-up is shared.
 
 The evaluation command, the rules and the analysis all read this registry; adding an experiment
@@ -70,9 +71,9 @@ class Experiment:
     tasks_key: str
     variants_key: str | None = None  # None: one rollout per initial state, unchanged
     n_states_key: str | None = None  # initial states per cell; None: all of the source's
-    # Another experiment of the same policies, seeds and tasks whose evaluation job also runs this
-    # one's cells (None: a job of its own). Each job start costs ~15 s on a CPU (the host's imports,
-    # one simulator and renderer per task), as much as the fit check's own rollouts.
+    # Another experiment of the same policies, seeds and tasks whose evaluation job of a cell also
+    # runs this one's cell of that task (None: a job of its own). Each job start costs ~15 s on a
+    # CPU (the host's imports, the task's simulator and renderer), as much as the fit check's own rollouts.
     rolls_out_with: str | None = None
 
     def parse_variant(self, text: str):

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from geocond.settings import add_run_options
+from geocond.settings import add_run_options, seed_value
 
 
 def positive_int(text: str) -> int:
@@ -33,8 +33,10 @@ def register(subparsers) -> None:
                    help="main | fit | frame | layout | knockout (geocond.experiments); several share the host's "
                         "and each task's simulator start-up")
     p.add_argument("--policy", required=True, help="a saved policy folder (geocond train's OUT/policy)")
-    p.add_argument("--task", type=int, nargs="+", required=True, help="one or more tasks, one cell each")
-    p.add_argument("--seed", type=int, required=True, help="the policy's training seed (also seeds the simulator)")
+    p.add_argument("--task", type=int, nargs="+", required=True,
+                   help="one or more tasks, one cell each (the workflow: one per job); a cell's records are "
+                        "the same whichever tasks share its run")
+    p.add_argument("--seed", type=seed_value, required=True, help="the policy's training seed (also seeds the simulator)")
     p.add_argument("--variants", nargs="+", default=[],
                    help="the variant values (angles, shifts in cm, knockout modes) of the one --experiment that has them")
     p.add_argument("--episodes", type=episodes_value, nargs="+", default=None,
@@ -102,17 +104,11 @@ def run_replay(args: argparse.Namespace) -> int:
 def writable_file(path, option: str):
     """``path`` as a file the command may write: not a folder, in a folder it can create and write."""
     import os
-    from pathlib import Path
 
     from geocond.errors import InputError
+    from geocond.files import output_file
 
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{option} {path}: is a folder; expected a file path (FILE.mp4)")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"{option} {path}: cannot create the folder {path.parent} ({err.strerror or err})") from None
+    path = output_file(path, option)
     if not os.access(path.parent, os.W_OK):
         raise InputError(f"{option} {path}: the folder {path.parent} is not writable")
     return path
