@@ -48,6 +48,7 @@ from geocond.geometry import POSE, PROPRIO
 from geocond.sim.configuration import CAMERA_KEYS, SimConfig
 from geocond.sim.libero_setup import assets_dir, ensure_libero
 from geocond.sim.render_meshes import HIDDEN_GROUP, ViewCull, render_model
+from geocond.sim.scene_cache import compiling_through
 
 @dataclass
 class Observation:
@@ -141,7 +142,8 @@ class LiberoTaskEnv:
             camera_heights=self.cfg.camera_size,
             camera_widths=self.cfg.camera_size,
         )
-        self._ctl = ControlEnv(**self.env_kwargs)
+        with compiling_through():  # the task's compiled scene from the scene cache (geocond.sim.scene_cache)
+            self._ctl = ControlEnv(**self.env_kwargs)
         self.problem_name: str = self._ctl.problem_name
         self._renderer = None
         self._renderer_model = None
