@@ -131,7 +131,7 @@ def test_cache_images_edited_before_their_vision_features_are_refused(files, tmp
     assert main(["vision-features", "--cache", str(cache), "--settings", TINY, "--out", str(out)]) == 2
     message = capsys.readouterr().err
     assert str(cache) in message and "images do not match the digest" in message and "rule cache" in message
-    assert not out.exists() and not list(tmp_path.glob("vision2.h5.tmp*"))
+    assert not out.exists() and not list(tmp_path.glob(".vision2.h5.*"))
 
 
 def test_a_cache_not_made_from_the_manifests_demos_is_refused(files, tmp_path, capsys):

@@ -23,6 +23,7 @@ import contextlib
 import errno
 import os
 import shutil
+import stat
 import tempfile
 from pathlib import Path
 from typing import Callable, Iterator, TypeVar
@@ -61,39 +62,54 @@ def _fsync_folder(folder: Path) -> None:
             os.close(fd)
 
 
-@contextlib.contextmanager
-def _fresh_file(target) -> Iterator[tuple[int, Path]]:
-    """(open descriptor, path) of a new empty file in ``target``'s folder; renamed over ``target``
-    when the ``with`` body ends normally, removed when it raises."""
-    target = Path(target)
+def _mkstemp(target: Path) -> tuple[int, Path]:
     prefix, suffix = _temporary_affixes(target)
     fd, name = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=target.parent)
-    tmp = Path(name)
     try:
-        try:
-            os.fchmod(fd, 0o666 & ~_umask())  # as open() would create it (mkstemp makes it private)
-            yield fd, tmp
-            os.fsync(fd)
-            # The body wrote by path: what it wrote must still be the file mkstemp made, not a
-            # link or another file someone swapped in under the temporary's name meanwhile.
-            if os.stat(tmp, follow_symlinks=False).st_ino != os.fstat(fd).st_ino:
-                raise OSError(errno.EEXIST, f"{tmp} was replaced while being written; not moved to {target}")
-        finally:
-            os.close(fd)
-        os.replace(tmp, target)
+        os.fchmod(fd, 0o666 & ~_umask())  # as open() would make it (mkstemp makes it private)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        os.close(fd)
+        os.unlink(name)
         raise
+    return fd, Path(name)
+
+
+def temporary_beside(target) -> Path:
+    """A fresh, empty file in ``target``'s folder, with its suffix, for a library to write by path;
+    then :func:`commit` it, or remove it (``with`` :func:`replacing` does both)."""
+    fd, tmp = _mkstemp(Path(target))
+    os.close(fd)
+    return tmp
+
+
+def commit(tmp, target) -> Path:
+    """Flush ``tmp`` to disk and rename it over ``target``. ``tmp`` must still be a plain file: a link
+    someone swapped in under its name meanwhile is refused (``O_NOFOLLOW``), not moved into place."""
+    tmp, target = Path(tmp), Path(target)
+    fd = os.open(tmp, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(errno.EINVAL, f"{tmp} is no longer a plain file; not moved to {target}")
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, target)
     _fsync_folder(target.parent)
+    return target
 
 
 @contextlib.contextmanager
 def replacing(target) -> Iterator[Path]:
     """The path of a fresh, empty file in ``target``'s folder (same suffix), for the ``with`` body to
     write by path; renamed over ``target`` when the body ends normally, removed when it raises."""
-    with _fresh_file(target) as (_, tmp):
+    tmp = temporary_beside(target)
+    try:
         yield tmp
+        commit(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
 
 
 def write_with(target, write: Callable[[Path], T]) -> T:
@@ -105,11 +121,17 @@ def write_with(target, write: Callable[[Path], T]) -> T:
 
 def write_bytes(target, data: bytes) -> Path:
     """``data`` as the file ``target`` (made fresh, then renamed over it)."""
-    with _fresh_file(target) as (fd, _):
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-    return Path(target)
+    target = Path(target)
+    fd, tmp = _mkstemp(target)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        commit(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+    return target
 
 
 def write_text(target, text: str, encoding: str = "utf-8") -> Path:
@@ -228,10 +250,18 @@ def output_folder(path, option: str = "--out") -> Path:
     return path
 
 
-def output_file(path, option: str = "--out") -> Path:
-    """``path`` as a file a command may write: not a folder, in a folder :func:`output_folder` made."""
+def check_output_file(path, option: str = "--out") -> Path:
+    """``path`` as a file a command may write, checked but not created: not a folder, and its folder
+    a folder, a link to one, or nothing yet (:func:`check_output_folder`)."""
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{option} {path}: is a folder; expected a file path")
+    check_output_folder(path.parent, option=f"{option} {path}: its folder")
+    return path
+
+
+def output_file(path, option: str = "--out") -> Path:
+    """``path`` checked (:func:`check_output_file`), its folder created with its parents."""
+    path = check_output_file(path, option)
     output_folder(path.parent, option=f"{option} {path}: its folder")
     return path

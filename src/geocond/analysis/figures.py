@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from geocond.files import write_with
 from geocond.stages import STAGES
 
 
@@ -23,7 +24,7 @@ def _save(fig, out_dir: Path, name: str) -> list[Path]:
         p = out_dir / f"{name}.{ext}"
         # no creation date in the PDF, so reruns on the same records give the same bytes
         meta = {"CreationDate": None} if ext == "pdf" else None
-        fig.savefig(p, dpi=150, bbox_inches="tight", metadata=meta)
+        write_with(p, lambda tmp: fig.savefig(tmp, dpi=150, bbox_inches="tight", metadata=meta))
         paths.append(p)
     return paths
 

@@ -1,6 +1,11 @@
 """The analysis of a set of episode records (``geocond analyze``): validates every record and computes everything first; only then writes ``DIR/summary.json``,
-``DIR/tables/`` and ``DIR/figures/`` (built in a temporary folder beside DIR, then moved in),
-so a rejected input leaves DIR untouched.
+``DIR/tables/`` and ``DIR/figures/``, so a rejected input leaves DIR untouched.
+
+They are built in a staging folder inside DIR (``DIR/.geocond-staging-*``: in DIR's own file system,
+also when DIR is a link to another one or a mount point) and then moved in as a whole or not at all
+(:func:`move_into_place`): each old file of the same name is set aside in ``DIR/.geocond-backup-*``
+first, and a move that fails puts every one back. Files in DIR that the analysis does not write are
+kept.
 """
 
 from __future__ import annotations
@@ -9,6 +14,7 @@ import json
 import os
 import shutil
 import tempfile
+from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -20,9 +26,12 @@ from geocond.analysis.tables import (format_excluded, format_l1, format_mean_sd,
                                      format_trainable, format_wins_losses)
 from geocond.analysis.training import load_training_summaries
 from geocond.errors import InputError
+from geocond.files import check_output_folder, output_folder, refuse_link, write_text
 from geocond.records import load_records
 
 OUTPUT_NAMES = ("summary.json", "tables", "figures")
+STAGING_PREFIX = ".geocond-staging-"  # inside --out: the renames stay on its file system
+BACKUP_PREFIX = ".geocond-backup-"
 SKIP_REASONS = {
     "conditions": "no registered condition in the records or training summaries",
     "main": "no main-experiment records",
@@ -68,9 +77,7 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
     Raises geocond.errors.InputError (writing nothing) for any rejected input, including a
     condition or knockout mode outside the registries unless ``allow_unknown_names``.
     """
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder; expected an output folder")
+    out = check_output_folder(out)
     records = load_records(paths)
     warnings = check_names(records, allow_unknown=allow_unknown_names)
     runs = load_training_summaries(training)
@@ -84,49 +91,131 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
 
     result = AnalysisResult(summary, out, tables=list(rendered),
                             skipped_tables=[n for n, t in built.items() if t is None], warnings=warnings)
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    except OSError as err:
-        raise InputError(f"--out {out}: cannot write in {out.parent}: {err.strerror or err}") from None
+    made_out = not out.exists()
+    staging = None
     try:
         try:
-            (tmp / "summary.json").write_text(summary_text, encoding="utf-8")
-            (tmp / "tables").mkdir()
+            output_folder(out)
+            staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
+        except OSError as err:
+            raise InputError(f"--out {out}: cannot write in {out}: {err.strerror or err}") from None
+        try:
+            write_text(staging / "summary.json", summary_text)
+            (staging / "tables").mkdir()
             for name, (tex, page) in rendered.items():
-                (tmp / "tables" / f"{name}.tex").write_text(tex, encoding="utf-8")
-                (tmp / "tables" / f"{name}.html").write_text(page, encoding="utf-8")
-            result.figures = [p.name for p in figures.make_figures(summary, tmp / "figures")]
-        except OSError as err:  # e.g. a full disk: everything so far is in the temporary folder
+                write_text(staging / "tables" / f"{name}.tex", tex)
+                write_text(staging / "tables" / f"{name}.html", page)
+            result.figures = [p.name for p in figures.make_figures(summary, staging / "figures")]
+        except OSError as err:  # e.g. a full disk: everything so far is in the staging folder
             raise InputError(f"--out {out}: cannot write the analysis ({err.strerror or err}); "
                              f"nothing in {out} was changed") from None
-        result.kept = move_into_place(tmp, out)
+        result.kept = move_into_place(staging, out)
+    except BaseException:
+        if made_out:  # nothing of this analysis stays: not even the folder it made
+            with suppress(OSError):
+                if staging is not None:
+                    shutil.rmtree(staging)
+                out.rmdir()
+        raise
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
     return result
 
 
 def move_into_place(made: Path, out: Path) -> list[str]:
-    """Move the files the analysis made (``made``: summary.json, tables/, figures/) into ``out``,
-    replacing only files of the same names: anything else already in ``out`` (a paper's hand-made
-    figures) is kept, and returned. A folder where the analysis writes a file is refused first."""
+    """Move the files the analysis made (``made``: summary.json, tables/, figures/) into ``out`` as a
+    whole or not at all, replacing only files of the same names: anything else already in ``out``
+    (a paper's hand-made figures) is kept, and returned. A folder where the analysis writes a file,
+    and a link where it writes a folder, are refused before anything moves. Each file it replaces is
+    set aside first; when a move fails, every one is put back and the new ones removed, and the
+    error says so (or which files could not be put back, and where they are)."""
     files = [p.relative_to(made) for p in sorted(made.rglob("*")) if p.is_file()]
     for rel in files:
         for part in [*reversed(rel.parents[:-1]), rel]:
             target = out / part
             wants_dir = part != rel
-            if target.exists() and target.is_dir() != wants_dir:
+            if wants_dir:
+                refuse_link(target, "the analysis's files")
+            if target.exists() and not target.is_symlink() and target.is_dir() != wants_dir:
                 raise InputError(f"--out {out}: {target} is a {'file' if wants_dir else 'folder'} where the "
                                  f"analysis writes a {'folder' if wants_dir else 'file'}; move it away first")
+    moves = _Moves(made, out)
     try:
+        moves.backup = Path(tempfile.mkdtemp(prefix=BACKUP_PREFIX, dir=out))
         for rel in files:
-            (out / rel).parent.mkdir(parents=True, exist_ok=True)
-            os.replace(made / rel, out / rel)
-    except OSError as err:
-        raise InputError(f"--out {out}: cannot move the analysis into place ({err.strerror or err})") from None
+            moves.place(rel)
+    except BaseException as err:
+        changed = moves.undo()
+        if isinstance(err, OSError):
+            where = f" at {err.filename}" if err.filename else ""
+            raise InputError(f"--out {out}: cannot move the analysis into place ({err.strerror or err}{where}); "
+                             f"{changed}") from None
+        raise
+    shutil.rmtree(moves.backup, ignore_errors=True)
     ours = {out / rel for rel in files}
     return sorted(str(p.relative_to(out)) for name in OUTPUT_NAMES for p in [out / name, *(out / name).rglob("*")]
                   if p.is_file() and p not in ours)
+
+
+@dataclass
+class _Moves:
+    """The moves of :func:`move_into_place` so far, and how to take them back."""
+
+    made: Path
+    out: Path
+    backup: Path | None = None  # where the replaced files are set aside
+    folders: list[Path] = field(default_factory=list)  # folders made in ``out``
+    set_aside: list[Path] = field(default_factory=list)  # old files moved to ``backup`` (relative)
+    placed: list[Path] = field(default_factory=list)  # new files moved into ``out`` (relative)
+
+    def place(self, rel: Path) -> None:
+        for part in reversed(rel.parents[:-1]):
+            folder = self.out / part
+            if not os.path.lexists(folder):
+                folder.mkdir()
+                self.folders.append(folder)
+        target = self.out / rel
+        if os.path.lexists(target):
+            (self.backup / rel).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(target, self.backup / rel)  # the name moves: a link is set aside, not followed
+            self.set_aside.append(rel)
+        os.replace(self.made / rel, target)
+        self.placed.append(rel)
+
+    def undo(self) -> str:
+        """Put back what was moved; says what changed in ``out`` in the end."""
+        old = set(self.set_aside)
+        restored, removed, new_left, old_left = [], [], [], []
+        for rel in reversed(self.placed):
+            if rel not in old:  # no previous file: the new one goes
+                try:
+                    (self.out / rel).unlink()
+                    removed.append(str(rel))
+                except OSError:
+                    new_left.append(str(rel))
+        for rel in reversed(self.set_aside):  # over the new one, if it was placed
+            try:
+                os.replace(self.backup / rel, self.out / rel)
+                restored.append(str(rel))
+            except OSError:
+                old_left.append(str(rel))
+        for folder in reversed(self.folders):
+            with suppress(OSError):
+                folder.rmdir()
+        if new_left or old_left:
+            done = f"put back the previous {', '.join(sorted(restored))}; " if restored else ""
+            left = [f"could not put back the previous {', '.join(sorted(old_left))}: {self.backup} holds them"] \
+                if old_left else []
+            left += [f"the new {', '.join(sorted(new_left))} could not be removed from {self.out}"] if new_left else []
+            return f"{done}{'; '.join(left)}"
+        if self.backup is not None:
+            shutil.rmtree(self.backup, ignore_errors=True)
+        if not self.placed and not self.set_aside:
+            return f"nothing in {self.out} was changed"
+        what = [f"put back the previous {', '.join(sorted(restored))}"] if restored else []
+        what += [f"removed the new {', '.join(sorted(removed))}"] if removed else []
+        return f"{' and '.join(what)}: {self.out} is as it was"
 
 
 def format_report(result: AnalysisResult) -> str:

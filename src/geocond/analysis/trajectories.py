@@ -25,6 +25,7 @@ import numpy as np
 from geocond.errors import InputError
 from geocond.names import check_names
 from geocond.evaluate.trajectory import trajectory_of
+from geocond.files import output_folder, write_with
 from geocond.geometry import POSE
 from geocond.records import key_str, load_records
 
@@ -126,7 +127,7 @@ def main_figures(episodes, out_dir: Path) -> list[Path]:
                      "EE paths seen from above)")
         _legend(fig)
         path = out_dir / f"{condition}_task{task}.png"
-        fig.savefig(path, dpi=110, bbox_inches="tight")
+        write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight"))
         plt.close(fig)
         paths.append(path)
     return paths
@@ -166,7 +167,7 @@ def frame_figure(episodes, out_dir: Path) -> list[Path]:
     fig.suptitle("Frame diagnostic: EE paths in the world frame (grey: the same policy at 0\u00b0)")
     _legend(fig)
     path = out_dir / "frame.png"
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight"))
     plt.close(fig)
     return [path]
 
@@ -186,6 +187,5 @@ def trajectory_figures(paths, out_dir) -> list[Path]:
     if unknown:
         raise InputError(f"{', '.join(map(str, paths))}: records of {unknown} have no trajectory figure; "
                          f"expected experiments {', '.join(TRAJECTORY_FIGURES)}")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_folder(out_dir)
     return [p for exp, episodes in by_experiment.items() for p in TRAJECTORY_FIGURES[exp](episodes, out_dir)]

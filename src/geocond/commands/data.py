@@ -61,13 +61,14 @@ def _cache(args) -> int:
 
 def register(subparsers) -> None:
     from geocond.data.hdf5 import DEMO_LAYOUTS
+    from geocond.settings import seed_value
 
     p = subparsers.add_parser("demos", help="write N successful scripted-expert demos (LIBERO HDF5 layout)")
     p.add_argument("--task", type=int, required=True, help="LIBERO-Spatial task index (0-9)")
     p.add_argument("--n", type=int, required=True, help="number of successful demos to keep")
     p.add_argument("--out", required=True, help="output .hdf5")
     p.add_argument("--camera-size", type=int, default=128, help="stored image size (0: no images)")
-    p.add_argument("--seed", type=int, default=0, help="episode seed = SEED + init state id")
+    p.add_argument("--seed", type=seed_value, default=0, help="episode seed = SEED + init state id")
     p.add_argument("--max-steps", type=int, default=220)
     p.add_argument("--layout", choices=DEMO_LAYOUTS, default="geocond",
                    help="official: as LIBERO's released files (no geocond attrs, no init_state_id; the scene "
@@ -80,7 +81,7 @@ def register(subparsers) -> None:
     mk.add_argument("--demos", nargs="+", required=True, help="demonstration files, one per task")
     mk.add_argument("--n-train", type=int, required=True)
     mk.add_argument("--n-heldout", type=int, required=True)
-    mk.add_argument("--seed", type=int, required=True)
+    mk.add_argument("--seed", type=seed_value, required=True)
     mk.add_argument("--out", required=True)
     mk.add_argument("--lock", default=None, metavar="LOCK",
                     help="demo lock file: check the demos against it first (written if absent)")

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from geocond.errors import InputError
-from geocond.settings import add_run_options
+from geocond.settings import add_run_options, seed_value
 
 
 def _policy_args(p: argparse.ArgumentParser) -> None:
@@ -110,7 +110,7 @@ def register(subparsers) -> None:
                               "random weights (config.json, safetensors, tokenizer), laid out as a download")
     c.add_argument("--arch", default="qwen3.5-0.8b", help="shipped architecture (qwen3.5-0.8b, tiny)")
     c.add_argument("--out", required=True, help="checkpoint folder to create (must not exist)")
-    c.add_argument("--seed", type=int, default=0, help="random-init seed")
+    c.add_argument("--seed", type=seed_value, default=0, help="random-init seed")
     c.add_argument("--dtype", default="bfloat16", help="weight dtype: bfloat16 (the paper profile's), float32, float16")
     c.add_argument("--tokenizer-vocab", type=int, default=4096,
                    help="largest tokenizer vocabulary (capped at the config's vocab_size)")

@@ -62,6 +62,7 @@ import numpy as np
 from geocond.data.hdf5 import read_demos
 from geocond.data.manifest import load_manifest, training_split
 from geocond.errors import InputError
+from geocond.files import commit, temporary_beside
 from geocond.serialization import attr_value
 from geocond.features import CLOCK_HORIZON_STEPS
 from geocond.geometry import POSE
@@ -197,7 +198,7 @@ def write_cache(out, episodes, *, task: int, instruction: str, demos_file, demos
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
+    tmp = temporary_beside(out)
     root = {"geocond_cache_version": CACHE_VERSION, "task_id": int(task), "instruction": instruction,
             "demos_file": str(demos_file), "demos_sha256": demos_sha256, "max_steps": int(max_steps)}
     if rendering is not None:
@@ -226,10 +227,9 @@ def write_cache(out, episodes, *, task: int, instruction: str, demos_file, demos
                 digests.group(name, g.attrs, {key: g[key][()] for key in ARRAYS},
                               {cam: np.asarray(ep.images[cam], dtype=ig[cam].dtype) for cam in ig})
             f.attrs.update(arrays_sha256=digests.arrays_sha256(), images_sha256=digests.images_sha256())
-        tmp.replace(out)
+        commit(tmp, out)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        tmp.unlink(missing_ok=True)  # left only by a failure
     return out
 
 

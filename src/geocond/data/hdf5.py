@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from geocond.errors import InputError
+from geocond.files import replacing
 from geocond.sim.libero_setup import ensure_libero
 
 LIBERO_SPATIAL_N_INIT_STATES = 50
@@ -254,9 +255,8 @@ def write_demos(
     ours = layout == "geocond"
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     bddl_text = Path(bddl_file_name).read_text() if Path(bddl_file_name).is_file() else ""
-    with h5py.File(tmp, "w") as f:
+    with replacing(path) as tmp, h5py.File(tmp, "w") as f:  # renamed over ``path`` once closed
         grp = f.create_group("data")
         grp.attrs["env_name"] = problem_name
         grp.attrs["problem_info"] = json.dumps(
@@ -311,4 +311,3 @@ def write_demos(
             total += T
         grp.attrs["num_demos"] = len(demos)
         grp.attrs["total"] = total
-    tmp.replace(path)

@@ -53,6 +53,7 @@ import numpy as np
 
 from geocond.data.hdf5 import package_versions, read_info
 from geocond.errors import InputError
+from geocond.files import write_text
 from geocond.hashing import sha256_file
 
 MANIFEST_VERSION = 1
@@ -129,7 +130,7 @@ def make_manifest(
     if out is not None:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(manifest, indent=2) + "\n")
+        write_text(out, json.dumps(manifest, indent=2) + "\n")
     return manifest
 
 
@@ -321,7 +322,7 @@ def write_demo_lock(lock: str | Path, demo_paths) -> dict:
     content = {"version": LOCK_VERSION, "files": _lock_entries(demo_paths)}
     lock = Path(lock)
     lock.parent.mkdir(parents=True, exist_ok=True)
-    lock.write_text(json.dumps(content, indent=2, sort_keys=True) + "\n")
+    write_text(lock, json.dumps(content, indent=2, sort_keys=True) + "\n")
     return content
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Callable
 
 from geocond.errors import GeocondError, InputError
+from geocond.files import check_output_folder, make_folders, open_appending, write_text
 from geocond.evaluate.trajectory import Trajectory, read_chunk, trajectory_path, write_chunk, write_trajectories
 from geocond.records import CELL_FIELDS, PROVENANCE_FIELDS, EpisodeRecord, parse_line
 from geocond.serialization import json_value
@@ -92,6 +93,7 @@ class CellOutput:
     def __enter__(self) -> CellOutput:
         if self.out.is_dir():
             raise InputError(f"--out {self.out}: is a folder; expected the path of a .jsonl file")
+        check_output_folder(self.out.parent, f"--out {self.out}: its folder")
         try:
             self.out.parent.mkdir(parents=True, exist_ok=True)
         except OSError as err:
@@ -108,7 +110,7 @@ class CellOutput:
     def _open_locked(self):
         while True:
             try:
-                fh = open(self.partial, "a+b")
+                fh = open_appending(self.partial, "a+b", what="partial records")
             except OSError as err:
                 raise InputError(f"--out {self.out}: cannot write {self.partial}: {err.strerror or err}") from None
             try:
@@ -213,7 +215,7 @@ class CellOutput:
     def append(self, rec: EpisodeRecord, trajectory: Trajectory) -> None:
         """The trajectory's chunk first, then the record: a record in the partial file always has one."""
         try:
-            self.chunks.mkdir(exist_ok=True)
+            make_folders(self.chunks.parent, self.chunks.name)  # a link there is refused
             write_chunk(self.chunk_path(rec.identity), rec.to_json(), trajectory)
         except OSError as err:
             raise InputError(f"--out {self.out}: cannot write the trajectory chunks in {self.chunks}: "
@@ -230,9 +232,7 @@ class CellOutput:
             raise ValueError(f"{len(records)} records but {len(trajectories)} trajectories")
         write_trajectories(self.trajectories_out,
                            [(r.identity, t) for r, t in zip(records, trajectories)])
-        tmp = self.out.with_name(self.out.name + ".tmp")
-        tmp.write_text("".join(r.to_line() for r in records))
-        os.replace(tmp, self.out)
+        write_text(self.out, "".join(r.to_line() for r in records))
         if not keep_partial:
             self.discard_partial()
 

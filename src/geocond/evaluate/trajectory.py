@@ -25,7 +25,6 @@ of it, so a resumed cell reuses a record only together with the trajectory made 
 from __future__ import annotations
 
 import json
-import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from geocond.errors import InputError
+from geocond.files import write_with
 from geocond.geometry import POSE
 
 FORMAT = "geocond-trajectories/1"
@@ -112,12 +112,7 @@ def _key_text(key: tuple) -> str:
 
 
 def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.savez_compressed(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    write_with(path, lambda tmp: np.savez_compressed(tmp, **arrays))
 
 
 def write_trajectories(path, episodes: list[tuple[tuple, Trajectory]]) -> None:

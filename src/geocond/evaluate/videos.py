@@ -31,6 +31,7 @@ from geocond.errors import InputError
 from geocond.evaluate.replay import (episode_key, final_object_deviation, position_deviation, replay_differences,
                                      replay_episode, replay_sim_config)
 from geocond.evaluate.trajectory import records_file, trajectory_of
+from geocond.files import make_folders, output_folder, replacing, write_text
 from geocond.names import check_names
 from geocond.records import key_str, load_records
 from geocond.sim.env import LiberoTaskEnv
@@ -157,16 +158,16 @@ def render_video(rec, traj, out: Path, size: int = DEFAULT_SIZE, frame_every: in
              + (f"  {rec.variant_field} {rec.level}" if rec.variant_field else "")
              + f"  ({'success' if rec.success else 'failure'})")
     out = Path(out)
-    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
-    writer = VideoWriter(tmp, CONTROL_HZ / frame_every)
-    try:
-        result = replay_episode(env, rec, traj, on_frame=lambda f: writer.append(compose_frame(f, size, title)),
-                                frame_every=frame_every)
-    finally:
-        writer.close()
-        if own:
-            env.close()
-    tmp.replace(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with replacing(out) as tmp:  # ffmpeg writes a fresh file beside ``out``, renamed to it when complete
+        writer = VideoWriter(tmp, CONTROL_HZ / frame_every)
+        try:
+            result = replay_episode(env, rec, traj, on_frame=lambda f: writer.append(compose_frame(f, size, title)),
+                                    frame_every=frame_every)
+        finally:
+            writer.close()
+            if own:
+                env.close()
     problems = replay_differences(rec, traj, result)
     same_shape = result.trajectory.poses.shape == traj.poses.shape
     found = {"key": episode_key(rec), "frames": writer.frames, "fps": CONTROL_HZ / frame_every,
@@ -221,6 +222,7 @@ def cell_videos(cell_files: list, out_dir, size: int = DEFAULT_SIZE, frame_every
         chosen += first_of_each_variant(records)
     pages, envs, summary = [], {}, []
     cache: dict = {}
+    output_folder(out_dir)
     try:
         for rec in chosen:
             cfg = replay_sim_config(rec, size)
@@ -228,15 +230,16 @@ def cell_videos(cell_files: list, out_dir, size: int = DEFAULT_SIZE, frame_every
             if key not in envs:
                 envs[key] = LiberoTaskEnv(rec.task, cfg)
             video = out_dir / (video_name(rec) + ".mp4")
+            make_folders(out_dir, video.parent.relative_to(out_dir))  # none of them a link out of out_dir
             found = render_video(rec, trajectory_of(rec, cache), video, size, frame_every, env=envs[key], log=log)
             page = video.with_suffix(".html")
-            page.write_text(video_page(rec, video, found, records_file(rec)))
+            write_text(page, video_page(rec, video, found, records_file(rec)))
             pages.append(page)
             summary.append({"video": str(video.relative_to(out_dir)), **found})
     finally:
         for env in envs.values():
             env.close()
-    (out_dir / "videos.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_text(out_dir / "videos.json", json.dumps(summary, indent=1) + "\n")
     bad = [s for s in summary if s["check"]]
     if bad:
         raise InputError(f"{out_dir}: {len(bad)} replay(s) differ from their records (videos written): "

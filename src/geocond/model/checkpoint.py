@@ -22,12 +22,11 @@ into place, so a killed run leaves no half folder that would look like a checkpo
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import sys
 from pathlib import Path
 
 from geocond.errors import GeocondError, InputError
+from geocond.files import replacing_folder, write_text
 from geocond.model.backbone import DTYPES, architecture_config
 from geocond.model.configuration import ARCHITECTURES
 from geocond.model.tokenizer import LIBERO_SUITES, instruction_corpus, train_tokenizer
@@ -65,26 +64,23 @@ def write_random_checkpoint(architecture: str, out, seed: int = 0, dtype: str = 
     tokenizer = train_tokenizer(instruction_corpus(), min(int(tokenizer_vocab), vocab_limit))
     if len(tokenizer) > vocab_limit:
         raise GeocondError(f"tokenizer: {len(tokenizer)} ids exceed the config's vocab_size {vocab_limit}")
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     try:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(seed))
-            model = Qwen3_5ForConditionalGeneration._from_config(config, dtype=DTYPES[dtype])
-        model.save_pretrained(tmp)
-        del model
-        tokenizer.save_pretrained(tmp)
-        (tmp / "preprocessor_config.json").write_text(
-            json.dumps(image_processor_config(config.vision_config), indent=2) + "\n")
-        (tmp / "geocond_random_checkpoint.json").write_text(json.dumps(
-            {"architecture": architecture, "seed": int(seed), "dtype": dtype,
-             "tokenizer": f"byte-level BPE, {len(tokenizer)} ids, trained on the instructions of {', '.join(LIBERO_SUITES)}",
-             "note": "random weights: the architecture only"}, indent=1) + "\n")
-        os.replace(tmp, out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with replacing_folder(out) as tmp:  # a fresh folder beside ``out``, renamed to it when complete
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(seed))
+                model = Qwen3_5ForConditionalGeneration._from_config(config, dtype=DTYPES[dtype])
+            model.save_pretrained(tmp)
+            del model
+            tokenizer.save_pretrained(tmp)
+            write_text(tmp / "preprocessor_config.json",
+                       json.dumps(image_processor_config(config.vision_config), indent=2) + "\n")
+            write_text(tmp / "geocond_random_checkpoint.json", json.dumps(
+                {"architecture": architecture, "seed": int(seed), "dtype": dtype,
+                 "tokenizer": f"byte-level BPE, {len(tokenizer)} ids, trained on the instructions of {', '.join(LIBERO_SUITES)}",
+                 "note": "random weights: the architecture only"}, indent=1) + "\n")
     except OSError as err:
         raise GeocondError(f"checkpoint {out}: {err}") from None
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
     print(f"checkpoint: {architecture} with random weights (seed {seed}, {dtype}), tokenizer of "
           f"{len(tokenizer)} ids -> {out}", file=log, flush=True)
     return out

@@ -31,6 +31,7 @@ from torch import nn
 from geocond.contracts import PolicyInputs
 from geocond.errors import InputError
 from geocond.features import FEATURE_DIMS
+from geocond.files import write_text, write_with
 from geocond.model.backbone import Backbone, gdn_layers, load_backbone
 from geocond.model.configuration import BackboneConfig
 from geocond.model.configuration_geocond import FORBIDDEN_LORA_TARGETS, GeocondConfig
@@ -361,7 +362,8 @@ class GeocondPolicy(PreTrainedPolicy):
 
         self.text.save_pretrained(directory / LORA_DIR)
         _sort_target_modules(directory / LORA_DIR / "adapter_config.json")
-        save_file(self.own_state_dict(), directory / WEIGHTS_FILE)
+        state = self.own_state_dict()
+        write_with(directory / WEIGHTS_FILE, lambda path: save_file(state, path))
 
     @classmethod
     def _from_config(cls, config: GeocondConfig, backbone_cfg: BackboneConfig | None = None,
@@ -400,4 +402,4 @@ def _sort_target_modules(path: Path) -> None:
     meta = json.loads(path.read_text())
     if isinstance(meta.get("target_modules"), list):
         meta["target_modules"] = sorted(meta["target_modules"])
-        path.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        write_text(path, json.dumps(meta, indent=2, sort_keys=True) + "\n")

@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from geocond.errors import InputError
+from geocond.files import write_with
 from geocond.model.configuration_state_mlp import StateMLPConfig
 from geocond.model.pretrained import PreTrainedPolicy, load_module_weights
 from geocond.model.saved_policy import WEIGHTS_FILE
@@ -57,7 +58,8 @@ class StateMLPPolicy(PreTrainedPolicy):
     def _save_weights(self, directory: Path) -> None:
         from safetensors.torch import save_file
 
-        save_file({k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}, directory / WEIGHTS_FILE)
+        state = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
+        write_with(directory / WEIGHTS_FILE, lambda path: save_file(state, path))
 
     def _load_weights(self, directory: Path) -> None:
         load_module_weights(self, directory / WEIGHTS_FILE, "MLP weights")

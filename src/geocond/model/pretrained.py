@@ -17,6 +17,7 @@ from typing import ClassVar
 from torch import nn
 
 from geocond.errors import InputError
+from geocond.files import replacing_folder
 from geocond.model.configuration import PolicyConfigBase
 from geocond.model.saved_policy import BackboneIdentity, SavedPolicyConfig
 
@@ -88,10 +89,11 @@ class PreTrainedPolicy(nn.Module, abc.ABC):
         """Write the policy folder: ``config.json`` (naming registry entry ``policy``, the host and
         the ``rendering`` of the training images) and the weights."""
         directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        self._save_weights(directory)
-        SavedPolicyConfig(policy=policy, config=self.config, backbone=self.backbone_identity,
-                          rendering=rendering, trainable_parameters=self.trainable_parameters()).write(directory)
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        with replacing_folder(directory) as fresh:  # built apart, then swapped in whole
+            self._save_weights(fresh)
+            SavedPolicyConfig(policy=policy, config=self.config, backbone=self.backbone_identity,
+                              rendering=rendering, trainable_parameters=self.trainable_parameters()).write(fresh)
         return directory
 
     @classmethod

@@ -91,9 +91,10 @@ class SavedPolicyConfig:
                 "rendering": self.rendering, "trainable_parameters": int(self.trainable_parameters)}
 
     def write(self, directory) -> Path:
+        from geocond.files import write_text  # the one way to write a file (never through a link)
+
         path = Path(directory) / SAVED_CONFIG_FILE
-        path.write_text(json.dumps(self.to_json(), indent=1, sort_keys=True) + "\n")
-        return path
+        return write_text(path, json.dumps(self.to_json(), indent=1, sort_keys=True) + "\n")
 
     @classmethod
     def read(cls, directory) -> "SavedPolicyConfig":

@@ -15,6 +15,7 @@ from typing import Sequence
 import torch
 
 from geocond.errors import InputError
+from geocond.files import replacing_folder
 from geocond.model.configuration import HOSTS_DIR
 from geocond.sim.libero_setup import ensure_libero
 
@@ -154,7 +155,8 @@ def write_tiny_tokenizer(out) -> Path:
     """Write the tiny host's tokenizer files to ``out`` (how the shipped folder was made:
     ``python -c "from geocond.model.tokenizer import write_tiny_tokenizer as w; w('src/geocond/model/hosts/qwen3.5-tiny-tokenizer')"``)."""
     tokenizer = train_tokenizer(instruction_corpus(), TINY_TOKENIZER_VOCAB)
-    tokenizer.save_pretrained(out)
+    with replacing_folder(out) as fresh:
+        tokenizer.save_pretrained(fresh)
     return Path(out)
 
 

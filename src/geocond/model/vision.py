@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -45,6 +44,7 @@ import numpy as np
 import torch
 
 from geocond.errors import GeocondError, InputError
+from geocond.files import commit, temporary_beside
 from geocond.hashing import sha256_file
 from geocond.serialization import attr_value
 
@@ -217,8 +217,9 @@ def write_vision_features(cache, encoder: VisionEncoder, out, batch: int = 64) -
         raise InputError(f"--cache {cache}: no such file")
     cache_sha256 = sha256_file(cache)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    tmp = None
     try:
+        tmp = temporary_beside(out)
         with _open_cache(cache) as src:
             ours = "geocond_cache_version" in src.attrs  # a geocond cache: its images carry a digest
             if ours and "images_sha256" not in src.attrs:
@@ -270,12 +271,12 @@ def write_vision_features(cache, encoder: VisionEncoder, out, batch: int = 64) -
                     raise InputError(f"--cache {cache}: its images do not match the digest recorded when it was "
                                      f"written (images_sha256 {recorded}, images {actual}): the file was "
                                      f"changed afterwards; {REBUILD_CACHE}")
-        os.replace(tmp, out)
+        commit(tmp, out)
     except OSError as err:
         raise GeocondError(f"vision-features: {err}") from None
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)  # left only by a failure
     return out
 
 

@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 
 from geocond.errors import GeocondError
+from geocond.files import write_text
 
 DEFAULT_CONFIG_DIR = Path("~/.cache/geocond/libero").expanduser()
 _DONE = False
@@ -74,9 +75,7 @@ def write_config(config_dir: str | os.PathLike | None = None) -> Path:
     config_dir.mkdir(parents=True, exist_ok=True)
     path = config_dir / "config.yaml"
     if not path.exists() or path.read_text() != text:
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        write_text(path, text)
     return path
 
 

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from geocond.errors import GeocondError
+from geocond.files import write_with
 
 CACHE_DIR = Path(os.environ.get("GEOCOND_CACHE", Path.home() / ".cache" / "geocond")) / "render-meshes"
 
@@ -98,9 +99,7 @@ def _cached_decimation(mesh: dict[str, np.ndarray], max_faces: int) -> dict[str,
     result = decimate_mesh(mesh, max_faces)
     try:
         CACHE_DIR.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, **(result or {}))
-        os.replace(tmp, path)
+        write_with(path, lambda tmp: np.savez(tmp, **(result or {})))
     except OSError:  # a read-only home: decimate again next time
         pass
     return result

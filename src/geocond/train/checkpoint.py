@@ -24,7 +24,6 @@ import contextlib
 import fcntl
 import hashlib
 import json
-import os
 from dataclasses import asdict
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import torch
 
 import geocond
 from geocond.errors import GeocondError, InputError
+from geocond.files import open_appending, output_folder, replacing, write_text
 from geocond.hashing import sha256_file
 from geocond.contracts import TrainingEpisode
 from geocond.train.configuration import TrainConfig
@@ -48,10 +48,9 @@ LOCK_FILE = ".geocond-train.lock"
 def training_lock(out: Path):
     """Hold ``out``'s training lock for the ``with`` body: a second ``geocond train`` on the same
     folder stops at once instead of writing the same checkpoint and policy (an empty lock file stays)."""
-    out = Path(out)
+    out = output_folder(out)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        fh = open(out / LOCK_FILE, "a")
+        fh = open_appending(out / LOCK_FILE, "a", what="training lock")
     except OSError as err:
         raise InputError(f"--out {out}: cannot write there ({err.strerror or err})") from None
     with fh:
@@ -131,14 +130,12 @@ def save_checkpoint(path: Path, fingerprint: dict, policy, optimizer, scheduler,
     a pair that does not match, which the next run discards)."""
     tensors_path, meta_path = checkpoint_files(path)
     trainable = {n: p.detach().clone() for n, p in policy.named_parameters() if p.requires_grad}
-    tmp = tensors_path.with_name(tensors_path.name + ".tmp")
-    torch.save({"trainable": trainable, "optimizer": optimizer.state_dict(), "rng": _rng_state(generator)}, tmp)
+    with replacing(tensors_path) as tmp:
+        torch.save({"trainable": trainable, "optimizer": optimizer.state_dict(), "rng": _rng_state(generator)}, tmp)
+        tensors_sha256 = sha256_file(tmp)
     meta = {"fingerprint": fingerprint, "step": step, "history": history, "elapsed_s": elapsed,
-            "scheduler": scheduler.state_dict(), "tensors_sha256": sha256_file(tmp)}
-    meta_tmp = meta_path.with_name(meta_path.name + ".tmp")
-    meta_tmp.write_text(json.dumps(meta) + "\n")
-    os.replace(tmp, tensors_path)
-    os.replace(meta_tmp, meta_path)
+            "scheduler": scheduler.state_dict(), "tensors_sha256": tensors_sha256}
+    write_text(meta_path, json.dumps(meta) + "\n")
 
 
 def load_matching_checkpoint(path: Path, fingerprint: dict, device, log) -> dict | None:

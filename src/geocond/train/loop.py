@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from geocond.contracts import TrainingEpisode
+from geocond.files import write_text
 from geocond.train.batching import Batch, EpisodeBatcher
 from geocond.train.checkpoint import (CHECKPOINT_FILE, load_matching_checkpoint, restore_checkpoint,
                                       run_fingerprint, save_checkpoint)
@@ -142,8 +143,5 @@ def train_policy(
 
 
 def write_summary(result: TrainResult, summary_path: Path, curve_path: Path) -> None:
-    Path(summary_path).write_text(json.dumps(result.summary, indent=2) + "\n")
-    with open(curve_path, "w") as fh:
-        fh.write("step\tl1\n")
-        for s, v in result.curve:
-            fh.write(f"{s}\t{v!r}\n")
+    write_text(summary_path, json.dumps(result.summary, indent=2) + "\n")
+    write_text(curve_path, "step\tl1\n" + "".join(f"{s}\t{v!r}\n" for s, v in result.curve))
