@@ -35,10 +35,13 @@ def path_component(name: str, where: str) -> str:
     return name
 
 
-def check_names(records: Iterable[EpisodeRecord], allow_unknown: bool = False) -> list[str]:
+def check_names(records: Iterable[EpisodeRecord], allow_unknown: bool = False,
+                allow_flag: str | None = None) -> list[str]:
     """Condition names and knockout modes outside the registries (a typo such as 'C1' would become
     an extra condition). Raises InputError naming the first record with one; with
-    ``allow_unknown``, returns one warning per unknown name instead."""
+    ``allow_unknown``, returns one warning per unknown name instead. ``allow_flag``: the calling
+    command's option that sets ``allow_unknown``, which the message suggests (None: the command has
+    none, and the message suggests no flag)."""
     registry = {f: registered_names(f) for f in ("condition", "knockout")}
     first: dict[tuple[str, str], list] = {}
     for rec in records:
@@ -53,9 +56,11 @@ def check_names(records: Iterable[EpisodeRecord], allow_unknown: bool = False) -
         expected = ", ".join(registry[field_name])
         path_component(name, f"{where}: field '{field_name}'")
         if not allow_unknown:
+            hint = (f"pass {allow_flag} to analyse it as a name of its own" if allow_flag is not None
+                    else "this command accepts registered names only")
             raise InputError(
                 f"{where}: field '{field_name}' is {name!r}, not a registered name (expected one of "
-                f"{expected}); pass --allow-unknown-names to analyse it as a name of its own"
+                f"{expected}); {hint}"
             )
         warnings.append(f"{field_name} {name!r} is not a registered name ({count} record(s), first at "
                         f"{where}); analysed as a name of its own")

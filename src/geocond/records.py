@@ -19,7 +19,10 @@ The outcome's contract (what the rollouts guarantee, and reading rejects as impo
   (place => transport => grasp => reach, :mod:`geocond.stages`); a success has no ``error``;
 * ``min_ee_obj_dist`` is >= 0, or null when the episode ended before its first observation
   (the simulator failed at reset): such an episode has an ``error`` and reached no stage. The
-  analysis counts it as a failure and leaves it out of the mean distances.
+  analysis counts it as a failure and leaves it out of the mean distances;
+* a ``displacement`` (the layout diagnostic's, :meth:`geocond.sim.displace.Displacement.to_dict`)
+  has a boolean ``valid``; a placement that could not be made (``valid: false``) is a failure with
+  its ``error`` (the rollout starts no episode from it), and the analysis leaves it out of n.
 
 The key (:data:`KEY_FIELDS`, :attr:`EpisodeRecord.key_fields`) is the one notion every other
 derives from: a cell (one policy on one task) fixes :data:`CELL_FIELDS`, and within it a rollout is
@@ -28,7 +31,9 @@ stored trajectories are keyed by); rollouts are paired across conditions (and a 
 rollout with its main one) by :data:`PAIR_FIELDS`; :func:`key_text` writes the key as
 ``FIELD=VALUE`` pairs.
 
-Reading validates every field; blank lines are skipped; extra fields are kept in ``extra``. Every
+Reading validates every field; lines end at ``\n`` only (a JSON string may hold U+2028 and the
+other separators :meth:`str.splitlines` would split on); blank lines are skipped; extra fields are
+kept in ``extra``. Every
 problem raises :class:`geocond.errors.InputError` naming the file and line (or both lines for a
 duplicate key). Whether condition names and knockout modes are registered is the analysis's
 check (:mod:`geocond.names`): reading accepts any.
@@ -211,6 +216,7 @@ def parse_record(obj: object, where: str) -> EpisodeRecord:
     error = optional("error", lambda v: v is None or v is False or isinstance(v, str),
                      "null or the episode's error text (a string)", None)
     _check_outcome(bools, dist, error not in (None, False, ""), where)
+    _check_displacement(obj.get("displacement"), bools["success"], error not in (None, False, ""), where)
     exp = EXPERIMENTS[experiment]
     level_field = exp.variant_field
     level: Number | str | None = None
@@ -254,6 +260,24 @@ def _check_outcome(bools: dict[str, bool], dist: float | None, errored: bool, wh
                          "distance for an episode that observed the scene")
 
 
+def _check_displacement(disp, success: bool, errored: bool, where: str) -> None:
+    """A placement that could not be made is a failure with its error (module docstring)."""
+    if disp is None:
+        return
+    if not isinstance(disp, dict) or not isinstance(disp.get("valid"), bool):
+        got = disp.get("valid") if isinstance(disp, dict) else disp
+        raise InputError(f"{where}: field 'displacement.valid' must be a boolean (true/false), got "
+                         f"{_type_name(got)} {json.dumps(got)}")
+    if disp["valid"]:
+        return
+    if success:
+        raise InputError(f"{where}: field 'displacement.valid' is false but 'success' is true; expected a placement "
+                         "that could not be made to be a failure with its error (no episode starts from it)")
+    if not errored:
+        raise InputError(f"{where}: field 'displacement.valid' is false but 'error' is not set; expected the "
+                         "reason the placement could not be made in 'error', as the rollout records it")
+
+
 def parse_line(line: str | bytes, where: str) -> EpisodeRecord:
     """One line of a record file (the analysis's input and an evaluation's ``.partial``)."""
     try:
@@ -289,7 +313,7 @@ def load_records(paths: Iterable[str | Path]) -> list[EpisodeRecord]:
             text = f.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as err:
             raise InputError(f"{f}: cannot read records: {err}") from err
-        for lineno, line in enumerate(text.splitlines(), start=1):
+        for lineno, line in enumerate(text.split("\n"), start=1):  # not splitlines: U+2028 is JSON text
             if not line.strip():
                 continue
             where = f"{f}:{lineno}"

@@ -2,13 +2,16 @@
 
 :func:`dataclass_from_dict` builds a dataclass from a dict and names the key it rejects;
 :func:`json_value` is a value as a JSON file stores it (tuples become lists), so that settings read
-back from a file compare with ``==``; :func:`dataclass_to_dict` is both together.
+back from a file compare with ``==``; :func:`dataclass_to_dict` is both together. A configuration's
+whole-number fields carry their :class:`Bound` (the range, and why), which :func:`check_bounds`
+enforces; the workflow's schema states the same ranges (tests/test_refusals_reliability.py).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import numbers
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -43,6 +46,33 @@ def dataclass_from_dict(cls: type[T], values: dict[str, Any] | None, where: str)
         raise
     except (TypeError, ValueError) as err:
         raise InputError(f"{where}: {err}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """The whole numbers a configuration field takes: ``minimum..maximum`` (None: no upper bound),
+    and ``why`` that maximum (or minimum)."""
+
+    minimum: int
+    maximum: int | None
+    why: str
+
+    def expected(self) -> str:
+        return f"{self.minimum}..{self.maximum}" if self.maximum is not None else f">= {self.minimum}"
+
+
+def check_bounds(obj, bounds: dict[str, Bound], what: str) -> None:
+    """InputError naming ``what``, the field, its range and why, for the first field of ``obj``
+    outside its :class:`Bound` (a None value, where a field allows it, is not bounded)."""
+    for name, bound in bounds.items():
+        value = getattr(obj, name)
+        if value is None:
+            continue
+        whole = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+        if not whole or not bound.minimum <= value <= (value if bound.maximum is None else bound.maximum):
+            where = "in " if bound.maximum is not None else ""
+            raise InputError(f"{what}: field {name!r} must be a whole number {where}{bound.expected()} ({bound.why}); "
+                             f"got {value!r}")
 
 
 def read_json_file(path, expected: str):

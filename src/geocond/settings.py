@@ -2,7 +2,9 @@
 
 Rules pass a rule's config values as one JSON object (``--settings``) so that Snakemake's
 ``params:`` track them; :class:`RunSettings` turns each section into its dataclass and names any key
-it rejects. :func:`add_run_options` declares ``--settings``, ``--device``, ``--threads``, ``--out``
+it rejects, every section as soon as ``--settings`` is read (a value outside its field's bound, e.g.
+``sim.max_steps: -1``, stops the command before any model or simulator starts). :func:`seed_value`
+is the one argparse type of every ``--seed``. :func:`add_run_options` declares ``--settings``, ``--device``, ``--threads``, ``--out``
 (and ``--manifest``) once for every command; :func:`run_settings` parses them and pins torch's
 threads; :func:`resolve_device` is the one way a device name becomes a torch device.
 """
@@ -49,12 +51,31 @@ def add_run_options(parser, sections: tuple[str, ...], out_help: str, manifest: 
     parser.set_defaults(settings_sections=tuple(sections))
 
 
+def seed_value(text: str) -> int:
+    """An argparse type for a ``--seed``: a whole number >= 0 (numpy's default_rng takes no negative
+    seed, and the records' seeds are >= 0)."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {value}")
+    return value
+
+
 class RunSettings:
     """The typed sections of ``--settings``: ``backbone`` (BackboneConfig), ``train`` (TrainConfig),
-    ``sim`` (SimConfig), ``policy`` (extra model-config fields, a dict)."""
+    ``sim`` (SimConfig), ``policy`` (extra model-config fields, a dict). Each given section is
+    checked when the settings are made."""
 
     def __init__(self, sections: dict[str, Any]):
         self.sections = sections
+        for name, section in (("backbone", self.backbone), ("train", self.train), ("sim", self.sim),
+                              ("policy", self.policy)):
+            if name in sections:
+                section()
 
     def backbone(self) -> BackboneConfig:
         return dataclass_from_dict(BackboneConfig, self.sections.get("backbone"), "settings.backbone")

@@ -7,8 +7,9 @@ the config keys they come from (:mod:`geocond.experiments`).
 The schema (workflow/schemas/config.schema.yaml) checks keys and types. :func:`check_config` checks
 what a schema cannot say: names that must be registry entries, keys that must agree with each other
 (a diagnostic's tasks, conditions and seeds are the study's), sizes the data can give, and the
-settings' own rules. It reports every problem at once, each naming its config key and what was
-expected. Every train and policy section a training run gets is built into the trainer's and the
+settings' own rules, and a supplied records folder (``analysis.records_dir``) that Snakemake would
+take for the rules' outputs or misread (:func:`records_dir_problems`). It reports every problem at
+once, each naming its config key and what was expected. Every train and policy section a training run gets is built into the trainer's and the
 policy's configuration dataclasses (:class:`geocond.train.configuration.TrainConfig`, the policy's
 via :func:`geocond.model.saved_policy.policy_config`), so their own rules decide, as in the job.
 :func:`check_device` checks ``device`` against the machine the jobs run on (it imports
@@ -26,6 +27,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 from geocond.conditions import CONDITIONS
 from geocond.data.hdf5 import LIBERO_SPATIAL_N_INIT_STATES
@@ -385,18 +387,78 @@ def _variants(config: dict) -> list[str]:
     return problems
 
 
+# ---- a supplied records folder ------------------------------------------------------------------
+# Snakemake reads {...} in a path as a wildcard (WildcardError) and <name> as a path variable (an
+# undefined one: UndefinedPathvarException; <results> silently becomes results), and it writes every
+# input path to its lock file as UTF-8 (a name that is not valid UTF-8: UnicodeEncodeError).
+SNAKEMAKE_SPECIAL_CHARACTERS = "{}<>"
+RECORDS_DIR_NAMES = (f"file and folder names of any character but {' '.join(SNAKEMAKE_SPECIAL_CHARACTERS)} "
+                     "(Snakemake reads {...} in a path as a wildcard and <...> as a path variable), in valid UTF-8")
+
+
+def supplied_record_files(folder) -> list[str]:
+    """The ``.jsonl`` files the analysis reads from a supplied records folder (every one below it,
+    sorted): the analyze rule's input, and what :func:`records_dir_problems` checks."""
+    return sorted(str(p) for p in Path(folder).rglob("*.jsonl"))
+
+
+def _is_utf8(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _name_problem(path: str) -> str | None:
+    special = sorted({c for c in path if c in SNAKEMAKE_SPECIAL_CHARACTERS}, key=SNAKEMAKE_SPECIAL_CHARACTERS.index)
+    if special:
+        return f"holds {' '.join(special)}"
+    if not _is_utf8(path):
+        return "is not valid UTF-8"
+    return None
+
+
+def records_dir_problems(config: dict, output_roots: Sequence[str] = ()) -> list[str]:
+    """A supplied records folder must lie outside every folder the workflow's rules write to
+    (``output_roots``, relative to the working directory: Snakemake deletes and remakes a rule's
+    outputs, and a folder holding them would feed the analysis the workflow's own records), and the
+    paths of its files must be ones Snakemake takes as written (:data:`RECORDS_DIR_NAMES`)."""
+    folder = config["analysis"]["records_dir"]
+    if folder is None:
+        return []
+    key, where = "config analysis.records_dir", Path(folder).resolve()
+    for root in output_roots:
+        resolved = Path(root).resolve()
+        if where == resolved or resolved in where.parents:
+            relation = f"lies in {resolved}"
+        elif where in resolved.parents:
+            relation = f"holds {resolved}"
+        else:
+            continue
+        return [f"{key}: {folder!r} ({where}) {relation}, the folder every rule of the workflow writes its "
+                f"outputs to (Snakemake deletes and remakes a rule's outputs, and the analysis would read the "
+                f"workflow's own records); expected a folder outside {resolved}"]
+    named = [("folder", str(folder))] + [("file", f) for f in supplied_record_files(folder)]
+    for kind, path in named:
+        if (why := _name_problem(path)) is not None:
+            return [f"{key}: {kind} {path!r} {why}; expected {RECORDS_DIR_NAMES}"]  # the first, as Snakemake stops
+    return []
+
+
 CHECKS = (_vocabulary, _diagnostics_use_the_study, _analysis, _data_sizes, _experiment_states, _train_sections,
           _policy_sections, _variants)
 
 
-def config_problems(config: dict) -> list[str]:
-    """Every problem of a schema-valid workflow config, one message each (empty: none)."""
-    return [problem for check in CHECKS for problem in check(config)]
+def config_problems(config: dict, output_roots: Sequence[str] = ()) -> list[str]:
+    """Every problem of a schema-valid workflow config, one message each (empty: none);
+    ``output_roots``: the folders the workflow's rules write to (:func:`records_dir_problems`)."""
+    return [problem for check in CHECKS for problem in check(config)] + records_dir_problems(config, output_roots)
 
 
-def check_config(config: dict) -> None:
+def check_config(config: dict, output_roots: Sequence[str] = ()) -> None:
     """Raise InputError listing every problem of a schema-valid workflow config."""
-    problems = config_problems(config)
+    problems = config_problems(config, output_roots)
     if problems:
         lines = "\n".join(f"  - {p}" for p in problems)
         raise InputError(f"the workflow config has {len(problems)} problem(s), nothing was run:\n{lines}")

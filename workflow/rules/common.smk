@@ -30,6 +30,7 @@ try:
         filmed_cells,
         snakemake_internal,
         state_policy_settings,
+        supplied_record_files,
         video_cells,
     )
 except ImportError as err:
@@ -63,9 +64,10 @@ def workflow_internal(name):
 
 
 def stop_on_config_problems():
-    """geocond.workflow_config's checks of the validated config, as one message naming each key."""
+    """geocond.workflow_config's checks of the validated config, as one message naming each key
+    (a supplied records folder outside every rule's outputs, which all lie under RESULTS)."""
     try:
-        check_config(config)
+        check_config(config, output_roots=[RESULTS])
     except InputError as err:
         raise WorkflowError(str(err)) from None
 
@@ -287,7 +289,7 @@ def analysis_record_files():
     """The .jsonl files the analysis reads: a supplied folder, or what the workflow produces."""
     folder = config["analysis"]["records_dir"]
     if folder is not None:
-        files = sorted(str(p) for p in Path(folder).rglob("*.jsonl"))
+        files = supplied_record_files(folder)
         if not files:
             raise ValueError(
                 f"config analysis.records_dir: no .jsonl files under {folder!r} (expected a folder of episode records)"

@@ -79,7 +79,7 @@ def run_analysis(paths: Sequence[str | Path], out: str | Path, baseline: str = "
     """
     out = check_output_folder(out)
     records = load_records(paths)
-    warnings = check_names(records, allow_unknown=allow_unknown_names)
+    warnings = check_names(records, allow_unknown=allow_unknown_names, allow_flag="--allow-unknown-names")
     runs = load_training_summaries(training)
     summary = {"records": record_counts(records),
                **summarize(records, baseline=baseline,

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 
-from geocond.settings import add_run_options
+from geocond.settings import add_run_options, seed_value
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("train", help="behaviour-clone one policy of geocond.policies.POLICIES")
     p.add_argument("--policy", required=True, help="a condition (c0, c1, ...) or a state policy (state-abs, ...)")
-    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--seed", type=seed_value, required=True)
     p.add_argument("--cache", nargs="+", required=True, help="per-task frame caches (geocond cache)")
     p.add_argument("--vision", nargs="+", default=None, help="per-task vision features, same order (conditions only)")
     add_run_options(p, ("backbone", "policy", "train"), "output folder: policy/, summary.json, curve.tsv, checkpoint.pt",

@@ -27,9 +27,12 @@ Every reader goes through :func:`load_manifest`, which checks the fields before 
 ``train_demos`` also ``file``; ``train_init_states`` has one entry per training demo) and that each
 task's held-out states are disjoint from its training demos' initial states (``train_init_states``):
 a manifest that would evaluate training states as held-out is refused, naming the file, the task
-and the shared states. :func:`verify_manifest` also reads the training demos' ``init_state_id`` from
-the demo files themselves (h5py attributes only) and refuses a manifest whose ``train_init_states``
-disagree with them, so nulling the recorded states does not hide an overlap.
+and the shared states. Every state id lies in ``0..n_init_states-1`` (the task's ``n_init_states``;
+LIBERO-Spatial's 50 where a manifest lacks it). :func:`verify_manifest` also reads the training
+demos' ``init_state_id`` and the file's number of initial states from the demo files themselves
+(h5py attributes only) and refuses a manifest whose ``train_init_states`` or ``n_init_states``
+disagree with them, so nulling the recorded states does not hide an overlap, nor a raised
+``n_init_states`` a state the benchmark does not have.
 
 Paths are stored as given (relative paths are relative to the working directory, or to
 ``--root`` at verification). Verification fails on a changed or missing listed file and on an
@@ -51,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geocond.data.hdf5 import package_versions, read_info
+from geocond.data.hdf5 import LIBERO_SPATIAL_N_INIT_STATES, package_versions, read_info
 from geocond.errors import InputError
 from geocond.files import write_text
 from geocond.hashing import sha256_file
@@ -69,6 +72,8 @@ def make_manifest(
     """Build (and, with ``out``, write) a split manifest from demonstration files."""
     if n_train < 0 or n_heldout < 0:
         raise InputError(f"manifest: n_train and n_heldout must be >= 0, got {n_train}, {n_heldout}")
+    if not _is_id(seed):  # numpy's default_rng takes no negative seed
+        raise InputError(f"manifest: --seed {seed}: expected a whole number >= 0 (the split's seed)")
     files, tasks, notes = [], {}, []
     seen_paths = set()
     for p in demo_paths:
@@ -215,6 +220,15 @@ def check_manifest(m, path: str | Path = "manifest") -> None:
         if "train_demos" in split and "train_init_states" in split and len(train_init) != len(demos):
             raise InputError(f"{path}: entry {where}: {len(demos)} train_demos but {len(train_init)} "
                              "train_init_states (one per training demo, null when unknown)")
+        n_states = split.get("n_init_states", LIBERO_SPATIAL_N_INIT_STATES)
+        if not _is_id(n_states) or n_states < 1:
+            raise InputError(f"{path}: entry {where}: field 'n_init_states' must be a whole number >= 1, got "
+                             f"{n_states!r}; {remake}")
+        for field, ids in (("heldout_init_states", heldout), ("train_init_states", train_init)):
+            outside = sorted({s for s in ids if s is not None and s >= n_states})
+            if outside:
+                raise InputError(f"{path}: entry {where}: field '{field}' holds {outside}, outside the task's initial "
+                                 f"states 0..{n_states - 1} (n_init_states {n_states}); {remake}")
         overlap = sorted(set(heldout) & {s for s in train_init if s is not None})
         if overlap:
             raise InputError(
@@ -257,6 +271,12 @@ def verify_manifest(path: str | Path, root: str | Path | None = None) -> None:
                 )
     for t, split in sorted(m["tasks"].items(), key=lambda kv: int(kv[0])):
         demos = split.get("train_demos", [])
+        if isinstance(split.get("file"), str) and _resolve(split["file"], root).resolve() in listed:
+            f = _resolve(split["file"], root)
+            stated, actual = split.get("n_init_states", LIBERO_SPATIAL_N_INIT_STATES), _n_init_states(f)
+            if stated != actual:
+                raise InputError(f"{path}: task {t}: field 'n_init_states' is {stated} but {f} has {actual} initial "
+                                 f"states; {REMAKE.format(path=path)}")
         if not demos:
             continue
         f = _resolve(split["file"], root)
@@ -293,6 +313,19 @@ def _init_state_ids(path: Path, demos: list[int]) -> list[int | None]:
                 attrs = f[name].attrs
                 out.append(int(attrs["init_state_id"]) if "init_state_id" in attrs else None)
             return out
+    except OSError as err:
+        raise InputError(f"{path}: not a readable HDF5 file ({err})") from None
+
+
+def _n_init_states(path: Path) -> int:
+    """The benchmark initial states of a demo file's task, as :func:`geocond.data.hdf5.read_info`
+    reads them (our files record them; official ones are LIBERO-Spatial's 50)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = f["data"].attrs if "data" in f else {}
+            return int(attrs.get("geocond_n_init_states", LIBERO_SPATIAL_N_INIT_STATES))
     except OSError as err:
         raise InputError(f"{path}: not a readable HDF5 file ({err})") from None
 

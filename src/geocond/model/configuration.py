@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 from geocond.actions import ACTION_DIM, CHUNK, open_loop_problem
 from geocond.conditions import Condition, get_condition
 from geocond.errors import InputError
-from geocond.serialization import dataclass_from_dict, dataclass_to_dict
+from geocond.serialization import Bound, check_bounds, dataclass_from_dict, dataclass_to_dict
 
 # Shipped architecture names -> JSON file in geocond/model/hosts/ (random-weight hosts).
 ARCHITECTURES: dict[str, str] = {
@@ -43,7 +43,11 @@ class BackboneConfig:
     dtype: str = "float32"
     attn_implementation: str = "sdpa"
 
+    # The range of each whole-number field and why (workflow/schemas/config.schema.yaml states the same).
+    bounds: ClassVar[dict[str, Bound]] = {"seed": Bound(0, None, "a seed: the study's seeds are whole numbers >= 0")}
+
     def __post_init__(self) -> None:
+        check_bounds(self, self.bounds, "backbone config")
         if self.dtype not in DTYPE_NAMES:
             raise InputError(f"backbone config: field 'dtype' is {self.dtype!r}; expected one of {sorted(DTYPE_NAMES)}")
         if self.attn_implementation not in ("sdpa", "eager"):
@@ -86,6 +90,7 @@ class PolicyConfigBase:
     # fields that must be >= 1 / >= 0; subclasses extend them
     positive_fields: ClassVar[tuple[str, ...]] = ("chunk", "action_dim")
     non_negative_fields: ClassVar[tuple[str, ...]] = ("proprio_dim", "prev_action_steps")
+    bounds: ClassVar[dict[str, Bound]] = {"seed": Bound(0, None, "a seed: the study's seeds are whole numbers >= 0")}
 
     def __post_init__(self) -> None:
         if self.open_loop_steps is None:
@@ -94,6 +99,7 @@ class PolicyConfigBase:
             get_condition(self.condition)
         except InputError as err:
             raise InputError(f"{self.what}: field 'condition': {err.args[0]}") from None
+        check_bounds(self, self.bounds, self.what)
         for bound, names in ((1, self.positive_fields), (0, self.non_negative_fields)):
             for name in names:
                 if int(getattr(self, name)) < bound:

@@ -19,7 +19,7 @@ from torch import nn
 from geocond.errors import InputError
 from geocond.files import replacing_folder
 from geocond.model.configuration import PolicyConfigBase
-from geocond.model.saved_policy import BackboneIdentity, SavedPolicyConfig
+from geocond.model.saved_policy import BackboneIdentity, SavedPolicyConfig, weight_hashes
 
 
 def load_weights(path: Path, what: str) -> dict:
@@ -87,13 +87,14 @@ class PreTrainedPolicy(nn.Module, abc.ABC):
     # -- save and load -----------------------------------------------------------------------------
     def save_pretrained(self, directory, *, policy: str, rendering: dict | None = None) -> Path:
         """Write the policy folder: ``config.json`` (naming registry entry ``policy``, the host and
-        the ``rendering`` of the training images) and the weights."""
+        the ``rendering`` of the training images, and the SHA-256 of each weight file) and the weights."""
         directory = Path(directory)
         directory.parent.mkdir(parents=True, exist_ok=True)
         with replacing_folder(directory) as fresh:  # built apart, then swapped in whole
             self._save_weights(fresh)
             SavedPolicyConfig(policy=policy, config=self.config, backbone=self.backbone_identity,
-                              rendering=rendering, trainable_parameters=self.trainable_parameters()).write(fresh)
+                              rendering=rendering, trainable_parameters=self.trainable_parameters(),
+                              weights_sha256=weight_hashes(fresh)).write(fresh)
         return directory
 
     @classmethod
@@ -106,6 +107,7 @@ class PreTrainedPolicy(nn.Module, abc.ABC):
             raise InputError(f"{Path(directory)}: a {saved.type!r} policy, not a {cls.config_class.type!r} one")
         policy = cls._from_config(saved.config, **host)
         policy._load_weights(Path(directory))
+        saved.check_weights(directory)  # the weights saved with this config, not another policy's
         policy.saved = saved
         return policy
 

@@ -2,7 +2,8 @@
 
 A folder written by ``save_pretrained`` (:class:`geocond.model.pretrained.PreTrainedPolicy`)::
 
-    config.json          {"type", "policy", "config", "backbone", "rendering", "trainable_parameters"}
+    config.json          {"type", "policy", "config", "backbone", "rendering", "trainable_parameters",
+                          "weights_sha256"}
     model.safetensors    the trainable tensors outside LoRA
     lora/                peft's adapter (adapter_config.json, adapter_model.safetensors), host policies only
 
@@ -10,7 +11,11 @@ A folder written by ``save_pretrained`` (:class:`geocond.model.pretrained.PreTra
 the registry entry (:data:`geocond.policies.POLICIES`), ``config`` every field of the model's
 configuration dataclass, ``backbone`` the host it was trained on (:class:`BackboneIdentity`; null for
 a model without a host), ``rendering`` the render settings of the images it was trained on (null
-for a policy without cameras), which every evaluation must match.
+for a policy without cameras), which every evaluation must match, and ``weights_sha256`` the SHA-256
+of each weight file of the folder (every ``*.safetensors`` below it, by its path relative to the
+folder), which binds the weights to this config: a folder whose weights are not the ones saved with
+it, or hold a file it does not record, is refused when loaded (:meth:`SavedPolicyConfig.check_weights`).
+The ``policy`` label must name an entry whose condition is ``config.condition``.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from geocond.errors import InputError
+from geocond.hashing import sha256_file
 from geocond.inputs import INPUTS
 from geocond.model.configuration import PolicyConfigBase
 from geocond.model.configuration_geocond import GeocondConfig
@@ -30,6 +36,7 @@ from geocond.serialization import dataclass_from_dict, dataclass_to_dict, read_j
 
 SAVED_CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
+WEIGHT_FILES = "*.safetensors"  # every weight file of a saved policy, at any depth (peft's lora/ too)
 
 # config.json "type" -> the configuration dataclass of that model
 POLICY_CONFIGS: dict[str, type[PolicyConfigBase]] = {c.type: c for c in (GeocondConfig, StateMLPConfig)}
@@ -76,6 +83,7 @@ class SavedPolicyConfig:
     backbone: BackboneIdentity | None
     rendering: dict | None
     trainable_parameters: int
+    weights_sha256: dict[str, str]  # weight file (relative to the folder) -> SHA-256, at save time
 
     @property
     def type(self) -> str:
@@ -88,7 +96,8 @@ class SavedPolicyConfig:
     def to_json(self) -> dict[str, Any]:
         return {"type": self.type, "policy": self.policy, "config": self.config.to_dict(),
                 "backbone": None if self.backbone is None else dataclass_to_dict(self.backbone),
-                "rendering": self.rendering, "trainable_parameters": int(self.trainable_parameters)}
+                "rendering": self.rendering, "trainable_parameters": int(self.trainable_parameters),
+                "weights_sha256": dict(sorted(self.weights_sha256.items()))}
 
     def write(self, directory) -> Path:
         from geocond.files import write_text  # the one way to write a file (never through a link)
@@ -105,8 +114,8 @@ class SavedPolicyConfig:
         meta = read_json_file(path, "a saved policy's config")
         if not isinstance(meta, dict):
             raise InputError(f"{path}: expected a JSON object")
-        missing = [k for k in ("type", "policy", "config", "backbone", "rendering", "trainable_parameters")
-                   if k not in meta]
+        missing = [k for k in ("type", "policy", "config", "backbone", "rendering", "trainable_parameters",
+                               "weights_sha256") if k not in meta]
         if missing:
             raise InputError(f"{path}: missing field(s) {missing} (a policy saved before this format: retrain it)")
         if meta["type"] not in POLICY_CONFIGS:
@@ -119,6 +128,14 @@ class SavedPolicyConfig:
             raise InputError(f"{path}: field 'type' is {meta['type']!r}, but policy {spec.name!r} is a "
                              f"{MODEL_CONFIGS[spec.model].type!r} model")
         config = POLICY_CONFIGS[meta["type"]].from_dict(meta["config"], f"{path}: field 'config'")
+        if config.condition != spec.condition:
+            raise InputError(f"{path}: field 'policy' is {spec.name!r} (condition {spec.condition!r}) but field "
+                             f"'config.condition' is {config.condition!r}; expected the label of the policy this "
+                             "config describes (a folder relabelled or copied from another policy: retrain it)")
+        hashes = meta["weights_sha256"]
+        if not isinstance(hashes, dict) or not all(isinstance(k, str) and _is_sha256(v) for k, v in hashes.items()):
+            raise InputError(f"{path}: field 'weights_sha256' must be an object of weight file -> SHA-256 "
+                             f"(64 hex digits), got {json.dumps(hashes)[:200]}")
         backbone = meta["backbone"]
         if backbone is not None:
             backbone = dataclass_from_dict(BackboneIdentity, backbone, f"{path}: field 'backbone'")
@@ -130,4 +147,34 @@ class SavedPolicyConfig:
             raise InputError(f"{path}: field 'config.proprio_dim' is {config.proprio_dim}; expected {spec.name}'s "
                              f"state width {width}")
         return cls(policy=spec.name, config=config, backbone=backbone, rendering=rendering,
-                   trainable_parameters=meta["trainable_parameters"])
+                   trainable_parameters=meta["trainable_parameters"], weights_sha256=dict(hashes))
+
+    def check_weights(self, directory) -> None:
+        """The folder's weight files are those :func:`weight_hashes` found when it was saved: none
+        missing, none added, each with its recorded SHA-256; otherwise an InputError naming the file
+        (and both hashes)."""
+        directory = Path(directory)
+        config_file, found = directory / SAVED_CONFIG_FILE, weight_hashes(directory)
+        retrain = "retrain the policy, or put its own weights back"
+        for name in sorted(set(found) - set(self.weights_sha256)):
+            raise InputError(f"{directory / name}: a weight file that {config_file} does not record (field "
+                             f"'weights_sha256' lists {sorted(self.weights_sha256)}); remove it or {retrain}")
+        for name in sorted(set(self.weights_sha256) - set(found)):
+            raise InputError(f"{directory / name}: missing, but {config_file} records its sha256 "
+                             f"{self.weights_sha256[name]}; the policy folder is incomplete: {retrain}")
+        for name, recorded in sorted(self.weights_sha256.items()):
+            if found[name] != recorded:
+                raise InputError(f"{directory / name}: sha256 {found[name]}, but {config_file} records {recorded} "
+                                 f"(field 'weights_sha256'): not the weights saved with this config; {retrain}")
+
+
+def weight_hashes(directory) -> dict[str, str]:
+    """The SHA-256 of every weight file below ``directory`` (:data:`WEIGHT_FILES`), by its path
+    relative to it: what a saved policy's ``config.json`` records."""
+    directory = Path(directory)
+    return {p.relative_to(directory).as_posix(): sha256_file(p)
+            for p in sorted(directory.rglob(WEIGHT_FILES)) if p.is_file()}
+
+
+def _is_sha256(value) -> bool:
+    return isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value)

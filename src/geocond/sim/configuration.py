@@ -7,8 +7,10 @@ a policy's saved ``rendering`` holds and every evaluation compares (:func:`rende
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from geocond.errors import InputError
+from geocond.serialization import Bound, check_bounds
 from geocond.stages import StageThresholds
 
 CAMERA_KEYS = {"agentview": "agentview", "robot0_eye_in_hand": "wrist"}
@@ -31,14 +33,23 @@ class SimConfig:
     hard_reset: bool = False
     stages: StageThresholds = field(default_factory=StageThresholds)
 
+    # The range of each whole-number field and why (workflow/schemas/config.schema.yaml states the same).
+    bounds: ClassVar[dict[str, Bound]] = {
+        "camera_size": Bound(1, 1024, "pixels per camera side: at most 1024, 8x the paper's 128; demos store every "
+                                      "frame (3 MB each at 1024), and MuJoCo's offscreen buffer fails beyond the "
+                                      "GL's renderbuffer limit (16384 on EGL without a GPU)"),
+        "max_steps": Bound(1, 10_000, "control steps of a rollout at 20 Hz: at most 10,000 (500 s), 45x "
+                                      "LIBERO-Spatial's 220, each stored in the cell's trajectory"),
+        "settle_steps": Bound(0, 10_000, "no-op steps after a reset: at most the bound on max_steps"),
+    }
+
     def __post_init__(self) -> None:
+        check_bounds(self, self.bounds, "sim config")
         for cam in self.cameras:
             if cam not in CAMERA_KEYS:
                 raise InputError(
                     f"SimConfig.cameras: unknown camera {cam!r}; expected a subset of {tuple(CAMERA_KEYS)}"
                 )
-        if self.camera_size <= 0:
-            raise InputError(f"SimConfig.camera_size: expected a positive int, got {self.camera_size}")
         if self.render_max_faces is not None and int(self.render_max_faces) < 100:
             raise InputError(f"SimConfig.render_max_faces: expected null or >= 100, got {self.render_max_faces}")
 

@@ -4,8 +4,13 @@ check them without importing torch)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from geocond.errors import InputError
+from geocond.serialization import Bound, check_bounds
+
+# A typo guard, not a budget: 10**7 optimizer steps is over 3,000x the paper's 3,000.
+MAX_STEPS = 10**7
 
 
 @dataclass
@@ -26,10 +31,19 @@ class TrainConfig:
     converged_max_l1: float = 0.5
     shuffle_seed: int = 0
 
+    # The range of each whole-number field and why (workflow/schemas/config.schema.yaml states the same).
+    bounds: ClassVar[dict[str, Bound]] = {
+        "steps": Bound(1, MAX_STEPS, "optimizer steps: at most 10**7, over 3,000x the paper's 3,000"),
+        "batch_size": Bound(1, 1024, "demonstrations per batch, each a whole episode through the host: at most "
+                                     "1024, 32x the paper's 32 and twice LIBERO-Spatial's 500 demonstrations"),
+        "warmup_steps": Bound(0, MAX_STEPS, "steps of learning-rate warm-up: at most the bound on steps"),
+        "log_every": Bound(1, MAX_STEPS, "steps between loss-curve points: at most the bound on steps"),
+        "checkpoint_every": Bound(1, MAX_STEPS, "steps between checkpoints: at most the bound on steps"),
+        "shuffle_seed": Bound(0, None, "a seed: numpy's default_rng takes no negative one"),
+    }
+
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "log_every", "checkpoint_every"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"train config: field {name!r} must be >= 1; got {getattr(self, name)}")
+        check_bounds(self, self.bounds, "train config")
         if self.lr <= 0:
             raise InputError(f"train config: field 'lr' must be > 0; got {self.lr}")
         if self.checkpoint_every % self.log_every:
