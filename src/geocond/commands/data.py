@@ -7,6 +7,9 @@ import sys
 
 def _demos(args) -> int:
     from geocond.data.expert import collect_demos
+    from geocond.files import check_output_file
+
+    check_output_file(args.out)
 
     ok, attempts = collect_demos(args.task, args.n, args.out, camera_size=args.camera_size,
                                  seed=args.seed, max_steps=args.max_steps, layout=args.layout)
@@ -16,6 +19,9 @@ def _demos(args) -> int:
 
 def _manifest_make(args) -> int:
     from geocond.data.manifest import check_demo_lock, make_manifest
+    from geocond.files import check_output_file
+
+    check_output_file(args.out)
 
     if args.lock:
         state = check_demo_lock(args.lock, args.demos, create=True)
@@ -40,6 +46,9 @@ def _manifest_verify(args) -> int:
 
 def _manifest_lock(args) -> int:
     from geocond.data.manifest import check_demo_lock, write_demo_lock
+    from geocond.files import check_output_file
+
+    check_output_file(args.lock, "--lock")
 
     if args.update:
         write_demo_lock(args.lock, args.demos)
@@ -51,9 +60,11 @@ def _manifest_lock(args) -> int:
 
 def _cache(args) -> int:
     from geocond.data.cache import build_cache
+    from geocond.files import check_output_file
     from geocond.settings import RunSettings, parse_settings
 
     sim = RunSettings(parse_settings(args.settings, {"sim"})).sim()
+    check_output_file(args.out)
     out = build_cache(args.demos, args.manifest, args.task, args.out, sim=sim)
     print(f"wrote {out}")
     return 0

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from geocond.errors import InputError
+from geocond.files import check_output_file, check_output_folder
 from geocond.settings import add_run_options, seed_value
 
 
@@ -71,6 +72,7 @@ def cmd_vision_features(args) -> int:
     settings = run_settings(args)
     if args.batch < 1:
         raise InputError(f"--batch {args.batch}: must be >= 1")
+    check_output_file(args.out)
     backbone = load_backbone(settings.backbone())
     device = resolve_device(args.device)
     backbone.visual.to(device)
@@ -85,6 +87,7 @@ def cmd_checkpoint(args) -> int:
     from geocond.model.checkpoint import write_random_checkpoint
 
     torch.set_num_threads(max(1, args.threads))
+    check_output_folder(args.out)
     write_random_checkpoint(args.arch, args.out, seed=args.seed, dtype=args.dtype, tokenizer_vocab=args.tokenizer_vocab)
     print(f"wrote {args.out}")
     return 0
