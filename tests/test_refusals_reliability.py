@@ -394,8 +394,10 @@ def schema_field(section: str, field: str) -> dict:
     return schema["properties"][section]["properties"][field]
 
 
-SHIPPED_PROFILES = [[], ["config/smoke.yaml"], ["config/cpu-study.yaml"], ["config/paper.yaml"],
-                    ["config/paper.yaml", "config/paper-fullsize.yaml"]]
+# Every profile of config/, with the profiles it is merged over (config/README.md, "Profiles").
+SHIPPED_PROFILES = {"config.yaml": [], "smoke.yaml": [], "cpu-study.yaml": [],
+                    "cpu-study-powered.yaml": ["cpu-study.yaml"], "paper.yaml": [],
+                    "paper-fullsize.yaml": ["paper.yaml"]}
 
 
 def test_the_schema_and_the_settings_bound_each_size_and_seed_alike_each_saying_why_and_every_profile_is_within():
@@ -414,10 +416,11 @@ def test_the_schema_and_the_settings_bound_each_size_and_seed_alike_each_saying_
                 assert "at most" in declared["description"], (section, field)  # the schema says why too
             checked += 1
     assert checked >= 9
-    for profiles in SHIPPED_PROFILES:
-        config = merged(*(yaml.safe_load((ROOT / p).read_text()) for p in profiles))
+    assert set(SHIPPED_PROFILES) == {p.name for p in (ROOT / "config").glob("*.yaml")}
+    for profile, bases in SHIPPED_PROFILES.items():
+        config = merged(*(yaml.safe_load((ROOT / "config" / p).read_text()) for p in [*bases, profile]))
         validate(config, str(SCHEMA))
-        assert config_problems(config) == [], profiles
+        assert config_problems(config) == [], profile
 
 
 # ---- flag hints name flags that exist ----------------------------------------------------------
