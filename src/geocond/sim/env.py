@@ -27,6 +27,9 @@ Choices (documented, tested):
   frame costs what its vertices cost, not its pixels: two 32-px cameras with full meshes cost
   ~5x a physics-only step, with the defaults 1.66-1.95x (``bench/bench_env.py``, docs/benchmarks.md).
   Images are returned upright (uint8, HxWx3), keys ``"agentview"`` and ``"wrist"``.
+* **Control step**: :mod:`geocond.sim.control_step` runs robosuite's 25 substeps per action with
+  MuJoCo's split step and without robosuite's redundant forward dynamics and observables, to the
+  bit the same states as robosuite's ``env.step`` (``control_step="robosuite"`` runs that instead).
 * Poses are read from the simulator directly, with robosuite's definitions: EE position =
   ``gripper0_grip_site`` position, EE quaternion = body ``robot0_right_hand`` (xyzw);
   object/goal = bodies of ``obj_of_interest[0]`` / ``[1]`` (akita_black_bowl_1 / plate_1 for
@@ -118,7 +121,7 @@ def _rewrite_libero_assets(xml: str) -> str:
 class LiberoTaskEnv:
     """One LIBERO task. See the module docstring for reset/rendering semantics."""
 
-    def __init__(self, task_id: int, cfg: SimConfig | None = None):
+    def __init__(self, task_id: int, cfg: SimConfig | None = None, control_step: str = "split"):
         self.cfg = cfg or SimConfig()
         self.task_id = int(task_id)
         info = task_info(self.task_id, self.cfg.suite)
@@ -144,6 +147,11 @@ class LiberoTaskEnv:
         )
         with compiling_through():  # the task's compiled scene from the scene cache (geocond.sim.scene_cache)
             self._ctl = ControlEnv(**self.env_kwargs)
+        from geocond.sim.control_step import make_control_step
+
+        # "split": robosuite's control step without its redundant forward dynamics, bit-identical
+        # (geocond.sim.control_step); "robosuite": its own env.step
+        self._control_step = make_control_step(control_step, self._ctl.env)
         self.problem_name: str = self._ctl.problem_name
         self._renderer = None
         self._renderer_model = None
@@ -272,7 +280,7 @@ class LiberoTaskEnv:
         self._ctl.set_init_state(self.init_states[init_state_id])
         if settle:
             for _ in range(self.cfg.settle_steps):
-                self._ctl.step(NOOP_ACTION)
+                self._control_step(NOOP_ACTION)
         self.t = 0
         self.init_state_id, self.seed = int(init_state_id), int(seed)
         return self.observe()
@@ -320,7 +328,7 @@ class LiberoTaskEnv:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (7,) or not np.all(np.isfinite(a)):
             raise GeocondError(f"action: expected 7 finite values, got shape {a.shape}")
-        self._ctl.step(np.clip(a, -1.0, 1.0))
+        self._control_step(np.clip(a, -1.0, 1.0))
         self.t += 1
         return self.observe(render=render)
 
