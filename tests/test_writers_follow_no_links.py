@@ -91,6 +91,22 @@ def test_a_failed_write_leaves_no_temporary_and_the_old_file(tmp_path):
     assert target.read_text() == "old" and os.listdir(tmp_path) == ["summary.json"]
 
 
+def test_written_files_and_folders_get_the_permissions_open_and_mkdir_give(tmp_path):
+    """mkstemp and mkdtemp make private files and folders; a shared results folder needs the usual ones."""
+    import stat
+
+    from geocond.files import replacing_folder, write_text
+
+    mask = os.umask(0o022)
+    os.umask(mask)
+    write_text(tmp_path / "summary.json", "{}")
+    with replacing_folder(tmp_path / "policy") as fresh:
+        write_text(fresh / "config.json", "{}")
+    assert stat.S_IMODE((tmp_path / "summary.json").stat().st_mode) == 0o666 & ~mask
+    assert stat.S_IMODE((tmp_path / "policy").stat().st_mode) == 0o777 & ~mask
+    assert sorted(os.listdir(tmp_path)) == ["policy", "summary.json"]
+
+
 # ---------------------------------------------------------------- geocond train
 TRAIN = {"steps": 4, "batch_size": 2, "lr": 1e-3, "warmup_steps": 1, "log_every": 2, "checkpoint_every": 2}
 
@@ -325,6 +341,29 @@ def test_the_simulators_caches_write_nothing_through_links_at_their_temporaries(
     assert render_meshes._cached_decimation(mesh, 50) is not None
     decoys.assert_untouched()
     assert_own_file(cache_dir / f"{h.hexdigest()}.npz")
+
+
+@pytest.mark.sim
+def test_the_compiled_scene_cache_writes_nothing_through_links_at_its_temporaries(tmp_path):
+    """Before: each entry's file went through ``.NAME.<pid>.<thread>.tmp``, a name anyone can predict."""
+    import threading
+
+    from geocond.sim.libero_setup import ensure_libero
+    from geocond.sim.scene_cache import SceneCache, scene_key
+
+    ensure_libero()  # MuJoCo's GL backend, as a job sets it
+    scene = '<mujoco><worldbody><body><freejoint/><geom size="0.1" mass="1"/></body></worldbody></mujoco>'
+    cache = SceneCache(tmp_path / "scenes", log=lambda s: None)
+    decoys = Decoys(tmp_path)
+    for path in cache.paths(scene_key(scene)):
+        decoys.plant(path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp"))
+        decoys.plant(path, "nothing")
+    decoys.freeze()
+    cache.compile(scene)
+    decoys.assert_untouched()
+    for path in cache.paths(scene_key(scene)):
+        assert_own_file(path)
+    assert cache.load(scene_key(scene)) is not None
 
 
 # ---------------------------------------------------------------- --out given as a link

@@ -7,14 +7,17 @@ name is replaced, never written through). A reader sees the old file or the new 
 one. :func:`write_text` and :func:`write_bytes` write data; :func:`replacing` (and
 :func:`write_with`) hands the temporary's path to a library that writes by path (``torch.save``,
 h5py, ``np.savez``, safetensors, matplotlib, imageio); the temporary keeps the target's suffix, since
-several of them choose their format by it. A folder is built the same way (:func:`replacing_folder`,
+several of them choose their format by it. :func:`temporary_beside` and :func:`commit` are the two
+halves of :func:`replacing`, for a writer whose own ``try``/``finally`` removes the temporary. A folder is built the same way (:func:`replacing_folder`,
 :func:`tempfile.mkdtemp`) and swapped in. A temporary never leaves its target's folder, so the rename
 never crosses file systems, even when ``--out`` is a link to another one.
 
 The files geocond keeps open under a fixed name (a lock, the partial records it appends to) are
-opened with ``O_NOFOLLOW`` (:func:`open_appending`): a link there is refused, naming it. A command
-prepares its ``--out`` with :func:`output_folder` or :func:`output_file`: a link the user gave as
-``--out`` is followed (they named it), a dangling one is refused naming its target.
+opened with ``O_NOFOLLOW`` (:func:`open_appending`), and the folders geocond fills inside a folder it
+was given are made by :func:`make_folders`: a link there is refused, naming it. A command checks its
+``--out`` with :func:`check_output_folder` or :func:`check_output_file` (and creates it with
+:func:`output_folder` or :func:`output_file`): a link the user gave as ``--out`` is followed (they
+named it), a dangling one is refused naming its target.
 """
 
 from __future__ import annotations
@@ -49,7 +52,8 @@ def _umask() -> int:
 
 
 def _temporary_affixes(target: Path) -> tuple[str, str]:
-    return f".{target.name[:_NAME_PART]}.", target.suffix[:20]
+    name = os.fsencode(target.name)[:_NAME_PART].decode("utf-8", "ignore")  # bytes count, not characters
+    return f".{name}.", target.suffix[:20]
 
 
 def _fsync_folder(folder: Path) -> None:

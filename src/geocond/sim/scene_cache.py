@@ -211,13 +211,9 @@ def _identity(st: os.stat_result) -> tuple:
 
 def _write_atomically(path: Path, data) -> None:
     """``data`` into ``path`` by way of a temporary file beside it: readers see the old file or the new."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    from geocond.files import write_bytes  # a fresh temporary, never a planted link
+
+    write_bytes(path, data)
 
 
 # ---------------------------------------------------------------------------------------------
