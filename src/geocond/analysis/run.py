@@ -148,7 +148,8 @@ def move_into_place(made: Path, out: Path) -> list[str]:
     except BaseException as err:
         changed = moves.undo()
         if isinstance(err, OSError):
-            where = f" at {err.filename}" if err.filename else ""
+            where = (f" moving {err.filename} to {err.filename2}" if err.filename2 else
+                     f" at {err.filename}" if err.filename else "")
             raise InputError(f"--out {out}: cannot move the analysis into place ({err.strerror or err}{where}); "
                              f"{changed}") from None
         raise
