@@ -30,7 +30,8 @@ def snakemake(workdir, *args, configfiles=(SMOKE,)):
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     workdir = copy_workflow(tmp_path_factory.mktemp("smoke"))
-    snakemake(workdir, "-j2", "all")
+    proc = snakemake(workdir, "-j2", "all")
+    (workdir / "smoke-run.out").write_text(proc.stdout + proc.stderr)
     return workdir
 
 
@@ -80,9 +81,27 @@ def test_targeted_rerun_recomputes_only_that_cell_and_its_consumers(smoke_run):
     # its consumers: the analysis, the main videos (seed 0 is filmed) and main trajectory figures
     assert counts == {"evaluate_main": 1, "analyze": 1, "keep_last_good_analysis": 1, "all": 1, "videos": 1,
                       "trajectory_figures": 1}
-    before = (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns
+    others = ["results/eval/main/c0/seed0/task0.jsonl", "results/eval/main/f0/seed0/task8.jsonl",
+              "results/eval/fit/f0/seed0/task8.jsonl"]  # another policy's cell; the same policy's other task
+    before = {f: (smoke_run / f).stat().st_mtime_ns for f in others}
+    records = (smoke_run / cell).read_text()
     snakemake(smoke_run, "-j2", cell, "--forcerun", cell)
-    assert (smoke_run / "results/eval/main/c0/seed0/task0.jsonl").stat().st_mtime_ns == before
+    assert {f: (smoke_run / f).stat().st_mtime_ns for f in others} == before
+    # the one job reran (with its task's fit cell) and rolled the same episodes out again
+    without_wall_times = lambda text: [{k: v for k, v in json.loads(line).items() if k != "wall_s"}
+                                       for line in text.splitlines()]
+    again = (smoke_run / cell).read_text()
+    assert again != records and without_wall_times(again) == without_wall_times(records)
+
+
+def test_a_local_run_runs_every_evaluation_cell_as_a_job_of_its_own(smoke_run):
+    """The rules' `group:` (for a cluster's --group-components) leaves a local run alone: no group
+    jobs, one evaluate_main job per (condition, seed, task)."""
+    output = (smoke_run / "smoke-run.out").read_text()
+    study = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]
+    assert "Group job" not in output
+    jobs = [line for line in output.splitlines() if line.startswith("Finished jobid: ") and "(Rule: evaluate_main)" in line]
+    assert len(jobs) == len(study["conditions"]) * len(study["seeds"]) * len(study["tasks"])
 
 
 def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, tmp_path):
@@ -91,7 +110,7 @@ def test_changing_one_conditions_settings_reruns_only_that_condition(smoke_run, 
     proc = snakemake(smoke_run, "-n", "all", configfiles=(SMOKE, str(override)))
     counts = job_counts(proc.stdout)
     tasks = yaml.safe_load((smoke_run / SMOKE).read_text())["study"]["tasks"]
-    assert len(tasks) > 1 and counts == {"train": 1, "evaluate_main": 1,  # its main and fit cells, every task
+    assert len(tasks) > 1 and counts == {"train": 1, "evaluate_main": len(tasks),  # its main and fit cell per task
                       "analyze": 1, "keep_last_good_analysis": 1, "all": 1,
                       "videos": 1, "trajectory_figures": 1}
     wildcards = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("wildcards:")]
