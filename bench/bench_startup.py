@@ -21,6 +21,13 @@ moved); the process exits when the first one is called. A job whose markers neve
 the revision) is timed to its end and marked ``end*``. Each process also reports which of
 :data:`HEAVY_MODULES` it had imported by then.
 
+The simulator's compiled scenes (:mod:`geocond.sim.scene_cache`) live in a folder of the bench's
+(``GEOCOND_SCENE_CACHE``), filled while the inputs are built: every tree's runs find it **warm**, as
+a workflow's jobs after the first of a task do. The ``cold s`` column times this tree's simulator jobs
+again, each run with an empty cache folder of its own (it compiles the scene and stores it). Jobs with
+a start-up target (a host and simulator job to its first episode: at most 4 s) end the table with a
+line each: warm, cold and before medians, their CPU seconds, and whether the target is met.
+
 The "before" revision (``--before``, default ``dafab0e``) is checked out with ``git worktree add``
 into a temporary folder and run with ``PYTHONPATH`` at its ``src`` (``--before-src DIR``: a source
 folder instead; ``--before none``: this tree only); this tree with ``PYTHONPATH`` at ``src``. Both
@@ -32,6 +39,7 @@ of ``--repeats`` runs. ``before/after`` > 1: this tree starts faster.
     python bench/bench_startup.py --jobs "manifest verify" --before none --inputs /tmp/startup
     python bench/bench_startup.py --before HEAD~3 --repeats 5 --json startup.json
     python bench/bench_startup.py --list              # the jobs, their kinds and commands
+    python bench/bench_startup.py --jobs "evaluate main c0 (tiny host)" --repeats 5   # the 4 s target
 
 Wall times depend on what else runs on the machine: note ``uptime`` with the numbers.
 """
@@ -41,6 +49,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -61,6 +70,9 @@ HEAVY_MODULES = ("torch", "transformers", "peft", "libero", "robosuite", "mujoco
 TRAIN_STEPS = {"steps": 2, "batch_size": 2, "log_every": 1, "checkpoint_every": 2, "warmup_steps": 1}
 TINY = {"source": "tiny"}
 SIM = {"camera_size": 32, "max_steps": 20}
+HOST_AND_SIM_TARGET_S = 4.0  # a host and simulator job, from its start to its first episode
+SCENE_CACHE_ENV = "GEOCOND_SCENE_CACHE"  # geocond.sim.scene_cache.CACHE_ENV (its trees may lack the module)
+SCENE_STORED = "[scene cache] stored"  # what a run logs when it compiled its scene and stored it
 # The training loop's entry, before and after issue 19 moved it out of geocond.train.trainer.
 TRAIN_MARKERS = ("geocond.train.loop:train_policy", "geocond.train.trainer:train_policy")
 
@@ -71,6 +83,7 @@ class Job:
     argv: tuple[str, ...]  # geocond arguments, relative to the inputs folder; "{out}": a fresh folder
     markers: tuple[str, ...] = ()  # "module:function"s; the first one called ends the start-up
     kind: str = "light"  # light | torch | sim: which inputs it needs
+    target_s: float | None = None  # the most seconds its start-up may take (warm scene cache)
 
 
 def _settings(**sections) -> str:
@@ -104,7 +117,7 @@ JOBS: tuple[Job, ...] = (
     Job("evaluate main c0 (tiny host)", ("evaluate", "--experiment", "main", "--policy", "sim/train_c0/policy",
                                          "--manifest", "sim/manifest.json", "--task", "0", "--seed", "0",
                                          "--settings", _settings(backbone=TINY, sim=SIM), "--out", "{out}/task0.jsonl"),
-        ("geocond.evaluate.rollout:run_episode",), "sim"),
+        ("geocond.evaluate.rollout:run_episode",), "sim", target_s=HOST_AND_SIM_TARGET_S),
     Job("videos", ("videos", "sim/eval/frame/state-abs-mlp/seed0/task0.jsonl", "--out", "{out}"),
         ("geocond.evaluate.videos:render_video",), "sim"),
 )
@@ -187,9 +200,10 @@ def build_light_inputs(root: Path) -> None:
         os.chdir(cwd)
 
 
-def build_sim_inputs(root: Path, log=print) -> None:
+def build_sim_inputs(root: Path, scene_cache: Path, log=print) -> None:
     """Under ``root/sim``, with this tree's geocond (the real simulator, the tiny host): one demo of
-    task 0, its manifest, frame cache, vision features, two trained policies and one evaluated cell."""
+    task 0, its manifest, frame cache, vision features, two trained policies and one evaluated cell;
+    task 0's compiled scene in ``scene_cache`` by the way."""
     steps = [
         ("demos", "--task", "0", "--n", "1", "--camera-size", str(SIM["camera_size"]), "--out", "sim/demos/task0.hdf5"),
         ("manifest", "make", "--demos", "sim/demos/task0.hdf5", "--n-train", "1", "--n-heldout", "2", "--seed", "0",
@@ -209,8 +223,8 @@ def build_sim_inputs(root: Path, log=print) -> None:
     ]
     for argv in steps:
         log(f"[inputs] geocond {' '.join(argv[:2])} ...")
-        proc = subprocess.run([sys.executable, "-m", "geocond.cli", *argv], cwd=root, env=_env(ROOT / "src"),
-                              capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-m", "geocond.cli", *argv], cwd=root,
+                              env=_env(ROOT / "src", scene_cache), capture_output=True, text=True)
         if proc.returncode:
             raise RuntimeError(f"geocond {' '.join(argv)} failed:\n{proc.stderr[-3000:]}")
 
@@ -218,41 +232,71 @@ def build_sim_inputs(root: Path, log=print) -> None:
 # ---------------------------------------------------------------------------------------------
 # Timing
 # ---------------------------------------------------------------------------------------------
-def _env(src: Path) -> dict[str, str]:
-    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+def _env(src: Path, scene_cache: Path) -> dict[str, str]:
+    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           SCENE_CACHE_ENV: str(scene_cache)}
     env.pop("PYTHONSTARTUP", None)
     return env
 
 
-def time_job(job: Job, src: Path, cwd: Path) -> dict:
-    """One fresh process of ``job`` with the geocond under ``src``: {"seconds", "marker_reached", "imported"}."""
+@dataclass(frozen=True)
+class Tree:
+    """A geocond source folder to time, and with which scene cache: the bench's warm one, or (``cold``)
+    an empty folder per run, for simulator jobs only (the others build no scene)."""
+
+    src: Path
+    cold: bool = False
+
+    def times(self, job: Job) -> bool:
+        return not self.cold or job.kind == "sim"
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def time_job(job: Job, src: Path, cwd: Path, scene_cache: Path) -> dict:
+    """One fresh process of ``job`` with the geocond under ``src`` and the scene cache folder
+    ``scene_cache``: {"seconds", "cpu_s", "scene_stored", "marker_reached", "imported"} (``cpu_s``: the
+    process's user + system seconds, less sensitive than wall time to what else runs)."""
     out = Path(tempfile.mkdtemp(prefix="out-", dir=cwd))
     argv = [a.replace("{out}", str(out)) for a in job.argv]
     markers = [arg for marker in job.markers for arg in ("--marker", marker)]
     cmd = [sys.executable, str(PROBE), *markers, "--heavy", *HEAVY_MODULES, "--", *argv]
-    start = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=cwd, env=_env(src), capture_output=True, text=True)
-    seconds = time.perf_counter() - start
+    cpu, start = _children_cpu_s(), time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, env=_env(src, scene_cache), capture_output=True, text=True)
+    seconds, cpu = time.perf_counter() - start, _children_cpu_s() - cpu
     shutil.rmtree(out, ignore_errors=True)
     reports = [ln[len(REPORT_PREFIX):] for ln in proc.stderr.splitlines() if ln.startswith(REPORT_PREFIX)]
     if proc.returncode or not reports:
         raise RuntimeError(f"{job.name} ({src}): exit {proc.returncode}\n{proc.stderr[-3000:]}")
-    return {"seconds": seconds, **json.loads(reports[-1])}
+    return {"seconds": seconds, "cpu_s": cpu, "scene_stored": SCENE_STORED in proc.stderr, **json.loads(reports[-1])}
 
 
-def measure(jobs, trees: dict[str, Path], cwd: Path, repeats: int, log=print) -> list[dict]:
-    """Per job and tree (label -> src folder): the median start-up of ``repeats`` fresh processes, the
-    trees interleaved run by run so that a change in the machine's load hits both alike."""
+def measure(jobs, trees: dict[str, Tree], cwd: Path, repeats: int, warm_cache: Path, log=print) -> list[dict]:
+    """Per job and tree (label -> :class:`Tree`): the median start-up of ``repeats`` fresh processes,
+    the trees interleaved run by run so that a change in the machine's load hits them alike."""
     rows = []
     for job in jobs:
-        runs: dict[str, list[dict]] = {label: [] for label in trees}
+        labels = [label for label, tree in trees.items() if tree.times(job)]
+        runs: dict[str, list[dict]] = {label: [] for label in labels}
         for _ in range(repeats):
-            for label, src in trees.items():
-                runs[label].append(time_job(job, src, cwd))
-        row = {"job": job.name, "until": "first work" if job.markers else "end", "command": "geocond " + " ".join(job.argv)}
+            for label in labels:
+                tree = trees[label]
+                cache = Path(tempfile.mkdtemp(prefix="scenes-cold-", dir=cwd)) if tree.cold else warm_cache
+                try:
+                    runs[label].append(time_job(job, tree.src, cwd, cache))
+                finally:
+                    if tree.cold:
+                        shutil.rmtree(cache, ignore_errors=True)
+        row = {"job": job.name, "until": "first work" if job.markers else "end", "command": "geocond " + " ".join(job.argv),
+               "target_s": job.target_s}
         for label, results in runs.items():
             row[label] = {"median_s": statistics.median(r["seconds"] for r in results),
                           "runs_s": [r["seconds"] for r in results],
+                          "cpu_median_s": statistics.median(r["cpu_s"] for r in results),
+                          "scene_stored": [r["scene_stored"] for r in results],
                           "marker_reached": all(r["marker_reached"] for r in results),
                           "imported": results[-1]["imported"]}
         rows.append(row)
@@ -265,10 +309,15 @@ def speedup(row: dict, before: str = "before", after: str = "after") -> float:
     return row[before]["median_s"] / row[after]["median_s"]
 
 
+def _compared(labels: list[str]) -> list[str]:
+    """The trees timed on every job (not the cold-cache ones): ``after``, or ``before`` and ``after``."""
+    return [label for label in labels if label != "cold"]
+
+
 def _until(row: dict, labels: list[str]) -> str:
     if row["until"] == "end":
         return "end"
-    return "first work" if all(row[label]["marker_reached"] for label in labels) else "end*"
+    return "first work" if all(row[label]["marker_reached"] for label in labels if label in row) else "end*"
 
 
 def _imported(row: dict, labels: list[str]) -> str:
@@ -278,19 +327,43 @@ def _imported(row: dict, labels: list[str]) -> str:
 
 
 def format_header(labels: list[str]) -> str:
-    """The table's header for one tree (``after``) or two (``before``, ``after``: with their ratio)."""
-    cells = [f"{'job':<30} {'until':<10}", *(f"{label + ' s':>9}" for label in labels)]
-    if len(labels) == 2:
-        cells.append(f"{'/'.join(labels):>12}")
-    whose = f"{labels[-1]}; -: only {labels[0]}" if len(labels) == 2 else labels[0]
+    """The table's header for one tree (``after``) or two (``before``, ``after``: with their ratio), then
+    ``cold`` (this tree with an empty scene cache) where it is timed."""
+    compared = _compared(labels)
+    cells = [f"{'job':<30} {'until':<10}", *(f"{label + ' s':>9}" for label in compared)]
+    if len(compared) == 2:
+        cells.append(f"{'/'.join(compared):>12}")
+    if "cold" in labels:
+        cells.append(f"{'cold s':>9}")
+    whose = f"{compared[-1]}; -: only {compared[0]}" if len(compared) == 2 else compared[0]
     return " ".join(cells) + f"  imported by the job ({whose})"
 
 
 def format_row(row: dict, labels: list[str]) -> str:
-    cells = [f"{row['job']:<30} {_until(row, labels):<10}", *(f"{row[label]['median_s']:>9.2f}" for label in labels)]
-    if len(labels) == 2:
-        cells.append(f"{speedup(row, *labels):>12.2f}")
-    return " ".join(cells) + "  " + _imported(row, labels)
+    compared = _compared(labels)
+    cells = [f"{row['job']:<30} {_until(row, labels):<10}", *(f"{row[label]['median_s']:>9.2f}" for label in compared)]
+    if len(compared) == 2:
+        cells.append(f"{speedup(row, *compared):>12.2f}")
+    if "cold" in labels:
+        cells.append(f"{row['cold']['median_s']:>9.2f}" if "cold" in row else f"{'-':>9}")
+    return " ".join(cells) + "  " + _imported(row, compared)
+
+
+def format_target(row: dict) -> str:
+    """One line for a job with a start-up target: the medians (and CPU seconds) warm, cold and before,
+    and whether the warm start-up meets the target."""
+    def cell(label, what):
+        return f"{row[label]['median_s']:.2f} s {what} (CPU {row[label]['cpu_median_s']:.2f} s)"
+
+    parts = [cell("after", "with a warm scene cache")]
+    if "cold" in row:
+        parts.append(cell("cold", "cold"))
+    if "before" in row:
+        parts.append(cell("before", "before"))
+    warm, target = row["after"]["median_s"], row["target_s"]
+    missed = " (a warm run compiled its scene: the cache was not warm)" if any(row["after"]["scene_stored"]) else ""
+    verdict = "met" if warm <= target and not missed else "not met"
+    return f"start-up of {row['job']} to its first work: {'; '.join(parts)}; target {target:g} s: {verdict}{missed}"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -325,6 +398,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", nargs="+", choices=[*KINDS, *(j.name for j in JOBS)], default=list(KINDS),
                     metavar="KIND_OR_JOB", help=f"kinds of job ({', '.join(KINDS)}) or job names (see --list)")
     ap.add_argument("--inputs", type=Path, default=None, help="build the inputs in this folder and keep them")
+    ap.add_argument("--no-cold", action="store_true", help="time no simulator job with an empty scene cache")
     ap.add_argument("--list", action="store_true", help="print every job's kind, name and command, and exit")
     ap.add_argument("--json", default=None, help="also write the rows (every run's time) to this file")
     args = ap.parse_args(argv)
@@ -337,15 +411,23 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         inputs = args.inputs or tmp / "inputs"
         inputs.mkdir(parents=True, exist_ok=True)
+        warm_cache = tmp / "scenes"  # filled while the sim inputs are built
         build_light_inputs(inputs)
         if any(j.kind != "light" for j in jobs):
-            build_sim_inputs(inputs)
+            build_sim_inputs(inputs, warm_cache)
         with before_tree(args.before, args.before_src, tmp) as (before_src, before):
-            trees = {"after": ROOT / "src"} if before_src is None else {"before": before_src, "after": ROOT / "src"}
-            print(f"before: {before}; after: this tree (HEAD {_git('rev-parse', '--short', 'HEAD')}); "
-                  f"median of {args.repeats} runs; load average {os.getloadavg()[0]:.2f} at start")
+            trees = {} if before_src is None else {"before": Tree(before_src)}
+            trees |= {"after": Tree(ROOT / "src")}
+            if not args.no_cold and any(j.kind == "sim" for j in jobs):
+                trees["cold"] = Tree(ROOT / "src", cold=True)
+            print(f"before: {before}; after: this tree (HEAD {_git('rev-parse', '--short', 'HEAD')}) with a warm scene "
+                  f"cache{'; cold: with an empty one' if 'cold' in trees else ''}; median of {args.repeats} runs; "
+                  f"load average {os.getloadavg()[0]:.2f} at start")
             print(format_header(list(trees)))
-            rows = measure(jobs, trees, inputs, args.repeats)
+            rows = measure(jobs, trees, inputs, args.repeats, warm_cache)
+            for row in rows:
+                if row["target_s"] is not None:
+                    print(format_target(row))
             print(f"load average {os.getloadavg()[0]:.2f} at the end")
     if args.json:
         Path(args.json).write_text(json.dumps({"before": before, "repeats": args.repeats, "rows": rows}, indent=1))

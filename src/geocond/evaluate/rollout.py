@@ -42,7 +42,7 @@ from geocond.model.vision import VisionEncoder
 from geocond.records import EpisodeRecord, identity_key
 from geocond.serialization import dataclass_to_dict
 from geocond.sim.configuration import rendering_differences
-from geocond.sim.env import LiberoTaskEnv
+from geocond.sim.env import LiberoTaskEnv, build_in_background, close_when_built
 from geocond.sim.frame import FrameRelabel
 from geocond.stages import StageTracker
 
@@ -337,17 +337,28 @@ def _evaluate_locked(plan, policy_dir, manifest_path, tasks, seed, settings, dev
                      log) -> dict[tuple[str, int], list[EpisodeRecord]]:
     manifest = load_manifest(manifest_path)
     backbone_cfg = settings.backbone()
-    loaded = load_policy(policy_dir, backbone_cfg)
-    needs_vision = INPUTS[loaded.spec.inputs].needs_vision
+    saved = SavedPolicyConfig.read(policy_dir)
+    needs_vision = INPUTS[saved.spec.inputs].needs_vision
     # State-only policies render nothing: no cameras, no GL context.
     sim_cfg = settings.sim() if needs_vision else settings.sim(cameras=[])
-    if loaded.rendering is not None:
+    if saved.rendering is not None:
 
-        differences = rendering_differences(loaded.rendering, sim_cfg.rendering())
+        differences = rendering_differences(saved.rendering, sim_cfg.rendering())
         if differences:
             raise InputError(f"{policy_dir}: the policy was trained on images rendered otherwise than this "
                              f"evaluation renders them ({'; '.join(differences)}); rebuild the cache and retrain "
                              "with these settings, or evaluate with the training's")
+    first_env = build_in_background(tasks[0], sim_cfg)  # the first task's simulator builds while the host loads
+    try:
+        return _evaluate_with(first_env, plan, policy_dir, manifest, tasks, seed, backbone_cfg, sim_cfg, device, log)
+    finally:
+        close_when_built(first_env)  # closed already unless something failed before its task ran
+
+
+def _evaluate_with(first_env, plan, policy_dir, manifest, tasks, seed, backbone_cfg, sim_cfg, device,
+                   log) -> dict[tuple[str, int], list[EpisodeRecord]]:
+    loaded = load_policy(policy_dir, backbone_cfg)
+    needs_vision = INPUTS[loaded.spec.inputs].needs_vision
     loaded.model.to(device)
     encoder = None
     if needs_vision:
@@ -358,7 +369,7 @@ def _evaluate_locked(plan, policy_dir, manifest_path, tasks, seed, settings, dev
     several = sum(len(cells) for *_, cells in plan) > 1
     results = {}
     for i, task in enumerate(tasks):
-        with LiberoTaskEnv(task, sim_cfg) as env:
+        with first_env.result() if i == 0 else LiberoTaskEnv(task, sim_cfg) as env:
             for exp, values, n_states, cells in plan:
                 specs, provenance = _cell_episodes(exp, values or [None], n_states, manifest, task, seed,
                                                    loaded.spec.name, checkpoint, backbone_cfg, log)

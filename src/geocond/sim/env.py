@@ -389,3 +389,24 @@ class LiberoTaskEnv:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def build_in_background(task_id: int, cfg: SimConfig | None = None):
+    """A ``concurrent.futures.Future`` of ``LiberoTaskEnv(task_id, cfg)``, built in a thread of its own so
+    that a job's other start-up (loading the host) runs meanwhile: MuJoCo compiles or loads the scene
+    without holding the GIL. Pass the future to :func:`close_when_built` when done with it."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    ensure_libero()  # in this thread: it writes LIBERO's config once
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"simulator-task{task_id}")
+    try:
+        future = pool.submit(LiberoTaskEnv, task_id, cfg)
+    finally:
+        pool.shutdown(wait=False)  # the build goes on; the thread ends with it
+    return future
+
+
+def close_when_built(future) -> None:
+    """Close a :func:`build_in_background` future's environment once it is built (again: closing is
+    idempotent), so that one nobody took (its caller failed first) does not outlive the job."""
+    future.add_done_callback(lambda f: None if f.cancelled() or f.exception() else f.result().close())
