@@ -107,13 +107,13 @@ def test_a_backbone_wraps_one_policy_only_and_can_be_reused_for_loading(tmp_path
 def test_cpu_delta_rule_chunks_give_the_default_chunks_outputs_and_gradients():
     from transformers.models.qwen3_5 import modeling_qwen3_5
 
-    host = load_backbone(BackboneConfig("tiny")).model  # installs the CPU chunk size
-    from geocond.model.backbone import use_cpu_delta_rule_chunks
+    host = load_backbone(BackboneConfig("tiny")).model  # installs the CPU kernels
+    from geocond.model.delta_rule import install_cpu_kernels
 
-    use_cpu_delta_rule_chunks()  # a second load wraps nothing twice
+    install_cpu_kernels()  # a second load wraps nothing twice
     wrapped = modeling_qwen3_5.torch_chunk_gated_delta_rule
-    assert getattr(wrapped, "geocond_cpu_chunks", False)
-    assert not getattr(wrapped.__wrapped__, "geocond_cpu_chunks", False)
+    assert getattr(wrapped, "geocond_cpu_kernel", False)
+    assert not getattr(wrapped.__wrapped__, "geocond_cpu_kernel", False)
     torch.manual_seed(0)
     embeds = torch.randn(2, 150, host.config.text_config.hidden_size, requires_grad=True)  # > one 64-token chunk
     outputs, grads = [], []

@@ -28,6 +28,7 @@ import torch
 from geocond.errors import InputError
 from geocond.hashing import sha256_tree
 from geocond.model.configuration import ARCHITECTURES, HOSTS_DIR, BackboneConfig
+from geocond.model.delta_rule import install_cpu_kernels
 from geocond.model.saved_policy import BackboneIdentity
 from geocond.serialization import read_json_file
 
@@ -144,40 +145,11 @@ def _resolve_checkpoint(source: str) -> Path:
         ) from None
 
 
-# Tokens per chunk of transformers' torch gated delta rule on CPU. Its default, 64, runs a 63-step
-# Python loop per chunk; 16-token chunks compute the same outputs (to float rounding) and make a
-# training step of the tiny host 1.08-1.14x faster at batch 4-8 (bench/bench_train.py). GPUs keep
-# the default.
-CPU_DELTA_RULE_CHUNK = 16
-
-
-def use_cpu_delta_rule_chunks() -> None:
-    """Wrap transformers' chunked gated delta rule (the GDN layers' sequence path, looked up as a
-    module global at call time) so that CPU tensors use ``CPU_DELTA_RULE_CHUNK``-token chunks.
-    Idempotent; other devices and an explicit ``chunk_size`` pass through unchanged."""
-    import functools
-
-    from transformers.models.qwen3_5 import modeling_qwen3_5
-
-    reference = modeling_qwen3_5.torch_chunk_gated_delta_rule
-    if getattr(reference, "geocond_cpu_chunks", False):
-        return
-
-    @functools.wraps(reference)
-    def delta_rule(query, *args, **kwargs):
-        if query.device.type == "cpu" and "chunk_size" not in kwargs:
-            kwargs["chunk_size"] = CPU_DELTA_RULE_CHUNK
-        return reference(query, *args, **kwargs)
-
-    delta_rule.geocond_cpu_chunks = True
-    modeling_qwen3_5.torch_chunk_gated_delta_rule = delta_rule
-
-
 def load_backbone(cfg: BackboneConfig, meta: bool = False) -> Backbone:
     """Instantiate the frozen host. ``meta=True`` builds a shipped architecture without weights."""
     from transformers import Qwen3_5ForConditionalGeneration, Qwen3_5Model
 
-    use_cpu_delta_rule_chunks()
+    install_cpu_kernels()  # the GDN layers' CPU training kernels (geocond.model.delta_rule)
 
     if cfg.is_architecture:
         config = architecture_config(cfg.source)
