@@ -118,10 +118,7 @@ class _Binding:
         self.joint_pos, self.joint_vel = np.zeros(len(self.qpos_index)), np.zeros(n)
         self.J_pos, self.J_ori = np.zeros((3, n), order="F"), np.zeros((3, n), order="F")
         self.J_full, self.mass_matrix = np.zeros((6, n), order="F"), np.zeros((n, n), order="F")
-        # run_controller's intermediate results, in the layouts opspace_matrices returns them in
         self.desired_force, self.desired_torque = np.zeros(3), np.zeros(3)
-        self.lambda_pos, self.lambda_ori = np.zeros((3, 3), order="F"), np.zeros((3, 3), order="F")
-        self.nullspace_matrix = np.zeros((n, n))
         # the controller's torques, the robot's clipped ones, the gripper's command
         self.torques, self.clipped_torques, self.gripper_command = np.zeros(n), np.zeros(n), np.zeros(2)
 
@@ -149,72 +146,83 @@ class _Binding:
         """robosuite's ``OperationalSpaceController.run_controller`` then ``SingleArm.control``'s
         clipping and gripper command, written to ``ctrl``."""
         c, robot, gripper = self.controller, self.robot, self.gripper
-        _osc_wrench_terms(c.goal_pos, c.goal_ori, c.ee_pos, c.ee_ori_mat, c.ee_pos_vel, c.ee_ori_vel, c.kp, c.kd,
-                          c.mass_matrix, c.J_full, c.J_pos, c.J_ori, self.desired_force, self.desired_torque,
-                          self.lambda_pos, self.lambda_ori, self.nullspace_matrix)
+        _desired_wrench(c.goal_pos, c.goal_ori, c.ee_pos, c.ee_ori_mat, c.ee_pos_vel, c.ee_ori_vel, c.kp, c.kd,
+                        self.desired_force, self.desired_torque)
+        lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(c.mass_matrix, c.J_full, c.J_pos,
+                                                                                 c.J_ori)
         # robosuite computes these products in numpy (numpy's BLAS, not numba's)
-        decoupled_wrench = np.concatenate([np.dot(self.lambda_pos, self.desired_force),
-                                           np.dot(self.lambda_ori, self.desired_torque)])
-        _torques_and_ctrl(np.dot(c.J_full.T, decoupled_wrench), self.qfrc_bias, self.qvel_index, c.mass_matrix,
-                          self.nullspace_matrix, c.initial_joint, c.joint_pos, c.joint_vel, self.torque_low,
-                          self.torque_high, gripper.current_action, gripper_increment, self.gripper_bias,
-                          self.gripper_weight, self.ctrl, self.arm_actuators, self.gripper_actuators, self.torques,
-                          self.clipped_torques, self.gripper_command)
+        decoupled_wrench = np.concatenate([np.dot(lambda_pos, self.desired_force),
+                                           np.dot(lambda_ori, self.desired_torque)])
+        _apply_torques(np.dot(c.J_full.T, decoupled_wrench), self.qfrc_bias, self.qvel_index,
+                       nullspace_torques(c.mass_matrix, nullspace_matrix, c.initial_joint, c.joint_pos, c.joint_vel),
+                       self.torque_low, self.torque_high, gripper.current_action, gripper_increment, self.gripper_bias,
+                       self.gripper_weight, self.ctrl, self.arm_actuators, self.gripper_actuators, self.torques,
+                       self.clipped_torques, self.gripper_command)
         c.torques, robot.torques, gripper.current_action = self.torques, self.clipped_torques, self.gripper_command
         c.new_update = True
+
+
+# Arithmetic robosuite does in numpy, here in numba loops: elementwise operations and copies round
+# alike in both (no fused multiply-add without fastmath); its numba functions are called as they are.
+
+@numba.njit(cache=True)
+def _clip(x, low, high):
+    """``np.clip`` of one float: a NaN stays NaN, else (x > low ? x : low) < high ? ... : high."""
+    if np.isnan(x):
+        return x
+    x = x if x > low else low
+    return x if x < high else high
 
 
 @numba.njit(cache=True)
 def _kinematics(site_xpos, site_xmat, qpos, qvel, jacp, jacr, full_mass, site, qpos_index, qvel_index,
                 ee_pos, ee_ori_mat, joint_pos, joint_vel, J_pos, J_ori, J_full, mass_matrix):
-    """The copies robosuite's ``Controller.update`` makes from MuJoCo's data, written into the
-    given arrays."""
-    ee_pos[:] = site_xpos[site]
-    ee_ori_mat[:] = site_xmat[site].reshape((3, 3))
-    joint_pos[:] = qpos[qpos_index]
-    joint_vel[:] = qvel[qvel_index]
-    J_pos[:] = jacp[:, qvel_index]
-    J_ori[:] = jacr[:, qvel_index]
-    J_full[:3] = J_pos
-    J_full[3:] = J_ori
-    mass_matrix[:] = full_mass[qvel_index][:, qvel_index]
+    """The copies robosuite's ``Controller.update`` makes from MuJoCo's data, into the given arrays."""
+    for i in range(3):
+        ee_pos[i] = site_xpos[site, i]
+        for j in range(3):
+            ee_ori_mat[i, j] = site_xmat[site, 3 * i + j]
+    for k in range(len(qpos_index)):
+        joint_pos[k] = qpos[qpos_index[k]]
+    for k in range(len(qvel_index)):
+        col = qvel_index[k]
+        joint_vel[k] = qvel[col]
+        for i in range(3):
+            J_pos[i, k] = J_full[i, k] = jacp[i, col]
+            J_ori[i, k] = J_full[3 + i, k] = jacr[i, col]
+        for row in range(len(qvel_index)):
+            mass_matrix[row, k] = full_mass[qvel_index[row], col]
 
 
 @numba.njit(cache=True)
-def _osc_wrench_terms(goal_pos, goal_ori, ee_pos, ee_ori_mat, ee_pos_vel, ee_ori_vel, kp, kd, mass_matrix,
-                      J_full, J_pos, J_ori, desired_force, desired_torque, lambda_pos, lambda_ori, nullspace_matrix):
-    """The first half of robosuite's ``run_controller`` (fixed impedance, no interpolators), into the
-    given arrays: elementwise arithmetic rounds alike in numba and numpy, and
-    ``orientation_error``/``opspace_matrices`` are robosuite's own numba functions."""
-    desired_pos = goal_pos.copy()
-    desired_ori = goal_ori.copy()
-    ori_error = orientation_error(desired_ori, ee_ori_mat)
-    position_error = desired_pos - ee_pos
-    vel_pos_error = -ee_pos_vel
-    desired_force[:] = position_error * kp[0:3] + vel_pos_error * kd[0:3]
-    vel_ori_error = -ee_ori_vel
-    desired_torque[:] = ori_error * kp[3:6] + vel_ori_error * kd[3:6]
-    lambda_full, lambda_pos_, lambda_ori_, nullspace_matrix_ = opspace_matrices(mass_matrix, J_full, J_pos, J_ori)
-    lambda_pos[:] = lambda_pos_
-    lambda_ori[:] = lambda_ori_
-    nullspace_matrix[:] = nullspace_matrix_
+def _desired_wrench(goal_pos, goal_ori, ee_pos, ee_ori_mat, ee_pos_vel, ee_ori_vel, kp, kd, desired_force,
+                    desired_torque):
+    """``run_controller``'s desired force and torque (fixed impedance, no interpolators): position
+    error times kp plus negated velocity times kd, each product rounded, then their sum."""
+    ori_error = orientation_error(goal_ori, ee_ori_mat)
+    for i in range(3):
+        desired_force[i] = (goal_pos[i] - ee_pos[i]) * kp[i] + (-ee_pos_vel[i]) * kd[i]
+        desired_torque[i] = ori_error[i] * kp[3 + i] + (-ee_ori_vel[i]) * kd[3 + i]
 
 
 @numba.njit(cache=True)
-def _torques_and_ctrl(joint_torques, qfrc_bias, qvel_index, mass_matrix, nullspace_matrix, initial_joint,
-                      joint_pos, joint_vel, torque_low, torque_high, gripper_action, gripper_increment,
-                      gripper_bias, gripper_weight, ctrl, arm_actuators, gripper_actuators, torques, clipped,
-                      command):
-    """The end of ``run_controller`` (gravity compensation, nullspace torques), then robosuite's
-    ``SingleArm.control``: torques clipped to the actuators' range (``np.clip``'s maximum then
-    minimum), ``PandaGripper.format_action``'s incremental command and ``grip_action``'s scaling,
-    both written to ``ctrl``; the torques, clipped torques and command into the last three."""
-    torques[:] = joint_torques + qfrc_bias[qvel_index]
-    torques += nullspace_torques(mass_matrix, nullspace_matrix, initial_joint, joint_pos, joint_vel)
-    clipped[:] = np.minimum(np.maximum(torques, torque_low), torque_high)
-    command[:] = np.minimum(np.maximum(gripper_action + gripper_increment, -1.0), 1.0)
-    ctrl[gripper_actuators] = gripper_bias + gripper_weight * command
-    ctrl[arm_actuators] = clipped
+def _apply_torques(joint_torques, qfrc_bias, qvel_index, nullspace, torque_low, torque_high, gripper_action,
+                   gripper_increment, gripper_bias, gripper_weight, ctrl, arm_actuators, gripper_actuators,
+                   torques, clipped, command):
+    """The end of ``run_controller`` (plus gravity compensation, plus nullspace torques), then
+    ``SingleArm.control``: the torques clipped to the actuators' range, ``PandaGripper.format_action``'s incremental command (``current + increment``, clipped to
+    [-1, 1]; a fresh command has one value, broadcast) and ``grip_action``'s scaling, both written to
+    ``ctrl``; the torques, clipped torques and command into the last three arrays."""
+    for k in range(len(qvel_index)):
+        t = joint_torques[k] + qfrc_bias[qvel_index[k]]
+        t += nullspace[k]
+        torques[k] = t
+        clipped[k] = _clip(t, torque_low[k], torque_high[k])
+        ctrl[arm_actuators[k]] = clipped[k]
+    for i in range(len(gripper_increment)):
+        g = gripper_action[i if len(gripper_action) > 1 else 0] + gripper_increment[i]
+        command[i] = _clip(g, -1.0, 1.0)
+        ctrl[gripper_actuators[i]] = gripper_bias[i] + gripper_weight[i] * command[i]
 
 
 class SplitStep:
