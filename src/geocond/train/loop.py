@@ -42,7 +42,9 @@ def l1_losses(pred: torch.Tensor, batch: Batch) -> tuple[torch.Tensor, torch.Ten
 def make_optimizer(policy, cfg: TrainConfig):
     """(trainable parameters, AdamW, schedule: linear warm-up then cosine decay to 0 at ``cfg.steps``)."""
     params = [p for p in policy.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    # foreach: one multi-tensor kernel per update term instead of a Python loop over the parameters;
+    # bit-identical updates (torch uses it by default on GPUs only)
+    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
     warmup = max(1, cfg.warmup_steps)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer,
@@ -59,7 +61,7 @@ def optimization_step(policy, batch: Batch, params, optimizer, scheduler, cfg: T
     optimizer.zero_grad(set_to_none=True)
     objective.backward()
     if cfg.grad_clip > 0:
-        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=True)
     optimizer.step()
     scheduler.step()
     return plain.detach()
