@@ -1,67 +1,112 @@
-"""Training cost per step of the tiny host on CPU, and where it goes.
+"""Training cost per step of the tiny host on CPU: the trainer's code path against transformers'
+reference kernels, and where the time goes.
 
-For each batch size it times the trainer's own step (:func:`geocond.train.loop.optimization_step`
-on batches from its ``EpisodeBatcher``) in three parts: forward (with the event-weighted L1),
-backward, and clipping + AdamW; and, inside the forward, the share of transformers' chunked gated
-delta rule (the GDN layers' core). Each is measured twice in the same process, alternating, with
-the delta rule in 64-token chunks (transformers' default) and in the
-:data:`geocond.model.backbone.CPU_DELTA_RULE_CHUNK`-token chunks geocond uses on CPU; the last
-column is the ratio. Episodes are random, of LIBERO-Spatial lengths (``--min-len``..``--max-len``
-control steps), on the tiny host's real classes.
+For each condition and batch size it times a training step (the operations of
+:func:`geocond.train.loop.optimization_step`, on batches from the trainer's ``EpisodeBatcher``) in
+three parts: forward (with the event-weighted L1), backward, and clipping + AdamW; and, inside the
+forward, the share of the gated delta rule (the GDN layers' core). Two code paths run alternately
+on the same batches, in the same process, on the same policy:
 
+* ``reference``: transformers' torch kernels (the chunked gated delta rule in
+  :data:`geocond.model.delta_rule.CPU_DELTA_RULE_CHUNK`-token chunks, the oneDNN causal
+  convolution) and AdamW and gradient clipping as torch's per-parameter loops (its CPU default):
+  the trainer's step before :mod:`geocond.model.delta_rule`;
+* ``geocond``: the trainer's own step: :func:`geocond.model.delta_rule.install_cpu_kernels`'
+  kernels and multi-tensor AdamW and clipping (:func:`geocond.train.loop.make_optimizer`).
+
+The last column is the ratio reference / geocond of the median steps. Episodes are random, of
+LIBERO-Spatial lengths (``--min-len``..``--max-len`` control steps), on the tiny host's real classes.
+
+    python bench/bench_train.py --conditions c0 --batches 16 --open-loop-steps 8 --layout-batch 0 --steps 8 --warmup 2
     python bench/bench_train.py                      # c0 and c2, batches 1 4 8; token layouts at batch 16
     python bench/bench_train.py --batches 4 --steps 20 --json train.json
-    python bench/bench_train.py --conditions c2 --batches 16 32 --open-loop-steps 8 --compile   # batch scaling; torch.compile
+    python bench/bench_train.py --conditions c2 --batches 16 --open-loop-steps 8 --compile   # and torch.compile
 
-Run it on a quiet machine (one torch thread; another process on the same cores distorts it).
+One torch thread, as the workflow's training jobs (``train.threads``). Run it on a quiet machine:
+another process on the same cores slows both paths, so only the ratio of one run means anything
+on a busy one.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-DEFAULT_CHUNK = 64  # transformers' torch_chunk_gated_delta_rule default
+PATHS = ("reference", "geocond")
 
 
-class DeltaRuleTimer:
-    """Sets the delta rule's chunk size and sums the time spent in it (forward only)."""
+@dataclass
+class CodePath:
+    """The kernels the GDN layers call (module globals of transformers' Qwen3.5 model) and
+    whether clipping and AdamW run as multi-tensor kernels."""
 
-    def __init__(self):
+    name: str
+    delta_rule: Callable
+    conv: Callable
+    foreach: bool
+
+
+def code_paths() -> dict[str, CodePath]:
+    from transformers.models.qwen3_5 import modeling_qwen3_5
+
+    from geocond.model.delta_rule import CPU_DELTA_RULE_CHUNK, install_cpu_kernels
+
+    install_cpu_kernels()
+    ours, our_conv = modeling_qwen3_5.torch_chunk_gated_delta_rule, modeling_qwen3_5.causal_conv1d_fn
+    theirs = functools.partial(ours.__wrapped__, chunk_size=CPU_DELTA_RULE_CHUNK)
+    return {"reference": CodePath("reference", theirs, our_conv.__wrapped__, foreach=False),
+            "geocond": CodePath("geocond", ours, our_conv, foreach=True)}
+
+
+class KernelSwitch:
+    """Puts a code path's kernels in place (the delta rule wrapped in a timer that sums the
+    seconds spent in it) and puts geocond's back on exit."""
+
+    def __init__(self, paths: dict[str, CodePath]):
         from transformers.models.qwen3_5 import modeling_qwen3_5
 
-        self.module = modeling_qwen3_5
-        self.wrapped = modeling_qwen3_5.torch_chunk_gated_delta_rule  # geocond's CPU wrapper
-        self.chunk, self.seconds = DEFAULT_CHUNK, 0.0
+        self.module, self.paths, self.seconds = modeling_qwen3_5, paths, 0.0
+        self.installed = (modeling_qwen3_5.torch_chunk_gated_delta_rule, modeling_qwen3_5.causal_conv1d_fn)
+        self.active = paths["geocond"]
 
-    def __call__(self, *args, **kwargs):
+    def use(self, name: str, timed: bool = True) -> CodePath:
+        """``timed`` False: the path's own functions, as a compiled graph was traced with them."""
+        self.active = self.paths[name]
+        self.module.torch_chunk_gated_delta_rule = self.timed if timed else self.active.delta_rule
+        self.module.causal_conv1d_fn = self.active.conv
+        return self.active
+
+    def timed(self, *args, **kwargs):
         t0 = time.perf_counter()
         try:
-            return self.wrapped.__wrapped__(*args, **{**kwargs, "chunk_size": self.chunk})
+            return self.active.delta_rule(*args, **kwargs)
         finally:
             self.seconds += time.perf_counter() - t0
 
     def __enter__(self):
-        self.module.torch_chunk_gated_delta_rule = self
         return self
 
     def __exit__(self, *exc):
-        self.module.torch_chunk_gated_delta_rule = self.wrapped
+        self.module.torch_chunk_gated_delta_rule, self.module.causal_conv1d_fn = self.installed
 
 
-def timed_step(policy, batch, params, optimizer, scheduler, cfg, timer) -> dict:
-    """The parts of optimization_step, timed one by one (same operations, same order)."""
+def timed_step(policy, batch, params, optimizer, scheduler, cfg, switch: KernelSwitch, foreach: bool) -> dict:
+    """The operations of optimization_step in its order, timed one by one; ``foreach`` False runs
+    clipping as torch's per-parameter loop (the optimizer brings its own setting)."""
     import torch
 
     from geocond.train.loop import l1_losses
 
-    timer.seconds = 0.0
+    switch.seconds = 0.0
     t0 = time.perf_counter()
     objective, _plain = l1_losses(policy(batch.inputs), batch)
     t1 = time.perf_counter()
@@ -69,19 +114,22 @@ def timed_step(policy, batch, params, optimizer, scheduler, cfg, timer) -> dict:
     objective.backward()
     t2 = time.perf_counter()
     if cfg.grad_clip > 0:
-        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=foreach)
     optimizer.step()
     scheduler.step()
     t3 = time.perf_counter()
     return {"forward": t1 - t0, "backward": t2 - t1, "optimizer": t3 - t2, "step": t3 - t0,
-            "delta_rule_forward": timer.seconds}
+            "delta_rule_forward": switch.seconds}
 
 
 class TrainingSetup:
     """The tiny host's policy of ``condition`` in training mode (its real classes), random episodes
-    of LIBERO lengths, and the trainer's optimizer: what each measurement below steps."""
+    of LIBERO lengths, and an optimizer and schedule per code path over the same parameters:
+    the trainer's (``make_optimizer``) for geocond, torch's per-parameter AdamW for reference."""
 
     def __init__(self, condition: str, batch_size: int, n_episodes: int, args):
+        import torch
+
         from bench_gpu_paper import random_episodes
         from geocond.model.backbone import load_backbone
         from geocond.model.configuration import BackboneConfig
@@ -98,6 +146,9 @@ class TrainingSetup:
         self.episodes = random_episodes(n_episodes, args.min_len, args.max_len, pc.num_cameras * pc.vision_dim,
                                         pc.proprio_dim)
         self.params, self.optimizer, self.scheduler = make_optimizer(self.policy, self.cfg)
+        reference = torch.optim.AdamW(self.params, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay, foreach=False)
+        self.optimizers = {"geocond": (self.optimizer, self.scheduler),
+                           "reference": (reference, torch.optim.lr_scheduler.LambdaLR(reference, lambda s: 1.0))}
 
     def batcher(self, instruction_tokens: int, open_loop_steps: int):
         """Batches as the trainer draws them, with the instruction as ``instruction_tokens`` tokens."""
@@ -114,35 +165,47 @@ class TrainingSetup:
                               torch.Generator().manual_seed(0), prev_action_steps=pc.prev_action_steps,
                               open_loop_steps=open_loop_steps)
 
+    def timed_step(self, batch, switch: KernelSwitch, name: str, timed: bool = True) -> dict:
+        path = switch.use(name, timed)
+        optimizer, scheduler = self.optimizers[name]
+        return timed_step(self.policy, batch, self.params, optimizer, scheduler, self.cfg, switch, path.foreach)
+
     def step(self, batch) -> None:
         from geocond.train.loop import optimization_step
 
         optimization_step(self.policy, batch, self.params, self.optimizer, self.scheduler, self.cfg)
 
 
-def bench(condition: str, batch_size: int, args) -> dict:
+def interleaved(run: Callable[..., dict], names, rounds: int, warmup: int, draw: Callable = lambda: None
+                ) -> dict[str, list[dict]]:
+    """``run(name, drawn)`` for every name in each round, on what ``draw()`` returned at the round's
+    start, the order reversed every other round; the rows after ``warmup`` rounds."""
+    rows: dict[str, list[dict]] = {name: [] for name in names}
+    for i in range(warmup + rounds):
+        drawn = draw()
+        for name in (names if i % 2 == 0 else names[::-1]):
+            row = run(name, drawn)
+            if i >= warmup:
+                rows[name].append(row)
+    return rows
+
+
+def bench(condition: str, batch_size: int, args, paths) -> dict:
     setup = TrainingSetup(condition, batch_size, max(batch_size, 8), args)
     batcher = setup.batcher(18, args.open_loop_steps)
-    parts: dict[int, list[dict]] = {DEFAULT_CHUNK: [], args.chunk: []}
-    with DeltaRuleTimer() as timer:
-        for i in range(args.warmup + args.steps):
-            batch = batcher.sample()
-            for chunk in parts:  # the same batch under both chunk sizes, alternating
-                timer.chunk = chunk
-                row = timed_step(setup.policy, batch, setup.params, setup.optimizer, setup.scheduler, setup.cfg,
-                                 timer)
-                if i >= args.warmup:
-                    parts[chunk].append(row)
-    med = {chunk: {k: statistics.median(r[k] for r in rows) for k in rows[0]} for chunk, rows in parts.items()}
-    return {"condition": condition, "batch": batch_size, "chunks": {str(c): m for c, m in med.items()},
-            "speedup": med[DEFAULT_CHUNK]["step"] / med[args.chunk]["step"]}
+    with KernelSwitch(paths) as switch:
+        rows = interleaved(lambda name, batch: setup.timed_step(batch, switch, name), PATHS, args.steps, args.warmup,
+                           draw=batcher.sample)
+    med = {name: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for name, rs in rows.items()}
+    return {"condition": condition, "batch": batch_size, "paths": med,
+            "speedup": med["reference"]["step"] / med["geocond"]["step"]}
 
 
 def token_layouts(args) -> list[dict]:
-    """A training step (c0, batch ``--layout-batch``) for each token layout of an episode: the
-    instruction as 90 bytes (the tiny host's byte tokenizer before) or as 18 BPE tokens, and a
-    token per control step (``open_loop_steps`` 1) or per query of an 8-step open-loop chunk.
-    The four are timed alternating on the same policy, so their ratios come from the same rounds."""
+    """A training step (c0, batch ``--layout-batch``, the trainer's step) for each token layout of an
+    episode: the instruction as 90 bytes (the tiny host's byte tokenizer before) or as 18 BPE
+    tokens, and a token per control step (``open_loop_steps`` 1) or per query of an 8-step open-loop
+    chunk. The four are timed alternating on the same policy, so their ratios come from the same rounds."""
     setup = TrainingSetup("c0", args.layout_batch, 16, args)
     layouts = {(tokens, n): setup.batcher(tokens, n) for tokens in (90, 18) for n in (1, 8)}
     times: dict[tuple, list[float]] = {k: [] for k in layouts}
@@ -158,36 +221,42 @@ def token_layouts(args) -> list[dict]:
              "ratio_to_bytes_every_step": base / statistics.median(t)} for (tokens, n), t in times.items()]
 
 
-def compiled_step(args) -> dict:
-    """Eager vs ``torch.compile`` (inductor, static shapes) on one fixed batch of the default run's
-    layout (c2, batch ``--layout-batch``, 18 instruction tokens, a token per 8-step query): the
-    one-off compile time, both steady-state step times, and the steps a run needs to earn the
-    compile back. Dynamic shapes do not compile on this torch (an inductor stride-order error), and a
-    run's batches vary in length, so a real run would compile per batch shape."""
+def compiled_step(args, paths) -> dict:
+    """Both code paths eager and geocond's under ``torch.compile`` (inductor, static shapes),
+    interleaved on one fixed batch of the default run's layout (c2, batch ``--layout-batch``, 18
+    instruction tokens, a token per 8-step query): the first compiled step's seconds (a cold or warm
+    compile cache, as the counters say: inductor's cache is ``TORCHINDUCTOR_CACHE_DIR``), the steady
+    steps, and the ratios to reference. Dynamic shapes do not compile on this torch (an inductor
+    error), so a run would compile once per batch shape."""
     import torch
+    from torch._dynamo.utils import counters
 
     setup = TrainingSetup("c2", args.layout_batch, args.layout_batch, args)
     batch = setup.batcher(18, 8).sample()
+    eager = setup.policy.forward
+    compiled = torch.compile(setup.policy.forward, dynamic=False)
+    variants = {"reference": ("reference", eager), "geocond": ("geocond", eager), "geocond compiled": ("geocond", compiled)}
+    with KernelSwitch(paths) as switch:
+        def run(variant, _drawn=None):
+            name, forward = variants[variant]
+            setup.policy.forward = forward
+            try:  # compiled: geocond's kernels untimed, as traced (a timer would split the graph)
+                return setup.timed_step(batch, switch, name, timed=forward is eager)
+            finally:
+                setup.policy.forward = eager
 
-    def median_step() -> float:
-        for _ in range(args.warmup):
-            setup.step(batch)
-        times = []
-        for _ in range(args.steps):
-            t0 = time.perf_counter()
-            setup.step(batch)
-            times.append(time.perf_counter() - t0)
-        return statistics.median(times)
-
-    eager = median_step()
-    setup.policy.forward = torch.compile(setup.policy.forward, dynamic=False)
-    t0 = time.perf_counter()
-    setup.step(batch)  # compiles forward and backward
-    compile_s = time.perf_counter() - t0
-    compiled = median_step()
-    return {"batch": args.layout_batch, "eager_step_s": eager, "compiled_step_s": compiled,
-            "speedup": eager / compiled, "compile_s": compile_s,
-            "break_even_steps": compile_s / max(eager - compiled, 1e-9)}
+        t0 = time.perf_counter()
+        run("geocond compiled")  # compiles forward and backward
+        compile_s = time.perf_counter() - t0
+        cache = {k: dict(counters[k]) for k in ("inductor", "aot_autograd")}
+        rows = interleaved(run, list(variants), args.steps, args.warmup)
+    med = {v: statistics.median(r["step"] for r in rs) for v, rs in rows.items()}
+    return {"batch": args.layout_batch, "step_s": med, "ratio_to_reference": {v: med["reference"] / s for v, s in med.items()},
+            "first_compiled_step_s": compile_s,
+            "cache": {"fx_graph_hits": cache["inductor"].get("fxgraph_cache_hit", 0),
+                      "fx_graph_misses": cache["inductor"].get("fxgraph_cache_miss", 0),
+                      "autograd_hits": cache["aot_autograd"].get("autograd_cache_hit", 0),
+                      "autograd_misses": cache["aot_autograd"].get("autograd_cache_miss", 0)}}
 
 
 def main(argv=None) -> int:
@@ -201,26 +270,25 @@ def main(argv=None) -> int:
     ap.add_argument("--layout-batch", type=int, default=16, help="batch of the token-layout comparison (0: skip it)")
     ap.add_argument("--open-loop-steps", type=int, default=1,
                     help="control steps per token in the batch-size rows (1: a token per step; the runs use 8)")
-    ap.add_argument("--compile", action="store_true", help="also time torch.compile against eager (c2, --layout-batch)")
+    ap.add_argument("--compile", action="store_true",
+                    help="also time torch.compile of geocond's path against both eager paths (c2, --layout-batch)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
     import torch
 
-    from geocond.model.backbone import CPU_DELTA_RULE_CHUNK
-
     torch.set_num_threads(1)
-    args.chunk = CPU_DELTA_RULE_CHUNK
-    rows = [bench(c, b, args) for c in args.conditions for b in args.batches]
+    paths = code_paths()
+    rows = [bench(c, b, args, paths) for c in args.conditions for b in args.batches]
     print(f"tiny host, CPU, 1 thread, episodes of {args.min_len}-{args.max_len} steps, a token per "
-          f"{args.open_loop_steps} control step(s), median of {args.steps} steps; "
+          f"{args.open_loop_steps} control step(s), median of {args.steps} steps, the two paths alternating; "
           f"ms per step (forward / backward / optimizer; delta rule = its share of the forward)")
-    print(f"{'cond':5s} {'B':>3s} {'chunk':>5s} {'step':>7s} {'fwd':>7s} {'bwd':>7s} {'opt':>6s} {'delta rule':>10s} "
-          f"{'per episode':>11s} {'64/' + str(args.chunk):>6s}")
+    print(f"{'cond':5s} {'B':>3s} {'path':>9s} {'step':>7s} {'fwd':>7s} {'bwd':>7s} {'opt':>6s} {'delta rule':>10s} "
+          f"{'per episode':>11s} {'ref/geocond':>11s}")
     for r in rows:
-        for chunk, m in r["chunks"].items():
-            speed = f"{r['speedup']:6.2f}" if chunk == str(args.chunk) else ""
-            print(f"{r['condition']:5s} {r['batch']:3d} {chunk:>5s} {1e3 * m['step']:7.1f} {1e3 * m['forward']:7.1f} "
+        for name, m in r["paths"].items():
+            speed = f"{r['speedup']:10.2f}x" if name == "geocond" else ""
+            print(f"{r['condition']:5s} {r['batch']:3d} {name:>9s} {1e3 * m['step']:7.1f} {1e3 * m['forward']:7.1f} "
                   f"{1e3 * m['backward']:7.1f} {1e3 * m['optimizer']:6.1f} "
                   f"{100 * m['delta_rule_forward'] / m['forward']:9.0f}% {1e3 * m['step'] / r['batch']:11.1f} {speed}")
     layouts = token_layouts(args) if args.layout_batch else []
@@ -230,14 +298,16 @@ def main(argv=None) -> int:
         for r in layouts:
             print(f"instruction {r['instruction_tokens']:2d} tokens, open_loop_steps {r['open_loop_steps']}: "
                   f"{1e3 * r['step_s']:7.1f} ms  {r['ratio_to_bytes_every_step']:5.2f}x")
-    compiled = compiled_step(args) if args.compile else None
+    compiled = compiled_step(args, paths) if args.compile else None
     if compiled:
-        print(f"\ntorch.compile, c2, batch {compiled['batch']}, an 8-step query per token: eager "
-              f"{1e3 * compiled['eager_step_s']:.1f} ms, compiled {1e3 * compiled['compiled_step_s']:.1f} ms "
-              f"({compiled['speedup']:.2f}x) after {compiled['compile_s']:.0f} s of compiling: "
-              f"{compiled['break_even_steps']:.0f} steps to break even")
+        c = compiled["cache"]
+        print(f"\ntorch.compile, c2, batch {compiled['batch']}, an 8-step query per token: first compiled step "
+              f"{compiled['first_compiled_step_s']:.1f} s (inductor cache: {c['fx_graph_hits']} hits, "
+              f"{c['fx_graph_misses']} misses; autograd cache: {c['autograd_hits']} hits, {c['autograd_misses']} misses)")
+        for v, s in compiled["step_s"].items():
+            print(f"{v:17s} {1e3 * s:7.1f} ms  {compiled['ratio_to_reference'][v]:5.2f}x")
     if args.json:
-        Path(args.json).write_text(json.dumps({"chunks": rows, "token_layouts": layouts, "compile": compiled},
+        Path(args.json).write_text(json.dumps({"paths": rows, "token_layouts": layouts, "compile": compiled},
                                               indent=1))
     return 0
 

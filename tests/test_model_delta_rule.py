@@ -55,15 +55,17 @@ def test_whole_sequence_delta_rule_gives_the_chunked_rules_outputs_and_gradients
         assert (grad - ref_grad).abs().max() <= 1e-5 * max(1.0, ref_grad.abs().max()), name
 
 
-def test_shifted_causal_conv_gives_the_convolutions_outputs_and_gradients():
+@pytest.mark.parametrize("with_bias, activation", [(False, "silu"), (True, "silu"), (False, None)])
+def test_shifted_causal_conv_gives_the_convolutions_outputs_and_gradients(with_bias, activation):
     _, conv = transformers_kernels()
     gen = torch.Generator().manual_seed(0)
     projected = torch.randn(3, 41, 192, generator=gen, requires_grad=True)  # (B, T, C), as the layer's projection
-    weight = torch.randn(192, 4, generator=gen)
-    ref, ref_grads = outputs_and_gradients(lambda x: conv(x.transpose(1, 2), weight, None, activation="silu"),
+    weight = torch.randn(192, 4, generator=gen)  # frozen, as the host's
+    bias = torch.randn(192, generator=gen) if with_bias else None
+    ref, ref_grads = outputs_and_gradients(lambda x: conv(x.transpose(1, 2), weight, bias, activation=activation),
                                            [projected])
     out, grads = outputs_and_gradients(
-        lambda x: delta_rule.shifted_causal_conv1d(x.transpose(1, 2), weight, None, "silu"), [projected])
+        lambda x: delta_rule.shifted_causal_conv1d(x.transpose(1, 2), weight, bias, activation), [projected])
     assert out.shape == ref.shape
     assert (out - ref).abs().max() <= 1e-5
     assert (grads[0] - ref_grads[0]).abs().max() <= 1e-5

@@ -27,7 +27,8 @@ function unchanged. Nothing of the layer's forward is copied.
 * **Causal depthwise convolution.** The layer hands its q/k/v projection to the convolution as a
   transposed view (channels before time); a depthwise kernel of 4 taps is four shifted
   multiply-adds over the contiguous (batch, time, channel) memory, which stays contiguous for the
-  layer's next transpose, instead of a copy, a oneDNN grouped convolution and a copy back.
+  layer's next transpose, instead of a copy, a oneDNN grouped convolution and a copy back; its
+  backward (:class:`ShiftedSiluConv`) is the same shifted sum.
 
 Both compute what transformers' reference code computes, to float32 rounding (tests/test_model_delta_rule.py);
 they round differently, so a policy trained with them differs from one trained without in late digits.
@@ -160,22 +161,57 @@ def takes_whole_sequence(query, initial_state, output_final_state: bool, kwargs:
             and "chunk_size" not in kwargs and kwargs.get("cu_seqlens") is None)
 
 
+def shifted_conv_forward(x: torch.Tensor, taps: torch.Tensor) -> torch.Tensor:
+    """The causal depthwise convolution of ``x`` (B, T, C) with ``taps`` (K, C): out[t] = sum_k
+    taps[k] * x[t - K + 1 + k], zeros before the start."""
+    seq_len, K = x.shape[1], taps.shape[0]
+    padded = F.pad(x, (0, 0, K - 1, 0))
+    out = padded[:, :seq_len] * taps[0]
+    for tap in range(1, K):
+        out = out + padded[:, tap:tap + seq_len] * taps[tap]
+    return out
+
+
+class ShiftedSiluConv(torch.autograd.Function):
+    """silu(:func:`shifted_conv_forward`) for frozen taps, with a hand-written backward: the
+    gradient is the same shifted sum over the padded output gradient, with the taps reversed
+    (autograd's would fill and scatter a padded buffer per tap)."""
+
+    @staticmethod
+    def forward(ctx, x, taps):
+        pre = shifted_conv_forward(x, taps)
+        ctx.save_for_backward(taps, pre)
+        return F.silu(pre)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out):
+        taps, pre = ctx.saved_tensors
+        seq_len, K = grad_out.shape[1], taps.shape[0]
+        grad_pre = F.pad(torch.ops.aten.silu_backward(grad_out, pre), (0, 0, 0, K - 1))
+        grad_x = grad_pre[:, K - 1:K - 1 + seq_len] * taps[0]
+        for tap in range(1, K):
+            grad_x = grad_x + grad_pre[:, K - 1 - tap:K - 1 - tap + seq_len] * taps[tap]
+        return grad_x, None
+
+
 def shifted_causal_conv1d(hidden_states, weight, bias=None, activation=None):
     """transformers' ``causal_conv1d_fn`` (depthwise, causal, dilation 1) as shifted multiply-adds:
     ``hidden_states`` (B, C, T), ``weight`` (C, K); returns (B, C, T) as a transposed view of
     contiguous (B, T, C) memory."""
     from transformers.activations import ACT2FN
 
-    seq_len, taps = hidden_states.shape[-1], weight.shape[-1]
-    x = F.pad(hidden_states.transpose(1, 2).to(weight.dtype), (0, 0, taps - 1, 0))  # (B, K - 1 + T, C)
-    w = weight.t()  # (K, C)
-    out = x[:, :seq_len] * w[0]
-    for tap in range(1, taps):
-        out = out + x[:, tap:tap + seq_len] * w[tap]
-    if bias is not None:
-        out = out + bias
-    if activation is not None:
-        out = ACT2FN[activation](out)
+    x = hidden_states.transpose(1, 2).to(weight.dtype)  # (B, T, C): the layer's contiguous projection
+    taps = weight.t()  # (K, C)
+    if (activation in ("silu", "swish") and bias is None and not weight.requires_grad
+            and not torch.compiler.is_compiling()):  # the compiler differentiates the forward itself
+        out = ShiftedSiluConv.apply(x, taps)
+    else:
+        out = shifted_conv_forward(x, taps)
+        if bias is not None:
+            out = out + bias
+        if activation is not None:
+            out = ACT2FN[activation](out)
     return out.to(hidden_states.dtype).transpose(1, 2)
 
 
