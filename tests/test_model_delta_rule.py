@@ -36,7 +36,7 @@ def outputs_and_gradients(fn, inputs, seed=1):
 @pytest.mark.parametrize("B, T, k_heads, v_heads, l2norm", [
     (3, 41, 4, 4, True),   # the tiny host's layout: instruction + 8-step queries
     (2, 1, 4, 4, True),
-    (2, 64, 2, 4, True),   # grouped value heads, the longest whole sequence
+    (2, delta_rule.WHOLE_SEQUENCE_MAX_TOKENS, 2, 4, True),   # grouped value heads, the longest whole sequence
     (2, 17, 4, 4, False),
 ])
 @pytest.mark.parametrize("chunk", [64, 16])
@@ -71,24 +71,50 @@ def test_shifted_causal_conv_gives_the_convolutions_outputs_and_gradients(with_b
     assert (grads[0] - ref_grads[0]).abs().max() <= 1e-5
 
 
+def autograd_nodes(tensor) -> set[str]:
+    """The class names of every node in ``tensor``'s backward graph."""
+    seen, names, todo = set(), set(), [tensor.grad_fn]
+    while todo:
+        node = todo.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        names.add(type(node).__name__)
+        todo.extend(next_node for next_node, _ in node.next_functions)
+    return names
+
+
 def test_training_calls_take_the_cpu_kernels_and_rollouts_keep_transformers_kernels():
     from transformers.models.qwen3_5 import modeling_qwen3_5
 
     chunked, _ = transformers_kernels()
+    installed = modeling_qwen3_5.torch_chunk_gated_delta_rule
     q, k, v, g, beta = random_gdn_inputs(2, 20, 4, 4, 16)
-    out, state = modeling_qwen3_5.torch_chunk_gated_delta_rule(q, k, v, g=g, beta=beta, use_qk_l2norm_in_kernel=True)
-    assert state is None
-    graph, node = [], out.grad_fn
-    while node is not None and len(graph) < 20:
-        graph.append(type(node).__name__)
-        node = node.next_functions[0][0] if node.next_functions else None
-    assert "WholeSequenceDeltaRuleBackward" in graph
+    out, state = installed(q, k, v, g=g, beta=beta, use_qk_l2norm_in_kernel=True)
+    assert state is None and "WholeSequenceDeltaRuleBackward" in autograd_nodes(out)
+    longer = random_gdn_inputs(2, delta_rule.WHOLE_SEQUENCE_MAX_TOKENS + 1, 4, 4, 16)
+    out, _ = installed(*longer[:3], g=longer[3], beta=longer[4], use_qk_l2norm_in_kernel=True)
+    assert "WholeSequenceDeltaRuleBackward" not in autograd_nodes(out)  # chunked, as transformers does
     with torch.no_grad():  # a rollout: transformers' chunked rule, in geocond's 16-token CPU chunks, bit for bit
-        ours = modeling_qwen3_5.torch_chunk_gated_delta_rule(q, k, v, g=g, beta=beta, initial_state=None,
-                                                            output_final_state=True, use_qk_l2norm_in_kernel=True)
+        ours = installed(q, k, v, g=g, beta=beta, initial_state=None, output_final_state=True,
+                         use_qk_l2norm_in_kernel=True)
         theirs = chunked(q, k, v, g=g, beta=beta, chunk_size=delta_rule.CPU_DELTA_RULE_CHUNK,
                          output_final_state=True, use_qk_l2norm_in_kernel=True)
     assert torch.equal(ours[0], theirs[0]) and torch.equal(ours[1], theirs[1])
+
+
+def test_training_convolutions_take_the_shifted_kernel_and_rollouts_keep_transformers_convolution():
+    from transformers.models.qwen3_5 import modeling_qwen3_5
+
+    _, conv = transformers_kernels()
+    installed = modeling_qwen3_5.causal_conv1d_fn
+    gen = torch.Generator().manual_seed(0)
+    projected = torch.randn(2, 30, 192, generator=gen, requires_grad=True)
+    weight = torch.randn(192, 4, generator=gen)
+    assert "ShiftedSiluConvBackward" in autograd_nodes(installed(projected.transpose(1, 2), weight, None, "silu"))
+    with torch.no_grad():
+        assert torch.equal(installed(projected.transpose(1, 2), weight, None, activation="silu"),
+                           conv(projected.transpose(1, 2), weight, None, activation="silu"))
 
 
 def test_tiny_host_trains_through_the_cpu_kernels_to_transformers_kernels_outputs_and_gradients():

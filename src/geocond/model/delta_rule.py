@@ -44,8 +44,10 @@ import torch.nn.functional as F
 # Tokens per chunk of transformers' chunked delta rule where it still runs on CPU (long sequences,
 # a recurrent state in or out). Its default, 64, is slower there (docs/benchmarks.md).
 CPU_DELTA_RULE_CHUNK = 16
-# The longest sequence the whole-sequence path takes; longer ones are chunked.
-WHOLE_SEQUENCE_MAX_TOKENS = 64
+# The longest sequence the whole-sequence path takes; longer ones are chunked. Its T x T products
+# cost as much as the chunked rule's at ~48-56 tokens (B = 16, 4 heads of 16; bench/bench_train.py's
+# training layout is ~40 tokens).
+WHOLE_SEQUENCE_MAX_TOKENS = 48
 L2NORM_EPS = 1e-6  # transformers' l2norm in the delta rule (FLA's value)
 
 
