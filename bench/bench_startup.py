@@ -26,7 +26,9 @@ The simulator's compiled scenes (:mod:`geocond.sim.scene_cache`) live in a folde
 a workflow's jobs after the first of a task do. The ``cold s`` column times this tree's simulator jobs
 again, each run with an empty cache folder of its own (it compiles the scene and stores it). Jobs with
 a start-up target (a host and simulator job to its first episode: at most 4 s) end the table with a
-line each: warm, cold and before medians, their CPU seconds, and whether the target is met.
+line each: warm, cold and before medians, their CPU seconds, the host's import floor (a process that
+only imports torch and transformers' Qwen3.5 modeling module, timed in the same rounds), and whether
+the target is met.
 
 The "before" revision (``--before``, default ``dafab0e``) is checked out with ``git worktree add``
 into a temporary folder and run with ``PYTHONPATH`` at its ``src`` (``--before-src DIR``: a source
@@ -73,6 +75,8 @@ SIM = {"camera_size": 32, "max_steps": 20}
 HOST_AND_SIM_TARGET_S = 4.0  # a host and simulator job, from its start to its first episode
 SCENE_CACHE_ENV = "GEOCOND_SCENE_CACHE"  # geocond.sim.scene_cache.CACHE_ENV (its trees may lack the module)
 SCENE_STORED = "[scene cache] stored"  # what a run logs when it compiled its scene and stored it
+# What a host job cannot start without: torch and transformers' Qwen3.5 modeling module (timed for the target line).
+HOST_IMPORT_FLOOR = "import torch, transformers.models.qwen3_5.modeling_qwen3_5"
 # The training loop's entry, before and after issue 19 moved it out of geocond.train.trainer.
 TRAIN_MARKERS = ("geocond.train.loop:train_policy", "geocond.train.trainer:train_policy")
 
@@ -232,7 +236,7 @@ def build_sim_inputs(root: Path, scene_cache: Path, log=print) -> None:
 # ---------------------------------------------------------------------------------------------
 # Timing
 # ---------------------------------------------------------------------------------------------
-def _env(src: Path, scene_cache: Path) -> dict[str, str]:
+def _env(src: Path, scene_cache: Path | str) -> dict[str, str]:
     env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
            SCENE_CACHE_ENV: str(scene_cache)}
     env.pop("PYTHONSTARTUP", None)
@@ -274,9 +278,18 @@ def time_job(job: Job, src: Path, cwd: Path, scene_cache: Path) -> dict:
     return {"seconds": seconds, "cpu_s": cpu, "scene_stored": SCENE_STORED in proc.stderr, **json.loads(reports[-1])}
 
 
+def time_host_import_floor(cwd: Path) -> dict:
+    """One fresh process that imports only :data:`HOST_IMPORT_FLOOR`: {"seconds", "cpu_s"}."""
+    env = _env(ROOT / "src", "off")  # it builds no scene
+    cpu, start = _children_cpu_s(), time.perf_counter()
+    subprocess.run([sys.executable, "-c", HOST_IMPORT_FLOOR], cwd=cwd, env=env, check=True, capture_output=True)
+    return {"seconds": time.perf_counter() - start, "cpu_s": _children_cpu_s() - cpu}
+
+
 def measure(jobs, trees: dict[str, Tree], cwd: Path, repeats: int, warm_cache: Path, log=print) -> list[dict]:
     """Per job and tree (label -> :class:`Tree`): the median start-up of ``repeats`` fresh processes,
-    the trees interleaved run by run so that a change in the machine's load hits them alike."""
+    the trees interleaved run by run so that a change in the machine's load hits them alike. A job
+    with a target also gets the host's import floor (``floor``), timed in the same rounds."""
     rows = []
     for job in jobs:
         labels = [label for label, tree in trees.items() if tree.times(job)]
@@ -290,15 +303,18 @@ def measure(jobs, trees: dict[str, Tree], cwd: Path, repeats: int, warm_cache: P
                 finally:
                     if tree.cold:
                         shutil.rmtree(cache, ignore_errors=True)
+            if job.target_s is not None:
+                runs.setdefault("floor", []).append(time_host_import_floor(cwd))
         row = {"job": job.name, "until": "first work" if job.markers else "end", "command": "geocond " + " ".join(job.argv),
                "target_s": job.target_s}
         for label, results in runs.items():
             row[label] = {"median_s": statistics.median(r["seconds"] for r in results),
                           "runs_s": [r["seconds"] for r in results],
-                          "cpu_median_s": statistics.median(r["cpu_s"] for r in results),
-                          "scene_stored": [r["scene_stored"] for r in results],
-                          "marker_reached": all(r["marker_reached"] for r in results),
-                          "imported": results[-1]["imported"]}
+                          "cpu_median_s": statistics.median(r["cpu_s"] for r in results)}
+            if label != "floor":
+                row[label] |= {"scene_stored": [r["scene_stored"] for r in results],
+                               "marker_reached": all(r["marker_reached"] for r in results),
+                               "imported": results[-1]["imported"]}
         rows.append(row)
         log(format_row(row, list(trees)))
     return rows
@@ -351,7 +367,7 @@ def format_row(row: dict, labels: list[str]) -> str:
 
 def format_target(row: dict) -> str:
     """One line for a job with a start-up target: the medians (and CPU seconds) warm, cold and before,
-    and whether the warm start-up meets the target."""
+    the host's import floor, and whether the warm start-up meets the target."""
     def cell(label, what):
         return f"{row[label]['median_s']:.2f} s {what} (CPU {row[label]['cpu_median_s']:.2f} s)"
 
@@ -360,6 +376,7 @@ def format_target(row: dict) -> str:
         parts.append(cell("cold", "cold"))
     if "before" in row:
         parts.append(cell("before", "before"))
+    parts.append(cell("floor", f"to {HOST_IMPORT_FLOOR!r} alone"))
     warm, target = row["after"]["median_s"], row["target_s"]
     missed = " (a warm run compiled its scene: the cache was not warm)" if any(row["after"]["scene_stored"]) else ""
     verdict = "met" if warm <= target and not missed else "not met"

@@ -84,3 +84,22 @@ def test_bench_rows_and_table_hold_both_trees_medians_and_their_ratio(tmp_path):
     assert header.split()[:6] == ["job", "until", "before", "s", "after", "s"]
     before, after = row["before"]["median_s"], row["after"]["median_s"]
     assert line.split()[3:6] == [f"{before:.2f}", f"{after:.2f}", f"{before / after:.2f}"]
+
+
+@pytest.mark.sim
+def test_a_host_and_simulator_job_is_timed_with_a_warm_and_a_cold_scene_cache_against_its_target(tmp_path):
+    out = tmp_path / "rows.json"
+    printed = run(BENCH, "--jobs", "evaluate main c0 (tiny host)", "--before", "none", "--repeats", "1",
+                  "--inputs", str(tmp_path / "inputs"), "--json", str(out)).stdout.splitlines()
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["target_s"] == 4.0 and row["after"]["marker_reached"] and row["cold"]["marker_reached"]
+    # the warm runs load the scene the inputs' jobs stored; each cold run compiles and stores its own
+    assert row["after"]["scene_stored"] == [False] and row["cold"]["scene_stored"] == [True]
+    assert all(row[label]["cpu_median_s"] > 0 for label in ("after", "cold", "floor"))
+    (header,) = [ln for ln in printed if ln.startswith("job ")]
+    assert header.split()[2:6] == ["after", "s", "cold", "s"]
+    (line,) = [ln for ln in printed if ln.startswith("start-up of evaluate main c0 (tiny host)")]
+    warm = row["after"]["median_s"]
+    assert f"{warm:.2f} s with a warm scene cache" in line and f"{row['cold']['median_s']:.2f} s cold" in line
+    assert f"{row['floor']['median_s']:.2f} s to " in line
+    assert line.endswith("target 4 s: met" if warm <= 4 else "target 4 s: not met")
