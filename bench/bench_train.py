@@ -21,6 +21,7 @@ LIBERO-Spatial lengths (``--min-len``..``--max-len`` control steps), on the tiny
     python bench/bench_train.py                      # c0 and c2, batches 1 4 8; token layouts at batch 16
     python bench/bench_train.py --batches 4 --steps 20 --json train.json
     python bench/bench_train.py --conditions c2 --batches 16 --open-loop-steps 8 --compile   # and torch.compile
+    python bench/bench_train.py --batches 16 --open-loop-steps 8 --layout-batch 0 --diverge 300  # do trained policies change?
 
 One torch thread, as the workflow's training jobs (``train.threads``). Run it on a quiet machine:
 another process on the same cores slows both paths, so only the ratio of one run means anything
@@ -259,6 +260,36 @@ def compiled_step(args, paths) -> dict:
                       "autograd_misses": cache["aot_autograd"].get("autograd_cache_miss", 0)}}
 
 
+def divergence(args, paths) -> dict:
+    """The same policy trained ``--diverge`` steps from the same initial weights on the same batches
+    (c2, batch 16, the trainer's schedule at lr 3e-3), once under each code path: the plain L1 of
+    every step and the largest weight difference at the end. The paths round differently; how far
+    training carries that is what decides whether trained policies, and their records, change."""
+    import copy
+
+    import torch
+
+    from geocond.train.loop import make_optimizer, optimization_step
+
+    setup = TrainingSetup("c2", 16, 24, args)
+    setup.cfg.steps, setup.cfg.lr = args.diverge, 3e-3
+    batcher = setup.batcher(18, 8)
+    batches = [batcher.sample() for _ in range(args.diverge)]
+    initial = copy.deepcopy(setup.policy.state_dict())
+    curves, weights = {}, {}
+    with KernelSwitch(paths) as switch:
+        for name in PATHS:
+            setup.policy.load_state_dict(initial)
+            params, optimizer, scheduler = make_optimizer(setup.policy, setup.cfg)  # bit-identical to the loops
+            switch.use(name, timed=False)
+            curves[name] = [float(optimization_step(setup.policy, b, params, optimizer, scheduler, setup.cfg))
+                            for b in batches]
+            weights[name] = [p.detach().clone() for p in params]
+    return {"steps": args.diverge, "l1": curves,
+            "max_weight_difference": max(float((p - q).abs().max()) for p, q in zip(*weights.values())),
+            "max_weight": max(float(p.abs().max()) for p in weights["reference"])}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--conditions", nargs="+", default=["c0", "c2"])
@@ -272,6 +303,8 @@ def main(argv=None) -> int:
                     help="control steps per token in the batch-size rows (1: a token per step; the runs use 8)")
     ap.add_argument("--compile", action="store_true",
                     help="also time torch.compile of geocond's path against both eager paths (c2, --layout-batch)")
+    ap.add_argument("--diverge", type=int, default=0, metavar="STEPS",
+                    help="also train STEPS steps under each path from the same start (0: skip)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -306,9 +339,18 @@ def main(argv=None) -> int:
               f"{c['fx_graph_misses']} misses; autograd cache: {c['autograd_hits']} hits, {c['autograd_misses']} misses)")
         for v, s in compiled["step_s"].items():
             print(f"{v:17s} {1e3 * s:7.1f} ms  {compiled['ratio_to_reference'][v]:5.2f}x")
+    diverged = divergence(args, paths) if args.diverge else None
+    if diverged:
+        ref, ours = diverged["l1"]["reference"], diverged["l1"]["geocond"]
+        print(f"\ntraining c2 from the same start on the same batches, plain L1 (reference / geocond):")
+        for step in sorted({1, 10, 50, 100, 200, len(ref)} & set(range(1, len(ref) + 1))):
+            print(f"step {step:5d}: {ref[step - 1]:.8f} / {ours[step - 1]:.8f}  "
+                  f"difference {abs(ref[step - 1] - ours[step - 1]):.1e}")
+        print(f"largest weight difference after {len(ref)} steps: {diverged['max_weight_difference']:.2e} "
+              f"(largest weight {diverged['max_weight']:.2f})")
     if args.json:
-        Path(args.json).write_text(json.dumps({"paths": rows, "token_layouts": layouts, "compile": compiled},
-                                              indent=1))
+        Path(args.json).write_text(json.dumps({"paths": rows, "token_layouts": layouts, "compile": compiled,
+                                               "divergence": diverged}, indent=1))
     return 0
 
 
