@@ -3,15 +3,19 @@
 robosuite's ``env.step`` runs ``control_timestep / model_timestep`` (25) substeps; each calls
 ``mj_forward`` in ``env.step``, again in the controller's ``update``, then ``mj_step``, which
 computes the forward dynamics a third time; around them run the robot classes' Python and every
-observable's update. :func:`control_step` instead runs MuJoCo's split step per substep:
+observable's update. :class:`SplitStep` instead runs MuJoCo's split step per substep:
 
 * ``mj_step1`` computes the position- and velocity-dependent quantities (kinematics, site
   Jacobian, mass matrix, bias forces) the controller reads;
-* the OSC torques and the gripper command are computed from them with robosuite's own
-  expressions, in its operation order (its numba-compiled ``opspace_matrices``,
-  ``orientation_error`` and ``nullspace_torques``, the goal from the controller's own
-  ``set_goal``; numpy for what robosuite computes in numpy, as BLAS and numba may round a
-  product differently), written to ``ctrl``;
+* then what robosuite's controller, robot and gripper compute from them, with robosuite's own
+  arithmetic in its order and its memory layouts, written to ``ctrl``: its numba functions
+  (``opspace_matrices``, ``nullspace_torques``, ``orientation_error``) as they are; the products it
+  takes in numpy (the end-effector velocities, the decoupled wrench, the joint torques) in numpy
+  (numpy's BLAS and numba's, scipy's, may round a product differently, and BLAS rounds a product
+  with a Fortran-ordered matrix differently from one with the same values in C order); the
+  elementwise steps and copies in small numba loops (they round alike: no fused multiply-add
+  without fastmath; compiled on first use, ~1 s, and cached beside this module); the goal from the
+  controller's own ``set_goal``;
 * ``mj_step2`` finishes the step (actuation, acceleration, constraints, Euler integration).
 
 For the Euler integrator ``mj_step1`` + ``mj_step2`` is ``mj_step``, and ``mj_forward`` on an
@@ -48,9 +52,9 @@ from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, o
 
 
 def check_supported(env) -> None:
-    """Raise :class:`GeocondError` naming what differs from the set-up :func:`control_step`
+    """Raise :class:`GeocondError` naming what differs from the set-up :class:`SplitStep`
     reproduces: one robot, OSC_POSE (fixed impedance, delta control, uncoupled, no
-    interpolators), a :class:`PandaGripper`, the Euler integrator, a 7-d action."""
+    interpolators), a :class:`PandaGripper`, the Euler integrator."""
     problems = []
     if len(env.robots) != 1:
         problems.append(f"{len(env.robots)} robots (expected 1)")
@@ -167,7 +171,8 @@ class _Binding:
 
 @numba.njit(cache=True)
 def _clip(x, low, high):
-    """``np.clip`` of one float: a NaN stays NaN, else (x > low ? x : low) < high ? ... : high."""
+    """numpy's clip of one float, in its order: a NaN stays NaN; the larger of x and low (x if
+    ``x > low``), then the smaller of that and high."""
     if np.isnan(x):
         return x
     x = x if x > low else low
@@ -210,9 +215,10 @@ def _apply_torques(joint_torques, qfrc_bias, qvel_index, nullspace, torque_low, 
                    gripper_increment, gripper_bias, gripper_weight, ctrl, arm_actuators, gripper_actuators,
                    torques, clipped, command):
     """The end of ``run_controller`` (plus gravity compensation, plus nullspace torques), then
-    ``SingleArm.control``: the torques clipped to the actuators' range, ``PandaGripper.format_action``'s incremental command (``current + increment``, clipped to
-    [-1, 1]; a fresh command has one value, broadcast) and ``grip_action``'s scaling, both written to
-    ``ctrl``; the torques, clipped torques and command into the last three arrays."""
+    ``SingleArm.control``: the torques clipped to the actuators' range, ``PandaGripper.format_action``'s
+    incremental command (``current + increment`` clipped to [-1, 1]; a fresh command has one value,
+    broadcast) and ``grip_action``'s scaling, both written to ``ctrl``; the torques, clipped torques
+    and command into the last three arrays."""
     for k in range(len(qvel_index)):
         t = joint_torques[k] + qfrc_bias[qvel_index[k]]
         t += nullspace[k]
