@@ -225,7 +225,7 @@ def test_evaluate_rejects_episodes_that_are_not_a_positive_number(tmp_path, caps
     with pytest.raises(SystemExit) as info:
         cli_main(EVALUATE + ["--episodes", value, "--out", str(tmp_path / "cell.jsonl")])
     assert info.value.code == 2
-    assert "argument --episodes: expected a positive whole number" in capsys.readouterr().err
+    assert "argument --episodes: expected a whole number >= 1" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
 
 

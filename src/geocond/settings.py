@@ -51,18 +51,26 @@ def add_run_options(parser, sections: tuple[str, ...], out_help: str, manifest: 
     parser.set_defaults(settings_sections=tuple(sections))
 
 
-def seed_value(text: str) -> int:
-    """An argparse type for a ``--seed``: a whole number >= 0 (numpy's default_rng takes no negative
-    seed, and the records' seeds are >= 0)."""
-    import argparse
+def whole_number_at_least(minimum: int, why: str = ""):
+    """An argparse type: a whole number >= ``minimum``; ``why`` (optional) says why."""
 
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {value}")
-    return value
+    def parse(text: str) -> int:
+        import argparse
+
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            reason = f" ({why})" if why else ""
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}{reason}, got {value}")
+        return value
+
+    return parse
+
+
+# numpy's default_rng takes no negative seed, and the records' seeds are >= 0
+seed_value = whole_number_at_least(0)
 
 
 class RunSettings:

@@ -7,18 +7,11 @@ from __future__ import annotations
 
 import argparse
 
-from geocond.settings import add_run_options, seed_value
+from geocond.settings import add_run_options, seed_value, whole_number_at_least
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: a whole number >= 1 (0 would write an empty cell, -1 drop the last state)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive whole number (at least 1), got {value}")
-    return value
+# counts and sizes: 0 episodes would write an empty cell, -1 would drop the last state
+positive_int = whole_number_at_least(1)
 
 
 def episodes_value(text: str) -> int | None:
