@@ -224,7 +224,7 @@ def token_layouts(args) -> list[dict]:
 
 def compiled_step(args, paths) -> dict:
     """Both code paths eager and geocond's under ``torch.compile`` (inductor, static shapes),
-    interleaved on one fixed batch of the default run's layout (c2, batch ``--layout-batch``, 18
+    interleaved on one fixed batch of the default run's layout (c2, batch ``--compile-batch``, 18
     instruction tokens, a token per 8-step query): the first compiled step's seconds (a cold or warm
     compile cache, as the counters say: inductor's cache is ``TORCHINDUCTOR_CACHE_DIR``), the steady
     steps, and the ratios to reference. Dynamic shapes do not compile on this torch (an inductor
@@ -232,7 +232,7 @@ def compiled_step(args, paths) -> dict:
     import torch
     from torch._dynamo.utils import counters
 
-    setup = TrainingSetup("c2", args.layout_batch, args.layout_batch, args)
+    setup = TrainingSetup("c2", args.compile_batch, args.compile_batch, args)
     batch = setup.batcher(18, 8).sample()
     eager = setup.policy.forward
     compiled = torch.compile(setup.policy.forward, dynamic=False)
@@ -252,7 +252,7 @@ def compiled_step(args, paths) -> dict:
         cache = {k: dict(counters[k]) for k in ("inductor", "aot_autograd")}
         rows = interleaved(run, list(variants), args.steps, args.warmup)
     med = {v: statistics.median(r["step"] for r in rs) for v, rs in rows.items()}
-    return {"batch": args.layout_batch, "step_s": med, "ratio_to_reference": {v: med["reference"] / s for v, s in med.items()},
+    return {"batch": args.compile_batch, "step_s": med, "ratio_to_reference": {v: med["reference"] / s for v, s in med.items()},
             "first_compiled_step_s": compile_s,
             "cache": {"fx_graph_hits": cache["inductor"].get("fxgraph_cache_hit", 0),
                       "fx_graph_misses": cache["inductor"].get("fxgraph_cache_miss", 0),
@@ -302,7 +302,8 @@ def main(argv=None) -> int:
     ap.add_argument("--open-loop-steps", type=int, default=1,
                     help="control steps per token in the batch-size rows (1: a token per step; the runs use 8)")
     ap.add_argument("--compile", action="store_true",
-                    help="also time torch.compile of geocond's path against both eager paths (c2, --layout-batch)")
+                    help="also time torch.compile of geocond's path against both eager paths (c2, --compile-batch)")
+    ap.add_argument("--compile-batch", type=int, default=16)
     ap.add_argument("--diverge", type=int, default=0, metavar="STEPS",
                     help="also train STEPS steps under each path from the same start (0: skip)")
     ap.add_argument("--json", default=None)
