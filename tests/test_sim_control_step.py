@@ -119,6 +119,25 @@ def test_split_step_records_the_experts_demonstrations_to_the_bit(pair0):
         _rollout_alike(stock, split, a.actions)
 
 
+def test_split_step_follows_a_rebuilt_scene(pair0):
+    """An official demonstration's scene is rebuilt from its XML (a new model, data, robot and
+    controller): the split step binds to the new ones, and the two steps still agree."""
+    from geocond.data.expert import run_expert
+
+    stock, split = pair0
+    rollout = run_expert(stock, 3, seed=3, max_steps=30)
+    assert np.array_equal(run_expert(split, 3, seed=3, max_steps=30).states, rollout.states)
+    xml = stock.model_xml()
+    before = split.sim.model._model
+    models = []
+    for env in (stock, split):
+        env.start_from_state(rollout.states[0], model_file=xml, seed=3)
+        models.append(env.sim.model._model)
+    assert not _differences(stock, split)
+    _rollout_alike(stock, split, rollout.actions)
+    assert models[1] is not before and split._control_step._b.model is models[1]
+
+
 def test_a_one_ulp_change_in_the_controller_is_caught(pair0, monkeypatch):
     """The comparison above is sharp: one ulp more desired force in one substep of one control
     step shows in the state right after it."""
