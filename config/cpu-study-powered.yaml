@@ -16,8 +16,3 @@ data:
   demos_per_task: 50      # 35 train + 15 held out: all 50 of LIBERO-Spatial's initial states per task
   n_train: 35
   n_heldout: 15
-
-# The paper's policy inputs (Sec. 2, Table 1): 7 previous actions, no input-projection bias.
-policy:
-  prev_action_steps: 7
-  input_proj_bias: false

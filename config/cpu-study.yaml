@@ -1,4 +1,4 @@
-# CPU study (issue 22): the paper's protocol at its own episode counts on one 2-core CPU machine,
+# CPU study: the paper's protocol at its own episode counts on one 2-core CPU machine,
 # with the tiny random-init host and scripted demonstrations (nothing downloaded). docs/results.md
 # has its measured results beside the paper's. Merged over config/config.yaml:
 #   snakemake -j2 all --configfile config/cpu-study.yaml
@@ -12,6 +12,11 @@ data:
   demos_per_task: 45      # 35 train + 10 held out
   n_train: 35
   n_heldout: 10
+
+# The paper's policy inputs (Sec. 2, Table 1): 7 previous actions, no input-projection bias.
+policy:
+  prev_action_steps: 7
+  input_proj_bias: false
 
 # Chosen from the training curves and the fit check of a probe on this data (c2, seed 0; docs/design.md,
 # "Training budgets"), not from held-out rates: at 2,400 steps L1 0.018 and still falling, own

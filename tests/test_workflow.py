@@ -284,6 +284,25 @@ def test_cpu_study_dry_run_plans_the_papers_episode_counts(workdir):
     assert '"steps":3000' in out and '"steps":1200' in out  # the study's and the state policies' budgets
 
 
+def test_powered_cpu_study_dry_run_plans_six_seeds_fifteen_held_out_states_and_the_papers_inputs(workdir):
+    from geocond.analysis.stats import detectable_difference_pp
+
+    proc = snakemake("-n", "-p", "all", "--configfile", "config/cpu-study.yaml", "config/cpu-study-powered.yaml",
+                     cwd=workdir)
+    counts, out = job_counts(proc.stdout), proc.stdout
+    assert counts["demos"] == 3 and "--n 50 " in out  # 35 train + 15 held out: all 50 initial states
+    assert "--n-train 35 --n-heldout 15" in out
+    assert counts["train"] == 6 * 6 and counts["train_state_policy"] == 3
+    # 6 conditions x 6 seeds x 3 tasks x 15 held-out states = 270 pairs per condition
+    assert planned_cells(out) == {"main": 108, "fit": 108, "layout": 4 * 2, "knockout": 2 * 3, "frame": 3}
+    train_commands = [line for line in out.splitlines() if "geocond train --policy " in line
+                      and "--policy state-" not in line]
+    assert len(train_commands) == 36
+    assert all('"prev_action_steps":7' in line and '"input_proj_bias":false' in line for line in train_commands)
+    # at the discordance the paper's contrasts had (up to 34%), 270 pairs detect 10 pp or less
+    assert detectable_difference_pp(6 * 3 * 15, 0.30) <= 10.0
+
+
 def test_supplied_records_run_only_the_analysis(tmp_path, workdir):
     (tmp_path / "recs").mkdir()
     (tmp_path / "recs" / "main.jsonl").write_text("{}\n")
