@@ -282,6 +282,7 @@ def test_cpu_study_dry_run_plans_the_papers_episode_counts(workdir):
     assert counts["evaluate_main"] == 54 and counts["evaluate"] == 6 and counts["evaluate_layout"] == 8
     assert out.count("--variants 0 45 90 --episodes 10") == 3  # 3 policies x 3 angles x 10 training states
     assert '"steps":3000' in out and '"steps":1200' in out  # the study's and the state policies' budgets
+    assert '"input_proj_bias":false' in out and '"prev_action_steps":7' in out  # the paper's policy inputs
 
 
 def test_powered_cpu_study_dry_run_plans_six_seeds_fifteen_held_out_states_and_the_papers_inputs(workdir):
