@@ -305,8 +305,8 @@ def measure(jobs, trees: dict[str, Tree], cwd: Path, repeats: int, warm_cache: P
                         shutil.rmtree(cache, ignore_errors=True)
             if job.target_s is not None:
                 runs.setdefault("floor", []).append(time_host_import_floor(cwd))
-        row = {"job": job.name, "until": "first work" if job.markers else "end", "command": "geocond " + " ".join(job.argv),
-               "target_s": job.target_s}
+        row = {"job": job.name, "until": "first work" if job.markers else "end",
+               "command": "geocond " + " ".join(job.argv), "target_s": job.target_s}
         for label, results in runs.items():
             row[label] = {"median_s": statistics.median(r["seconds"] for r in results),
                           "runs_s": [r["seconds"] for r in results],

@@ -158,8 +158,8 @@ def test_the_cache_folder_follows_the_environment(tmp_path, monkeypatch):
     monkeypatch.setenv(scene_cache.CACHE_ENV, str(tmp_path))
     assert scene_cache.default_folder() == tmp_path
     monkeypatch.delenv(scene_cache.CACHE_ENV)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert scene_cache.default_folder() == tmp_path / "xdg/geocond/scenes"
+    monkeypatch.setenv("GEOCOND_CACHE", str(tmp_path / "geocond"))  # geocond's cache folder
+    assert scene_cache.default_folder() == tmp_path / "geocond/scenes"
 
 
 def test_robosuite_compiles_through_the_cache_only_inside_the_block(tmp_path):

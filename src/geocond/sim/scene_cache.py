@@ -16,18 +16,20 @@ several times faster. :class:`SceneCache` keeps one entry per scene:
   ``model_file``). An entry whose format, key, version, size or SHA-256 does not match is refused
   (a corrupt, truncated, tampered or foreign file), and the scene is compiled anew and stored again.
   Each file is written to a temporary file and renamed, so concurrent jobs never read a partial one.
-* **Folder**: ``$GEOCOND_SCENE_CACHE``, else ``$XDG_CACHE_HOME/geocond/scenes`` (default
-  ``~/.cache/geocond/scenes``), beside LIBERO's config (:mod:`geocond.sim.libero_setup`);
+* **Folder**: ``$GEOCOND_SCENE_CACHE``, else ``scenes`` in geocond's cache folder ``$GEOCOND_CACHE``
+  (default ``~/.cache/geocond``, beside the decimated meshes of :mod:`geocond.sim.render_meshes`);
   ``GEOCOND_SCENE_CACHE=off`` compiles every scene. An entry is ~285 MB for a LIBERO-Spatial task
   (its textures); delete the folder to reclaim it. A cache that cannot be written only costs time.
+  Only the scene a task is built with goes through it (:class:`geocond.sim.env.LiberoTaskEnv`), not
+  the per-demonstration scenes of ``load_model_xml``: one entry per task, not one per demonstration.
 
 The loaded model equals the compiled one array by array (``tests/test_sim_scene_cache.py`` checks
 the states of a rollout are bit-identical), so records do not depend on whether the cache was warm.
 
 :func:`compiling_through` routes robosuite's scene compiles (``MjSim.from_xml_string`` in
-``robosuite.environments.base``) through a cache while a ``with`` block runs; in both cases the sim is a
-``SceneSim`` (:func:`scene_sim_class`), whose ``model.get_xml()`` is the XML saved right after the compile (robosuite's
-own asks MuJoCo for the last XML this process parsed, which a cache hit never parses).
+``robosuite.environments.base``) through a cache while a ``with`` block runs. Hit or miss, the sim is a
+``SceneSim`` (:func:`scene_sim_class`), whose ``model.get_xml()`` is the XML saved right after the
+compile (robosuite's own asks MuJoCo for the last XML this process parsed, which a hit never parses).
 """
 
 from __future__ import annotations
@@ -45,9 +47,8 @@ import threading
 from pathlib import Path
 from typing import Callable
 
-from geocond.sim.libero_setup import DEFAULT_CONFIG_DIR
-
 CACHE_ENV = "GEOCOND_SCENE_CACHE"
+CACHE_ROOT_ENV = "GEOCOND_CACHE"  # geocond's cache folder (geocond.sim.render_meshes reads it too)
 FORMAT = "geocond-scene-1"  # this entry format; also part of every key
 HEADER_SUFFIX, MODEL_SUFFIX = ".json", ".mjb"
 _FILE_ATTR = re.compile(r'\bfile="([^"]*)"')
@@ -59,8 +60,7 @@ def default_folder() -> Path | None:
     value = os.environ.get(CACHE_ENV)
     if value is not None:
         return None if value.strip().lower() in ("", "off", "0", "none") else Path(value).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg).expanduser() / "geocond" if xdg else DEFAULT_CONFIG_DIR.parent) / "scenes"
+    return Path(os.environ.get(CACHE_ROOT_ENV, Path.home() / ".cache" / "geocond")).expanduser() / "scenes"
 
 
 def scene_key(xml: str) -> str:
