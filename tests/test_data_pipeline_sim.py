@@ -71,6 +71,8 @@ def test_official_demos_replay_from_their_model_file_compiling_each_scene_once(m
     XML twice in a row is compiled once, and the replays are identical."""
     import dataclasses
 
+    monkeypatch.setenv("GEOCOND_SCENE_CACHE", "off")  # count robosuite's own compile of the task's scene
+
     from geocond.sim.libero_setup import ensure_libero
 
     ensure_libero()  # MUJOCO_GL=egl before mujoco is imported

@@ -87,6 +87,7 @@ def test_bench_rows_and_table_hold_both_trees_medians_and_their_ratio(tmp_path):
 
 
 @pytest.mark.sim
+@pytest.mark.slow  # builds inputs and starts the job cold and warm: ~95 s
 def test_a_host_and_simulator_job_is_timed_with_a_warm_and_a_cold_scene_cache_against_its_target(tmp_path):
     out = tmp_path / "rows.json"
     printed = run(BENCH, "--jobs", "evaluate main c0 (tiny host)", "--before", "none", "--repeats", "1",
