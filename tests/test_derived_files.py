@@ -51,14 +51,20 @@ def vision_for(cache, out):
     return out
 
 
+def demos_manifest_and_cache(folder):
+    """Fake demos of task 0 -> manifest -> frame cache under ``folder`` (the current directory), as
+    the workflow lays them out (relative paths)."""
+    write_fake(folder / "demos" / "task0.hdf5", 0, 4, np.random.default_rng(0))
+    manifest = folder / "manifest.json"
+    make_manifest(["demos/task0.hdf5"], 2, 5, seed=0, out=manifest)
+    return manifest, cache_for(manifest, folder / "cache" / "task0.h5")
+
+
 @pytest.fixture
 def files(tmp_path, monkeypatch):
     """Demos -> manifest -> cache -> vision features, as the workflow lays them out (relative paths)."""
     monkeypatch.chdir(tmp_path)
-    write_fake(tmp_path / "demos" / "task0.hdf5", 0, 4, np.random.default_rng(0))
-    manifest = tmp_path / "manifest.json"
-    make_manifest(["demos/task0.hdf5"], 2, 5, seed=0, out=manifest)
-    cache = cache_for(manifest, tmp_path / "cache" / "task0.h5")
+    manifest, cache = demos_manifest_and_cache(tmp_path)
     vision = vision_for(cache, tmp_path / "vision" / "task0.h5")
     return manifest, cache, vision
 

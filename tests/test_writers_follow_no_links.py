@@ -114,15 +114,10 @@ TRAIN = {"steps": 4, "batch_size": 2, "lr": 1e-3, "warmup_steps": 1, "log_every"
 @pytest.fixture
 def training_files(tmp_path, monkeypatch):
     """Demos -> manifest -> a state policy's frame cache (no simulator, no vision features)."""
-    from geocond.data.manifest import make_manifest
-    from test_data_manifest import write_fake
-    from test_derived_files import cache_for
+    from test_derived_files import demos_manifest_and_cache
 
     monkeypatch.chdir(tmp_path)
-    write_fake(tmp_path / "demos" / "task0.hdf5", 0, 4, np.random.default_rng(0))
-    manifest = tmp_path / "manifest.json"
-    make_manifest(["demos/task0.hdf5"], 2, 5, seed=0, out=manifest)
-    return manifest, cache_for(manifest, tmp_path / "cache" / "task0.h5")
+    return demos_manifest_and_cache(tmp_path)
 
 
 def train(manifest, cache, out) -> int:
