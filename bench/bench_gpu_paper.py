@@ -42,6 +42,7 @@ instruction) or a checkpoint folder (``geocond checkpoint``; its tokenizer is us
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import json
 import os
@@ -262,7 +263,7 @@ def bench_condition(condition: str, args, profile: dict, device) -> dict:
             B, T = batch.inputs.vision.shape[:2]
             L = batch.inputs.instruction_ids.shape[1]
             N = L + T
-            flops = count_linear_flops(policy, lambda: optimization_step(policy, batch, params, optimizer, scheduler, cfg))
+            flops = count_linear_flops(policy, functools.partial(optimization_step, policy, batch, params, optimizer, scheduler, cfg))
             g = gate_flops(policy, B, N)
             flops.add("trainable", g, g)  # the weights' gradient; the features need none
             c = core_flops(backbone.text_config, B, N)

@@ -267,8 +267,6 @@ def divergence(args, paths) -> dict:
     training carries that is what decides whether trained policies, and their records, change."""
     import copy
 
-    import torch
-
     from geocond.train.loop import make_optimizer, optimization_step
 
     setup = TrainingSetup("c2", 16, 24, args)
@@ -343,7 +341,7 @@ def main(argv=None) -> int:
     diverged = divergence(args, paths) if args.diverge else None
     if diverged:
         ref, ours = diverged["l1"]["reference"], diverged["l1"]["geocond"]
-        print(f"\ntraining c2 from the same start on the same batches, plain L1 (reference / geocond):")
+        print("\ntraining c2 from the same start on the same batches, plain L1 (reference / geocond):")
         for step in sorted({1, 10, 50, 100, 200, len(ref)} & set(range(1, len(ref) + 1))):
             print(f"step {step:5d}: {ref[step - 1]:.8f} / {ours[step - 1]:.8f}  "
                   f"difference {abs(ref[step - 1] - ours[step - 1]):.1e}")

@@ -188,7 +188,8 @@ def test_episode_records_equal_a_local_runs_in_every_field_but_wall_time(slurm_r
     through_slurm, local = episode_records(slurm_run["workdir"]), episode_records(local_run["workdir"])
     assert through_slurm and sum(map(len, through_slurm.values())) > 0
     assert through_slurm == local
-    summary = lambda w: json.loads((w / "results/analysis/summary.json").read_text())
+    def summary(w):
+        return json.loads((w / "results/analysis/summary.json").read_text())
     assert summary(slurm_run["workdir"]) == summary(local_run["workdir"])
 
 
@@ -204,8 +205,9 @@ def test_a_training_job_cancelled_while_running_is_retried_and_the_workflow_comp
     assert [row["State"] for row in retries] == ["COMPLETED"]
     # Every training summary, the retried run's too, equals the local run's (times aside): the
     # cancelled attempt left nothing that changed the result.
-    summaries = lambda w: {str(p.relative_to(w)): without_wall_times(json.loads(p.read_text()))
-                           for p in sorted((w / "results/train").rglob("summary.json"))}
+    def summaries(w):
+        return {str(p.relative_to(w)): without_wall_times(json.loads(p.read_text()))
+                for p in sorted((w / "results/train").rglob("summary.json"))}
     assert summaries(slurm_run["workdir"]) == summaries(local_run["workdir"])
     assert (slurm_run["workdir"] / "results/analysis/summary.json").is_file()
 

@@ -60,8 +60,8 @@ def test_smoke_run_analyses_the_records_it_produced(smoke_run, tmp_path):
     contrasts = [tuple(c) for c in yaml.safe_load((smoke_run / "config/config.yaml").read_text())["analysis"]["contrasts"]]
     training = [smoke_run / f"results/train/{c}/seed{s}/summary.json"
                 for c in smoke["study"]["conditions"] for s in smoke["study"]["seeds"]]
-    again = run_analysis([smoke_run / "results/eval"], tmp_path / "again", baseline="c0", contrasts=contrasts,
-                         training=training)
+    run_analysis([smoke_run / "results/eval"], tmp_path / "again", baseline="c0", contrasts=contrasts,
+                 training=training)
     assert json.loads((tmp_path / "again/summary.json").read_text()) == summary
     assert list(summary["training"]) == smoke["study"]["conditions"]
     for table in ("main", "cells", "sensitivity", "layout", "frame", "knockout", "fit", "training"):
@@ -88,8 +88,8 @@ def test_targeted_rerun_recomputes_only_that_cell_and_its_consumers(smoke_run):
     snakemake(smoke_run, "-j2", cell, "--forcerun", cell)
     assert {f: (smoke_run / f).stat().st_mtime_ns for f in others} == before
     # the one job reran (with its task's fit cell) and rolled the same episodes out again
-    without_wall_times = lambda text: [{k: v for k, v in json.loads(line).items() if k != "wall_s"}
-                                       for line in text.splitlines()]
+    def without_wall_times(text):
+        return [{k: v for k, v in json.loads(line).items() if k != "wall_s"} for line in text.splitlines()]
     again = (smoke_run / cell).read_text()
     assert again != records and without_wall_times(again) == without_wall_times(records)
 

@@ -159,8 +159,8 @@ def summarize_main(recs: Sequence[EpisodeRecord], baseline: str, extra: Sequence
             seed[1] += 1
         vs = None
         if c != baseline:
-            w, l = stats.paired_counts(success[c], success[baseline])
-            vs = {"wins": w, "losses": l, "p": stats.mcnemar_p(w, l)}
+            wins, losses = stats.paired_counts(success[c], success[baseline])
+            vs = {"wins": wins, "losses": losses, "p": stats.mcnemar_p(wins, losses)}
         out_conditions[c] = {
             "successes": g["successes"],
             "n": g["n"],
