@@ -235,16 +235,18 @@ def seed_level_test(a: Mapping[PairKey, bool], b: Mapping[PairKey, bool], keys, 
     binomial)."""
     import numpy as np
 
-    keys = list(keys)
-    seeds = sorted({k[0] for k in keys})
-    per_seed = {s: diff_pp(a, b, [k for k in keys if k[0] == s]) for s in seeds}
-    d = np.array(list(per_seed.values()))
-    within = []
+    by_seed: dict[int, list] = {}
+    for k in keys:
+        by_seed.setdefault(k[0], []).append(k)
+    seeds = sorted(by_seed)
+    per_seed, within = {}, []
     for s in seeds:
-        ks = [k for k in keys if k[0] == s]
+        ks = by_seed[s]
         wins, losses = paired_counts(a, b, ks)
+        per_seed[s] = diff_pp(a, b, ks)
         share = (wins + losses) / len(ks)
         within.append((share - ((wins - losses) / len(ks)) ** 2) / len(ks) * 1e4)
+    d = np.array(list(per_seed.values()))
     sd = float(d.std(ddof=1)) if d.size > 1 else None
     within_var = float(np.mean(within)) if within else None
     between = None if sd is None else float(np.sqrt(max(sd**2 - within_var, 0.0)))
