@@ -1,4 +1,4 @@
-"""Per-step cost of the online features: constant in t (issue 8's O(1) requirement).
+"""Per-step cost of the online features: constant in t (O(1) per step).
 
     python bench/bench_features.py [--steps 220] [--repeats 5] [--interval 8]
 

@@ -188,8 +188,8 @@ def random_episodes(n: int, min_len: int, max_len: int, vision_width: int, propr
     """``n`` demonstrations of random content and LIBERO-like lengths (two gripper events each)."""
     import numpy as np
 
-    from geocond.features import FEATURE_DIMS
     from geocond.contracts import TrainingEpisode
+    from geocond.features import FEATURE_DIMS
 
     rng = np.random.default_rng(seed)
     episodes = []
@@ -227,7 +227,7 @@ def bench_condition(condition: str, args, profile: dict, device) -> dict:
     import torch
 
     from geocond.model.backbone import load_backbone
-    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_backbone import BackboneConfig
     from geocond.model.configuration_geocond import GeocondConfig
     from geocond.model.modeling_geocond import GeocondPolicy
     from geocond.model.tokenizer import InstructionTokenizer, load_tokenizer

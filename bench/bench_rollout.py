@@ -47,7 +47,7 @@ class ResetTimer:
 
 def build_runner(open_loop_steps: int):
     from geocond.evaluate.rollout import PolicyRunner
-    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_backbone import BackboneConfig
     from geocond.model.factory import create_policy
     from geocond.model.vision import VisionEncoder
     from geocond.policies import get_policy

@@ -1,5 +1,5 @@
-"""What the main matrix's shared job saves: one policy's main and fit cells as two jobs (the workflow
-before issue 22's last stop) and as one ``evaluate_main``-style job, timed in the same run.
+"""What the main matrix's shared job saves: one policy's main and fit cells as two jobs (an older layout
+of the workflow) and as one ``evaluate_main``-style job, timed in the same run.
 
     python bench/bench_shared_job.py --results results --policy c0 --seed 0 --out /tmp/shared-bench
 
@@ -96,7 +96,7 @@ def compare_cells(a: Path, b: Path) -> tuple[int, list[str]]:
     in any byte but its ``wall_s``, a trajectory array that differs in any value."""
     import numpy as np
 
-    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+    from geocond.evaluate.trajectory_files import read_trajectories, trajectory_path
 
     lines_a, lines_b = _record_lines(a), _record_lines(b)
     problems = [f"only under {a if name in lines_a else b}: {name}" for name in sorted(set(lines_a) ^ set(lines_b))]

@@ -1,4 +1,4 @@
-"""Per-job start-up of the workflow's ``geocond`` commands: a "before" revision vs this tree (issue 9).
+"""Per-job start-up of the workflow's ``geocond`` commands: a "before" revision vs this tree.
 
 Every job is a real ``geocond`` command of a Snakemake rule, run on small real inputs this script
 builds itself, in a fresh ``python`` process per run (cwd: the inputs folder). Its start-up is the
@@ -77,7 +77,7 @@ SCENE_CACHE_ENV = "GEOCOND_SCENE_CACHE"  # geocond.sim.scene_cache.CACHE_ENV (it
 SCENE_STORED = "[scene cache] stored"  # what a run logs when it compiled its scene and stored it
 # What a host job cannot start without: torch and transformers' Qwen3.5 modeling module (timed for the target line).
 HOST_IMPORT_FLOOR = "import torch, transformers.models.qwen3_5.modeling_qwen3_5"
-# The training loop's entry, before and after issue 19 moved it out of geocond.train.trainer.
+# The training loop's entry: geocond.train.loop, in older trees geocond.train.trainer.
 TRAIN_MARKERS = ("geocond.train.loop:train_policy", "geocond.train.trainer:train_policy")
 
 
@@ -157,7 +157,7 @@ def _trajectory_cells(root: Path) -> None:
     """Cells of records with their ``.traj.npz`` (straight EE paths), main and frame, for ``trajectories``."""
     import numpy as np
 
-    from geocond.evaluate.trajectory import Trajectory, trajectory_path, write_trajectories
+    from geocond.evaluate.trajectory_files import Trajectory, trajectory_path, write_trajectories
     from geocond.geometry import POSE
     from geocond.records import EpisodeRecord, identity_key
 
@@ -188,7 +188,6 @@ def build_light_inputs(root: Path) -> None:
     """Under ``root/light``: the paper's records, trajectory cells, two synthetic demo files and their manifest."""
     sys.path.insert(0, str(ROOT / "tests"))
     from fixtures.paper_records import paper_records, write_jsonl
-
     from geocond.data.manifest import make_manifest
 
     light = root / "light"

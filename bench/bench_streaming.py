@@ -27,7 +27,7 @@ import torch
 
 from geocond.contracts import PolicyInputs
 from geocond.features import FEATURE_DIMS
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import build_policy
 

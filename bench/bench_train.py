@@ -130,10 +130,10 @@ class TrainingSetup:
 
     def __init__(self, condition: str, batch_size: int, n_episodes: int, args):
         import torch
-
         from bench_gpu_paper import random_episodes
+
         from geocond.model.backbone import load_backbone
-        from geocond.model.configuration import BackboneConfig
+        from geocond.model.configuration_backbone import BackboneConfig
         from geocond.model.configuration_geocond import GeocondConfig
         from geocond.model.modeling_geocond import GeocondPolicy
         from geocond.train.configuration import TrainConfig
@@ -154,8 +154,8 @@ class TrainingSetup:
     def batcher(self, instruction_tokens: int, open_loop_steps: int):
         """Batches as the trainer draws them, with the instruction as ``instruction_tokens`` tokens."""
         import torch
-
         from bench_gpu_paper import FixedLengthInstructions
+
         from geocond.model.tokenizer import InstructionTokenizer
         from geocond.train.batching import EpisodeBatcher
 

@@ -2,13 +2,12 @@
 
     python bench/compare_policies.py BEFORE/results AFTER/results
 
-Every saved policy -- ``train/<name>/seed<S>/policy/``, or, in runs made before the refactor of
-issue 8, ``train/<name>/seed<S>/adapter/`` and ``frame/<name>/adapter/`` (seed from its config) --
+Every saved policy -- ``train/<name>/seed<S>/policy/``, or, in older runs, ``train/<name>/seed<S>/adapter/`` and ``frame/<name>/adapter/`` (seed from its config) --
 is read in either format of its folder:
 
-* since issue 19: ``config.json`` ({"type", "policy", "config", "backbone", "rendering",
+* the current format: ``config.json`` ({"type", "policy", "config", "backbone", "rendering",
   "trainable_parameters"}) and ``model.safetensors``;
-* before: ``policy_config.json`` ({"format", "policy_config", "backbone_source",
+* the older one: ``policy_config.json`` ({"format", "policy_config", "backbone_source",
   "trainable_parameters"}) and ``policy.safetensors``, or for the state MLP ``state_mlp_config.json``
   ({"config", ...}) and ``state_mlp.safetensors``; ``state_policy.json`` naming a state policy
   (otherwise the condition names it); ``rendering.json`` for a policy that sees the cameras;

@@ -5,7 +5,7 @@
 Records are matched by their key (experiment, condition, seed, task, episode, variant), wherever
 their files lie. Ignored: ``wall_s``, ``traceback`` (it names source files and lines) and
 ``checkpoint_sha256`` (a hash of the saved policy's files: ``bench/compare_policies.py`` compares
-those files themselves; runs made before issue 8 wrote peft's ``target_modules`` in per-process set
+those files themselves; older runs wrote peft's ``target_modules`` in per-process set
 order, so the hash differed between any two runs).
 Numbers compare with ``==`` (so 10 and 10.0 are equal). Exits 1 on any difference.
 """

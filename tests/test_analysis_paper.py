@@ -11,9 +11,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fixtures.paper_records import (CELLS, TASKS, TRAINABLE_PARAMETERS, TRAINING_L1,  # noqa: E402
-                                    paper_records, write_jsonl, write_training_summaries)
-
+from fixtures.paper_records import CELLS, TASKS, TRAINABLE_PARAMETERS, TRAINING_L1, paper_records, write_jsonl, write_training_summaries  # noqa: E402
 from geocond.cli import main as cli_main  # noqa: E402
 
 # Sec. 3's contrasts beyond "vs c0", as the paper lists them.
@@ -286,7 +284,7 @@ APPENDIX_B = {  # condition: mean +- sd as printed (b1: its seeds)
 
 
 def test_appendix_b_training_fit_per_condition_and_seed(trained_run):
-    from geocond.analysis.tables import format_mean_sd
+    from geocond.analysis.latex import format_mean_sd
 
     training = load_summary(trained_run)["training"]
     assert list(training) == ["c0", "c1", "c2", "f0", "f0-shuffled", "b1"]  # registry order

@@ -12,7 +12,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from bench_shared_job import compare_cells  # noqa: E402
 
-from geocond.evaluate.trajectory import Trajectory, trajectory_path, write_trajectories  # noqa: E402
+from geocond.evaluate.trajectory_files import Trajectory, trajectory_path, write_trajectories  # noqa: E402
 
 
 def write_cell(folder: Path, name: str, records: list[dict], actions: np.ndarray) -> None:

@@ -1,4 +1,4 @@
-"""bench/compare_policies.py: saved policies of the format before issue 19 and of today's compare as
+"""bench/compare_policies.py: saved policies of the older format and of the current one compare as
 identical when their weights, configuration, name and rendering are, and each difference is named.
 
 The results folders are written here by hand (no training): a c0 policy on the host (LoRA, rendering)

@@ -57,7 +57,7 @@ def test_bench_runs_on_cpu_at_tiny_size_and_prints_every_field(tiny_run):
 def test_linear_flops_are_two_per_weight_and_token_with_backward_where_gradients_flow(tiny_run):
     from torch import nn
 
-    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_backbone import BackboneConfig
     from geocond.model.configuration_geocond import GeocondConfig
     from geocond.model.factory import build_policy
 

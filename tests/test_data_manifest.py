@@ -10,8 +10,8 @@ import pytest
 from geocond.cli import main as cli_main
 from geocond.data.hdf5 import Demo, read_demos, read_info, write_demos
 from geocond.data.manifest import initial_states, make_manifest, verify_manifest
-from geocond.hashing import sha256_file
 from geocond.errors import InputError
+from geocond.hashing import sha256_file
 
 
 def fake_demo(rng, T, init_id, size=8):

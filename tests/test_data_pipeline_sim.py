@@ -8,9 +8,9 @@ pytestmark = pytest.mark.sim
 
 def test_demos_manifest_cache_pipeline(tmp_path, monkeypatch, capsys):
     from geocond.cli import main
-    from geocond.features import FEATURE_DIMS
     from geocond.data.cache import load_cache
     from geocond.data.hdf5 import read_demos, read_info
+    from geocond.features import FEATURE_DIMS
 
     monkeypatch.chdir(tmp_path)
     assert main(["demos", "--task", "0", "--n", "1", "--out", "demos/task0.hdf5", "--camera-size", "16"]) == 0

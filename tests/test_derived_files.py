@@ -9,8 +9,7 @@ import pytest
 import torch
 
 from geocond.cli import main
-from geocond.data.cache import (CACHE_VERSION, EpisodeFeatures, cache_rendering, check_cache_source, load_cache,
-                                 write_cache)
+from geocond.data.cache import CACHE_VERSION, EpisodeFeatures, cache_rendering, check_cache_source, load_cache, write_cache
 from geocond.data.manifest import make_manifest
 from geocond.errors import InputError
 from geocond.model.vision import load_vision_features, vision_source

@@ -11,7 +11,7 @@ import torch
 
 from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, checkpoint_sha256, evaluate_cell
 from geocond.model.backbone import load_backbone
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import LoadedPolicy
 from geocond.model.modeling_geocond import GeocondPolicy
@@ -113,7 +113,7 @@ def partial_record(env, **over) -> dict:
 def write_partial(out, records: list[dict]) -> None:
     """Partial records as a killed evaluation leaves them, each with its trajectory chunk."""
     from geocond.evaluate.partial import CellOutput
-    from geocond.evaluate.trajectory import Trajectory
+    from geocond.evaluate.trajectory_files import Trajectory
     from geocond.records import parse_record
 
     with CellOutput(out, lambda s: None) as partial:

@@ -14,7 +14,7 @@ from geocond.cli import main as cli_main
 from geocond.errors import GeocondError, InputError
 from geocond.evaluate.partial import CellOutput
 from geocond.evaluate.rollout import sim_settings
-from geocond.evaluate.trajectory import Trajectory, read_trajectories, trajectory_path, write_chunk
+from geocond.evaluate.trajectory_files import Trajectory, read_trajectories, trajectory_path, write_chunk
 from geocond.records import EpisodeRecord, identity_key
 from geocond.sim.configuration import SimConfig
 

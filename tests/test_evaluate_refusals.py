@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from geocond.cli import main as cli_main
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.factory import create_policy, save_policy
 from geocond.policies import get_policy
 

@@ -128,7 +128,7 @@ def test_a_row_reads_only_its_frame_and_the_previous_tokens(interval):
 # The policy's frames: the features of a token describe the interval since the previous token
 # ---------------------------------------------------------------------------------------------
 def per_step_g(poses, cmd, valid, dt=CONTROL_DT_S):
-    """The per-control-step g of the code before the interval (issue 20), verbatim: the reference
+    """The per-control-step g of the older version without the interval, verbatim: the reference
     that interval 1 must reproduce bit for bit."""
     T = len(poses)
     rows = np.arange(T)
@@ -194,7 +194,7 @@ def test_a_token_reads_the_interval_since_the_previous_tokens_frame_with_an_even
 
 
 def test_per_step_features_are_not_the_policys_at_interval_8():
-    """What the policy read before issue 20: per-step increments, a constant dt of one step and an
+    """What the policy read in the older version without the interval: per-step increments, a constant dt of one step and an
     event flag on the event's own frame only."""
     poses, cmd = chunk_event_episode()
     valid = np.ones(len(poses), bool)
@@ -258,7 +258,7 @@ def _encoder_run(condition, interval, knockout=None):
     """Drives the rollout's scene-input encoder as PolicyRunner does: a query every ``interval``
     frames, the frames in between observed. Returns the episode and the gate input of each query."""
     from geocond.conditions import get_condition
-    from geocond.inputs import SceneInputEncoder
+    from geocond.evaluate.encoders import SceneInputEncoder
 
     rng = np.random.default_rng(9)
     poses, actions = random_episode(rng, T=40)

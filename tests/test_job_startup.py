@@ -1,4 +1,4 @@
-"""Job start-up (issue 9): the jobs that need neither the simulator nor the host import none of the
+"""Job start-up: the jobs that need neither the simulator nor the host import none of the
 heavy libraries, and bench/bench_startup.py times jobs and reports them in its table's structure.
 
 The bench and its probe (bench/startup_probe.py) run as a user runs them: each job a real

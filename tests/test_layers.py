@@ -29,7 +29,7 @@ def test_the_library_keeps_its_layers_and_has_no_import_cycle():
 @pytest.mark.parametrize("module, planted, broken", [
     ("records.py", "from geocond.evaluate import rollout", "geocond layers"),
     ("features.py", "import torch", "import no torch"),
-    ("model/configuration.py", "from geocond.model import backbone", "import no torch"),
+    ("model/configuration_base.py", "from geocond.model import backbone", "import no torch"),
 ])
 def test_an_import_planted_inside_a_function_breaks_a_contract(tmp_path, module, planted, broken):
     shutil.copytree(ROOT / "src" / "geocond", tmp_path / "src" / "geocond",

@@ -5,10 +5,10 @@ import torch
 
 from geocond.errors import InputError
 from geocond.model.backbone import architecture_config, load_backbone
-from geocond.model.configuration import BackboneConfig
-from geocond.model.modeling_geocond import GeocondPolicy
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import build_policy
+from geocond.model.modeling_geocond import GeocondPolicy
 
 torch.set_num_threads(1)
 
@@ -187,14 +187,12 @@ def test_a_policy_is_refused_on_a_host_it_was_not_trained_on_naming_each_field(t
 
 def test_a_checkpoint_host_is_the_same_host_wherever_its_folder_lies(tmp_path, tiny_checkpoint):
     import shutil
-
-    from geocond.model.factory import create_policy, load_policy, save_policy
-    from geocond.policies import get_policy
-
     from importlib import resources
 
-    from geocond.model.configuration import HOSTS_DIR
+    from geocond.model.configuration_backbone import HOSTS_DIR
+    from geocond.model.factory import create_policy, load_policy, save_policy
     from geocond.model.tokenizer import TINY_TOKENIZER_DIR
+    from geocond.policies import get_policy
 
     folder = shutil.copytree(tiny_checkpoint, tmp_path / "ckpt")
     for name in ("tokenizer.json", "tokenizer_config.json"):

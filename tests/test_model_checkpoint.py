@@ -7,7 +7,7 @@ import torch
 
 from geocond.cli import main as cli_main
 from geocond.model.backbone import architecture_dict, load_backbone
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.tokenizer import HFTokenizer, load_tokenizer
 
 torch.set_num_threads(1)

@@ -6,7 +6,7 @@ import torch
 
 from geocond.model import delta_rule
 from geocond.model.backbone import load_backbone
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 
 
 def transformers_kernels():

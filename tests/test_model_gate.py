@@ -2,12 +2,12 @@
 
 import torch
 
-from geocond.model.backbone import gdn_layers, load_backbone
-from geocond.model.configuration import BackboneConfig
-from geocond.model.gate import DecayGateAdapter
 from geocond.contracts import PolicyInputs
+from geocond.model.backbone import gdn_layers, load_backbone
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import build_policy
+from geocond.model.gate import DecayGateAdapter
 
 torch.set_num_threads(1)
 

@@ -8,10 +8,10 @@ import torch
 from geocond.cli import main
 from geocond.conditions import CONDITIONS
 from geocond.model.backbone import architecture_config, load_backbone
-from geocond.model.configuration import BackboneConfig
-from geocond.model.params import PAPER_COUNTS, parameter_counts
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import build_policy
+from geocond.model.params import PAPER_COUNTS, parameter_counts
 
 torch.set_num_threads(1)
 
@@ -80,8 +80,9 @@ def test_an_input_width_of_1593_without_bias_reproduces_table_1_exactly():
 
 
 def test_paper_profile_policy_settings_give_table_1s_counts():
-    import yaml
     from pathlib import Path
+
+    import yaml
 
     paper = yaml.safe_load((Path(__file__).resolve().parents[1] / "config/paper.yaml").read_text())
     assert parameter_counts("qwen3.5-0.8b", GeocondConfig(**paper["policy"])) == PAPER_COUNTS

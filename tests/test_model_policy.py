@@ -4,14 +4,14 @@ import pytest
 import torch
 
 from geocond.conditions import CONDITIONS
-from geocond.features import FEATURE_DIMS
-from geocond.errors import InputError
-from geocond.model.backbone import load_backbone
-from geocond.model.configuration import BackboneConfig
-from geocond.model.configuration_geocond import FORBIDDEN_LORA_TARGETS, GeocondConfig
-from geocond.model.modeling_geocond import GeocondPolicy
-from geocond.model.factory import build_policy
 from geocond.contracts import PolicyInputs
+from geocond.errors import InputError
+from geocond.features import FEATURE_DIMS
+from geocond.model.backbone import load_backbone
+from geocond.model.configuration_backbone import BackboneConfig
+from geocond.model.configuration_geocond import FORBIDDEN_LORA_TARGETS, GeocondConfig
+from geocond.model.factory import build_policy
+from geocond.model.modeling_geocond import GeocondPolicy
 from geocond.model.tokenizer import load_tokenizer
 
 torch.set_num_threads(1)

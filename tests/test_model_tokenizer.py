@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from geocond.model.backbone import load_backbone
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.tokenizer import ByteTokenizer, InstructionTokenizer, load_tokenizer
 
 torch.set_num_threads(1)
@@ -36,7 +36,7 @@ def test_tiny_host_tokenizer_encodes_an_instruction_in_few_ids_below_the_vision_
 def test_shipped_tiny_tokenizer_is_the_one_trained_on_the_libero_instructions(tmp_path):
     from importlib import resources
 
-    from geocond.model.configuration import HOSTS_DIR
+    from geocond.model.configuration_backbone import HOSTS_DIR
     from geocond.model.tokenizer import TINY_TOKENIZER_DIR, write_tiny_tokenizer
 
     shipped = resources.files("geocond").joinpath(*HOSTS_DIR, TINY_TOKENIZER_DIR)

@@ -7,7 +7,7 @@ import torch
 
 from geocond.cli import main
 from geocond.model.backbone import load_backbone
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.vision import VisionEncoder
 
 torch.set_num_threads(1)

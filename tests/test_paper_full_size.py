@@ -147,9 +147,9 @@ def test_every_condition_trained_the_papers_parameters_on_real_vision_features(f
 def test_a_saved_policy_reloads_on_the_checkpoint_with_its_tokenizer(full_size_run):
     import torch
 
-    from geocond.model.configuration import BackboneConfig
-    from geocond.model.tokenizer import HFTokenizer
+    from geocond.model.configuration_backbone import BackboneConfig
     from geocond.model.factory import load_policy
+    from geocond.model.tokenizer import HFTokenizer
 
     workdir, config = full_size_run
     loaded = load_policy(workdir / "results/train/f0/seed0/policy",

@@ -14,9 +14,9 @@ from geocond.errors import InputError
 from geocond.evaluate.rollout import PolicyRunner
 from geocond.geometry import PROPRIO, QuatSigns, axisangle_to_quat, mat_to_quat, quat_mul, rot_z
 from geocond.inputs import INPUTS, training_episodes
-from geocond.model.configuration import BackboneConfig
-from geocond.policies import POLICIES, STATE_POLICIES, get_policy
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.factory import create_policy, load_policy, save_policy
+from geocond.policies import POLICIES, STATE_POLICIES, get_policy
 from geocond.sim.env import Observation
 from geocond.sim.frame import FrameRelabel
 
@@ -182,8 +182,8 @@ def trained_state_rel(tmp_path_factory):
     from geocond.cli import main
     from geocond.data.cache import write_cache
     from geocond.data.expert import rollout_to_demo, run_expert
-    from geocond.hashing import sha256_file
     from geocond.data.hdf5 import write_demos
+    from geocond.hashing import sha256_file
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
 
@@ -222,7 +222,7 @@ def trained_state_rel(tmp_path_factory):
 @pytest.mark.sim
 def test_state_policy_trains_and_evaluates_through_the_study_commands(trained_state_rel, tmp_path):
     from geocond.cli import main
-    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+    from geocond.evaluate.trajectory_files import read_trajectories, trajectory_path
     from geocond.records import parse_record
 
     policy, manifest = trained_state_rel["policy"], trained_state_rel["manifest"]
@@ -267,7 +267,7 @@ def test_fit_cells_rolled_out_in_the_main_jobs_simulators_are_those_of_a_job_of_
     """The workflow's main job rolls out the fit check after each task's held-out episodes, on the
     same simulator and host: its fit records and trajectories are a fit-only job's, episode for episode."""
     from geocond.cli import main
-    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+    from geocond.evaluate.trajectory_files import read_trajectories, trajectory_path
 
     common = ["--policy", str(trained_state_rel["policy"]), "--manifest", str(trained_state_rel["manifest"]),
               "--task", "0", "--seed", "1", "--settings", json.dumps({"backbone": {"source": "tiny"},
@@ -301,7 +301,7 @@ def test_a_cell_rolled_out_alone_is_the_cell_of_a_job_over_every_task_of_its_pol
     trajectories are those of the cell in one job over several tasks of the same policy, whichever
     task comes first (episodes are seeded by the policy's seed and their own initial state)."""
     from geocond.cli import main
-    from geocond.evaluate.trajectory import read_trajectories, trajectory_path
+    from geocond.evaluate.trajectory_files import read_trajectories, trajectory_path
 
     manifest = json.loads(trained_state_rel["manifest"].read_text())
     manifest["tasks"]["4"] = {**manifest["tasks"]["0"], "heldout_init_states": [2, 7]}  # held-out states only

@@ -48,10 +48,10 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
     from geocond.data.hdf5 import read_demos
     from geocond.evaluate.rollout import PolicyRunner
     from geocond.inputs import INPUTS, training_episodes
-    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_backbone import BackboneConfig
+    from geocond.model.factory import create_policy
     from geocond.model.vision import VisionEncoder, load_vision_features
     from geocond.policies import get_policy
-    from geocond.model.factory import create_policy
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
     from geocond.train.batching import EpisodeBatcher
@@ -123,9 +123,9 @@ def test_policy_trained_to_convergence_on_one_demonstration_reproduces_it_closed
     from geocond.cli import main
     from geocond.data.hdf5 import read_demos
     from geocond.evaluate.rollout import EpisodeSpec, PolicyRunner, run_episode
-    from geocond.model.configuration import BackboneConfig
-    from geocond.model.vision import VisionEncoder
+    from geocond.model.configuration_backbone import BackboneConfig
     from geocond.model.factory import load_policy
+    from geocond.model.vision import VisionEncoder
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
 

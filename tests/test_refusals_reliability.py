@@ -18,7 +18,8 @@ import pytest
 import yaml
 from snakemake.utils import update_config, validate
 
-from geocond.cli import build_parser, main as cli_main
+from geocond.cli import build_parser
+from geocond.cli import main as cli_main
 from geocond.errors import InputError
 from geocond.workflow_config import config_problems
 from test_analysis_errors import good, grid, invalid_placement, write
@@ -221,7 +222,7 @@ def policies(tmp_path_factory):
     """Saved f0 and f0-shuffled policies (seed 0), their weights of the same shapes."""
     import torch
 
-    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_backbone import BackboneConfig
     from geocond.model.factory import create_policy, save_policy
     from geocond.policies import get_policy
 
@@ -238,7 +239,7 @@ def policies(tmp_path_factory):
 
 
 def load(folder):
-    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_backbone import BackboneConfig
     from geocond.model.factory import load_policy
 
     return load_policy(folder, BackboneConfig("tiny"))
@@ -401,7 +402,7 @@ SHIPPED_PROFILES = {"config.yaml": [], "smoke.yaml": [], "cpu-study.yaml": [],
 
 
 def test_the_schema_and_the_settings_bound_each_size_and_seed_alike_each_saying_why_and_every_profile_is_within():
-    from geocond.model.configuration import BackboneConfig
+    from geocond.model.configuration_backbone import BackboneConfig
     from geocond.sim.configuration import SimConfig
     from geocond.train.configuration import TrainConfig
 

@@ -18,11 +18,19 @@ from geocond.data.expert import WaypointExpert, rollout_to_demo, run_expert
 from geocond.data.hdf5 import write_demos
 from geocond.errors import InputError
 from geocond.evaluate.episode import load_demo_starts, record_start, start_scene
-from geocond.evaluate.replay import (POSITION_TOLERANCE_M, find_episode, final_object_deviation, gripper_deviation,
-                                     load_episode, position_deviation, replay_differences, replay_episode,
-                                     replay_sim_config)
+from geocond.evaluate.replay import (
+    POSITION_TOLERANCE_M,
+    final_object_deviation,
+    find_episode,
+    gripper_deviation,
+    load_episode,
+    position_deviation,
+    replay_differences,
+    replay_episode,
+    replay_sim_config,
+)
 from geocond.evaluate.rollout import EpisodeSpec, evaluate_cell, run_episode
-from geocond.evaluate.trajectory import read_trajectories, trajectory_path, write_trajectories
+from geocond.evaluate.trajectory_files import read_trajectories, trajectory_path, write_trajectories
 from geocond.experiments import EpisodeVariant
 from geocond.records import identity_key, load_records
 from geocond.sim.configuration import SimConfig

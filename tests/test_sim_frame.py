@@ -2,8 +2,7 @@
 
 import numpy as np
 
-from geocond.geometry import quat_to_axisangle, quat_to_mat, rot_z
-from geocond.geometry import PROPRIO
+from geocond.geometry import PROPRIO, quat_to_axisangle, quat_to_mat, rot_z
 from geocond.sim.frame import FrameRelabel
 
 

@@ -53,10 +53,10 @@ def _rollout(env, actions):
 
 
 def test_a_task_built_from_the_cache_steps_bit_identically_to_one_compiled_afresh(tmp_path, monkeypatch):
+    import mujoco
+
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
-
-    import mujoco
 
     cfg = SimConfig(camera_size=32, max_steps=40)
     actions = np.random.default_rng(0).uniform(-1, 1, (40, 7))

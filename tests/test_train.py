@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
+from geocond.contracts import TrainingEpisode
 from geocond.features import FEATURE_DIMS
 from geocond.model.backbone import load_backbone
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.modeling_geocond import GeocondPolicy
 from geocond.model.tokenizer import load_tokenizer
-from geocond.contracts import TrainingEpisode
 from geocond.train.batching import EpisodeBatcher, chunk_targets, event_weights
 from geocond.train.configuration import TrainConfig
 from geocond.train.loop import train_policy, write_summary
@@ -218,7 +218,7 @@ def test_saved_policy_folder_is_the_same_bytes_in_every_run(tmp_path):
     import subprocess
     import sys
 
-    script = ("import sys, torch; torch.set_num_threads(1); from geocond.model.configuration import BackboneConfig; "
+    script = ("import sys, torch; torch.set_num_threads(1); from geocond.model.configuration_backbone import BackboneConfig; "
               "from geocond.model.configuration_geocond import GeocondConfig; "
               "from geocond.model.factory import build_policy; "
               "build_policy(GeocondConfig(condition='c0'), BackboneConfig('tiny')).save_pretrained(sys.argv[1], "

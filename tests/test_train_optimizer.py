@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import build_policy
 from geocond.train.configuration import TrainConfig

@@ -14,12 +14,12 @@ import pytest
 
 from geocond.cli import main as cli_main
 from geocond.contracts import TrainingEpisode
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.factory import create_policy
 from geocond.policies import get_policy
-from geocond.train.checkpoint import CHECKPOINT_FILE, CHECKPOINT_META_FILE, training_lock
 from geocond.train.configuration import TrainConfig
 from geocond.train.loop import train_policy
+from geocond.train.resume import CHECKPOINT_FILE, CHECKPOINT_META_FILE, training_lock
 
 CFG = TrainConfig(steps=4, batch_size=2, lr=1e-3, warmup_steps=1, log_every=2, checkpoint_every=2)
 
@@ -91,7 +91,7 @@ def test_a_genuine_checkpoint_still_resumes(tmp_path):
 def test_a_second_geocond_train_on_the_same_out_stops_at_once(tmp_path, capsys):
     out = tmp_path / "run"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from geocond.train.checkpoint import training_lock\n"
+        [sys.executable, "-c", "import sys, time; from geocond.train.resume import training_lock\n"
          "with training_lock(sys.argv[1]):\n    print('locked', flush=True); time.sleep(120)", str(out)],
         stdout=subprocess.PIPE, text=True)
     try:

@@ -11,9 +11,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from geocond.analysis.trajectories import draw_episodes, first_close, frame_panels, trajectory_figures  # noqa: E402
+from geocond.analysis.trajectory_figures import draw_episodes, first_close, frame_panels, trajectory_figures  # noqa: E402
 from geocond.errors import InputError  # noqa: E402
-from geocond.evaluate.trajectory import Trajectory, trajectory_path, write_trajectories  # noqa: E402
+from geocond.evaluate.trajectory_files import Trajectory, trajectory_path, write_trajectories  # noqa: E402
 from geocond.geometry import POSE  # noqa: E402
 from geocond.records import EpisodeRecord, identity_key, load_records  # noqa: E402
 

@@ -133,8 +133,9 @@ def test_one_main_cell_plans_exactly_its_job_with_its_fit_cell_and_the_upstream_
 def test_one_cell_of_every_experiment_plans_exactly_its_job(workdir):
     """The last cell of each experiment in the smoke config, as a target: one evaluation job, on
     its one task; a task outside the experiment's tasks has no rule."""
-    from geocond.workflow_config import experiment_cells
     from snakemake.utils import update_config
+
+    from geocond.workflow_config import experiment_cells
 
     config = yaml.safe_load((workdir / "config/config.yaml").read_text())
     update_config(config, yaml.safe_load((workdir / "config/smoke.yaml").read_text()))
@@ -524,6 +525,7 @@ def run_snakemake(workdir, *args):
 
 def test_manifest_is_made_and_verified_in_folders_with_spaces(tmp_path):
     import numpy as np
+
     from test_data_manifest import write_fake
 
     workdir = copy_workflow(tmp_path / "work dir")

@@ -276,9 +276,9 @@ def test_demos_cache_manifest_and_lock_writers_write_nothing_through_links(tmp_p
 
 def test_vision_features_write_nothing_through_a_link_at_their_temporary(tmp_path, monkeypatch):
     """Before: ``OUT.tmp<pid>``, a name anyone can predict."""
+    from geocond.data.manifest import make_manifest
     from test_data_manifest import write_fake
     from test_derived_files import TINY, cache_for
-    from geocond.data.manifest import make_manifest
 
     monkeypatch.chdir(tmp_path)
     write_fake(tmp_path / "demos" / "task0.hdf5", 0, 4, np.random.default_rng(0))
@@ -413,7 +413,6 @@ def test_a_video_and_its_page_are_written_through_no_link(tmp_path):
     from geocond.records import load_records
     from geocond.sim.configuration import SimConfig
     from geocond.sim.env import LiberoTaskEnv
-
     from test_replay import ExpertRunner
 
     cell = tmp_path / "cells" / "main.jsonl"

@@ -1,9 +1,10 @@
 """Every policy the study trains: one registry entry each (no torch at import).
 
 A :class:`PolicySpec` says what a policy reads (:data:`geocond.inputs.INPUTS`), the frame its
-actions live in (:data:`geocond.actions.ACTION_FRAMES`), its model (``host``: the frozen Qwen3.5 with
-LoRA, :class:`geocond.model.modeling_geocond.GeocondPolicy`; ``mlp``: :class:`geocond.model.modeling_state_mlp.StateMLPPolicy`)
-and the condition whose features it consumes. There is one entry per condition of
+actions live in (:data:`geocond.actions.ACTION_FRAMES`), its policy type
+(:data:`geocond.model.policy_types.POLICY_TYPES`: ``geocond``, the frozen Qwen3.5 host with LoRA;
+``state_mlp``, the frame diagnostic's MLP) and the condition whose features it consumes. There is
+one entry per condition of
 :data:`geocond.conditions.CONDITIONS` (the main study) and one per state-only policy of the frame
 diagnostic (Sec. 3.3):
 
@@ -37,7 +38,7 @@ class PolicySpec:
     description: str
     inputs: str  # key of geocond.inputs.INPUTS
     action_frame: str  # key of geocond.actions.ACTION_FRAMES
-    model: str  # "host" | "mlp"
+    type: str  # key of geocond.model.policy_types.POLICY_TYPES
     condition: str  # the condition whose feature families the policy consumes
 
     @property
@@ -47,15 +48,15 @@ class PolicySpec:
 
 
 POLICIES: dict[str, PolicySpec] = {
-    **{c.name: PolicySpec(c.name, f"{c.role}: {c.content}", "scene", "world", "host", c.name)
+    **{c.name: PolicySpec(c.name, f"{c.role}: {c.content}", "scene", "world", "geocond", c.name)
        for c in CONDITIONS.values()},
     **{s.name: s for s in (
         PolicySpec("state-abs", "host (c0) on absolute world-frame state; world-frame actions",
-                   "absolute", "world", "host", "c0"),
+                   "absolute", "world", "geocond", "c0"),
         PolicySpec("state-rel", "host (c0) on 14-d relative geometry + gripper; EE-frame actions",
-                   "relative", "ee", "host", "c0"),
+                   "relative", "ee", "geocond", "c0"),
         PolicySpec("state-abs-mlp", "MLP on absolute state + previous action; world-frame actions",
-                   "absolute", "world", "mlp", "c0"),
+                   "absolute", "world", "state_mlp", "c0"),
     )},
 }
 STATE_POLICIES: tuple[str, ...] = tuple(n for n, s in POLICIES.items() if s.state_only)

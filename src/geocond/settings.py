@@ -15,7 +15,7 @@ import json
 from typing import Any
 
 from geocond.errors import InputError
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.serialization import dataclass_from_dict
 from geocond.sim.configuration import SimConfig
 from geocond.train.configuration import TrainConfig

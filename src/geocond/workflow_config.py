@@ -33,7 +33,8 @@ from geocond.conditions import CONDITIONS
 from geocond.data.hdf5 import LIBERO_SPATIAL_N_INIT_STATES
 from geocond.errors import InputError
 from geocond.experiments import EXPERIMENTS, KNOCKOUT_MODES, Cell
-from geocond.model.saved_policy import MODEL_CONFIGS, policy_config
+from geocond.model.policy_types import POLICY_TYPES
+from geocond.model.saved_policy import policy_config
 from geocond.policies import STATE_POLICIES, get_policy
 from geocond.serialization import dataclass_from_dict
 from geocond.settings import resolve_device
@@ -371,7 +372,7 @@ def _policy_sections(config: dict) -> list[str]:
         try:
             policy_config(spec, 0, values, {})
         except InputError as err:
-            problem = _section_problem(key, MODEL_CONFIGS[spec.model], err)
+            problem = _section_problem(key, POLICY_TYPES[spec.type].config_class, err)
             if problem not in problems:
                 problems.append(problem)
     return problems

@@ -40,7 +40,7 @@ rule analyze:
 
 
 # The end effector's paths seen from above, from the trajectories stored beside the records
-# (geocond.analysis.trajectories.TRAJECTORY_FIGURES): per (condition, task) of the main matrix, and
+# (geocond.analysis.trajectory_figures.TRAJECTORY_FIGURES): per (condition, task) of the main matrix, and
 # the frame diagnostic's policy x angle grid.
 rule trajectory_figures:
     input:

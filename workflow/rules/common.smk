@@ -11,10 +11,10 @@ from pathlib import Path
 from snakemake.exceptions import WorkflowError
 
 try:
-    from geocond.analysis.trajectories import TRAJECTORY_FIGURES
+    from geocond.analysis.trajectory_figures import TRAJECTORY_FIGURES
     from geocond.conditions import CONDITIONS
     from geocond.errors import InputError
-    from geocond.evaluate.trajectory import trajectory_path
+    from geocond.evaluate.trajectory_files import trajectory_path
     from geocond.experiments import EXPERIMENTS, job_experiments
     from geocond.policies import POLICIES, STATE_POLICIES
     from geocond.workflow_config import (
@@ -257,7 +257,7 @@ def eval_records(experiment):
 
 
 def trajectory_files(record_files):
-    """The trajectories stored beside each cell's records (geocond.evaluate.trajectory)."""
+    """The trajectories stored beside each cell's records (geocond.evaluate.trajectory_files)."""
     return [str(trajectory_path(f)) for f in record_files]
 
 

@@ -1,1 +1,4 @@
-"""Analysis stage: records -> summary.json, LaTeX/HTML tables, figures (`geocond analyze`)."""
+"""Analysis: records -> ``summary.json`` (``summary``, the statistics in ``stats``, the training fit
+in ``training``), LaTeX/HTML tables (``tables``, cell formatting in ``latex``), the figures
+(``figures``) and trajectory figures (``trajectory_figures``), written atomically by ``run``
+(``geocond analyze``)."""

@@ -20,13 +20,12 @@ from pathlib import Path
 from typing import Sequence
 
 from geocond.analysis import figures, tables
-from geocond.names import check_names
+from geocond.analysis.latex import format_excluded, format_l1, format_mean_sd, format_number, format_p_value, format_trainable, format_wins_losses
 from geocond.analysis.summary import fit_warnings, invalid_placement, summarize
-from geocond.analysis.tables import (format_excluded, format_l1, format_mean_sd, format_number, format_p_value,
-                                     format_trainable, format_wins_losses)
 from geocond.analysis.training import load_training_summaries
 from geocond.errors import InputError
 from geocond.files import check_output_folder, output_folder, refuse_link, write_text
+from geocond.names import check_names
 from geocond.records import load_records
 
 OUTPUT_NAMES = ("summary.json", "tables", "figures")

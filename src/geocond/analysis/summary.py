@@ -6,8 +6,7 @@ from collections import defaultdict
 from typing import Iterable, Mapping, Sequence
 
 from geocond.analysis import stats
-from geocond.analysis.training import (FROM_DECLARED, FailedRun, TrainingRun, failed_runs,
-                                       summarize_failed, summarize_training)
+from geocond.analysis.training import FROM_DECLARED, FailedRun, TrainingRun, failed_runs, summarize_failed, summarize_training
 from geocond.conditions import CONDITIONS, STUDY_CONTRASTS
 from geocond.errors import InputError
 from geocond.features import FEATURE_DIMS

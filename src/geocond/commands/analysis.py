@@ -1,6 +1,6 @@
 """``geocond analyze PATH... --out DIR [--baseline c0] [--contrast A B]... | --no-contrasts
 [--training SUMMARY.json...] [--failed-run COND:SEED]...`` (:mod:`geocond.analysis.run`);
-``geocond trajectories PATH... --out DIR`` (:mod:`geocond.analysis.trajectories`)."""
+``geocond trajectories PATH... --out DIR`` (:mod:`geocond.analysis.trajectory_figures`)."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ def register(subparsers) -> None:
 
 
 def _cmd_trajectories(args: argparse.Namespace) -> int:
-    from geocond.analysis.trajectories import trajectory_figures
+    from geocond.analysis.trajectory_figures import trajectory_figures
 
     paths = trajectory_figures(args.paths, args.out)
     print(f"[trajectories] {len(paths)} figures in {args.out}")

@@ -9,7 +9,6 @@ import argparse
 
 from geocond.settings import add_run_options, seed_value, whole_number_at_least
 
-
 # counts and sizes: 0 episodes would write an empty cell, -1 would drop the last state
 positive_int = whole_number_at_least(1)
 

@@ -36,7 +36,7 @@ def cmd_params(args) -> int:
     import torch
 
     from geocond.conditions import CONDITIONS
-    from geocond.model.configuration import ARCHITECTURES
+    from geocond.model.configuration_backbone import ARCHITECTURES
     from geocond.model.params import PAPER_COUNTS, parameter_counts
 
     torch.set_num_threads(1)
@@ -84,7 +84,7 @@ def cmd_vision_features(args) -> int:
 def cmd_checkpoint(args) -> int:
     import torch
 
-    from geocond.model.checkpoint import write_random_checkpoint
+    from geocond.model.random_checkpoint import write_random_checkpoint
 
     torch.set_num_threads(max(1, args.threads))
     check_output_folder(args.out)

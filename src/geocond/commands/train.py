@@ -21,7 +21,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from geocond.settings import resolve_device, run_settings
-    from geocond.train.checkpoint import training_lock
+    from geocond.train.resume import training_lock
     from geocond.train.run import train_registered_policy
 
     with training_lock(args.out):

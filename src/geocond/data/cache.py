@@ -62,11 +62,11 @@ import numpy as np
 from geocond.data.hdf5 import read_demos
 from geocond.data.manifest import load_manifest, training_split
 from geocond.errors import InputError
-from geocond.files import commit, temporary_beside
-from geocond.serialization import attr_value
 from geocond.features import CLOCK_HORIZON_STEPS
+from geocond.files import commit, temporary_beside
 from geocond.geometry import POSE
 from geocond.hashing import sha256_file
+from geocond.serialization import attr_value
 from geocond.sim.configuration import SimConfig
 from geocond.sim.env import LiberoTaskEnv
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geocond.data.hdf5 import Demo, DEMO_LAYOUTS, write_demos
+from geocond.data.hdf5 import DEMO_LAYOUTS, Demo, write_demos
 from geocond.errors import InputError
 from geocond.geometry import mat_to_quat, quat_to_axisangle, quat_to_mat, rot_z
 from geocond.sim.configuration import SimConfig

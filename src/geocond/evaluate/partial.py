@@ -12,7 +12,7 @@ experiment, seed, episode, variant); the others are rerun and the log says how m
 A last line cut off while being written (a kill, a full disk) is dropped with a warning; any other
 unreadable line stops the evaluation naming the file and line (nothing is deleted).
 
-Each episode's trajectory (:mod:`geocond.evaluate.trajectory`) goes to a chunk of its own in
+Each episode's trajectory (:mod:`geocond.evaluate.trajectory_files`) goes to a chunk of its own in
 ``OUT.partial.traj/`` before its record is appended; the chunk holds a copy of the record. A
 partial record is reused only with a chunk holding that very record (a kill between the two
 writes, or a later run of the same episode with other settings, leaves none), so the completed
@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Callable
 
 from geocond.errors import GeocondError, InputError
+from geocond.evaluate.trajectory_files import Trajectory, read_chunk, trajectory_path, write_chunk, write_trajectories
 from geocond.files import check_output_folder, make_folders, open_appending, write_text
-from geocond.evaluate.trajectory import Trajectory, read_chunk, trajectory_path, write_chunk, write_trajectories
 from geocond.records import CELL_FIELDS, PROVENANCE_FIELDS, EpisodeRecord, parse_line
 from geocond.serialization import json_value
 

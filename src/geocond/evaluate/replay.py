@@ -1,7 +1,7 @@
 """Replaying a recorded episode: its stored actions re-simulated from its recorded start.
 
 A record names the task, the initial-state id, the seed, the variant and the sim settings
-(``eval_settings.sim``); its trajectory (:mod:`geocond.evaluate.trajectory`) holds the executed
+(``eval_settings.sim``); its trajectory (:mod:`geocond.evaluate.trajectory_files`) holds the executed
 actions. An episode of an experiment that starts from training (fit, frame) names instead the
 training demonstration it started from (``episode``: its ``demo_N`` index; ``start_state``: the
 demos file, as the manifest gave its path, and the start's SHA-256), and the replay reads that
@@ -41,7 +41,7 @@ import numpy as np
 
 from geocond.errors import InputError
 from geocond.evaluate.episode import displacement_failure, episode_outcome, record_start, start_scene
-from geocond.evaluate.trajectory import Trajectory, TrajectoryRecorder, trajectory_of
+from geocond.evaluate.trajectory_files import Trajectory, TrajectoryRecorder, trajectory_of
 from geocond.experiments import EXPERIMENTS, get_experiment
 from geocond.geometry import POSE
 from geocond.records import INT_FIELDS, KEY_FIELDS, EpisodeRecord, key_text, load_records

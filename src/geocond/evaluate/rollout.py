@@ -27,15 +27,16 @@ import numpy as np
 import torch
 
 from geocond.actions import ACTION_FRAMES, ActionHistory, executed_action
-from geocond.data.manifest import initial_states, load_manifest, training_split
 from geocond.conditions import CONDITIONS
+from geocond.data.manifest import initial_states, load_manifest, training_split
 from geocond.errors import InputError
+from geocond.evaluate.encoders import input_encoder
 from geocond.evaluate.episode import DemoStart, displacement_failure, episode_outcome, load_demo_starts, start_scene
 from geocond.evaluate.partial import CellOutput
-from geocond.evaluate.trajectory import TrajectoryRecorder, stored_action
+from geocond.evaluate.trajectory_files import TrajectoryRecorder, stored_action
 from geocond.experiments import get_experiment
 from geocond.hashing import sha256_tree
-from geocond.inputs import INPUTS, input_encoder
+from geocond.inputs import INPUTS
 from geocond.model.factory import load_policy
 from geocond.model.saved_policy import SAVED_CONFIG_FILE, SavedPolicyConfig
 from geocond.model.vision import VisionEncoder
@@ -155,7 +156,7 @@ class EpisodeSpec:
 
 def run_episode(env, runner: PolicyRunner, spec: EpisodeSpec) -> dict:
     """One rollout; returns the outcome fields of its episode record, its ``details`` and its
-    ``trajectory`` (:class:`geocond.evaluate.trajectory.Trajectory`); never raises for the episode."""
+    ``trajectory`` (:class:`geocond.evaluate.trajectory_files.Trajectory`); never raises for the episode."""
     started = time.perf_counter()
     variant = get_experiment(spec.experiment).episode_variant(spec.variant)
     tracker = StageTracker(env.cfg.stages)
@@ -222,7 +223,7 @@ def evaluate_cell(
     settings); ``eval_settings.sim`` is always ``env``'s config. Records go to
     ``out_path + '.partial'`` as they are made, so a killed cell restarted with the same
     provenance continues where it stopped (:mod:`geocond.evaluate.partial`); the output and its
-    trajectories (``.traj.npz`` beside it, :mod:`geocond.evaluate.trajectory`) appear only when
+    trajectories (``.traj.npz`` beside it, :mod:`geocond.evaluate.trajectory_files`) appear only when
     the cell is complete. ``output``: the cell's :class:`CellOutput`, already entered
     (the caller took the lock before loading the policy); by default it is opened here.
     ``keep_partial``: see :meth:`CellOutput.complete`.

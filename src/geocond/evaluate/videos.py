@@ -28,9 +28,8 @@ from typing import Callable
 import numpy as np
 
 from geocond.errors import InputError
-from geocond.evaluate.replay import (episode_key, final_object_deviation, position_deviation, replay_differences,
-                                     replay_episode, replay_sim_config)
-from geocond.evaluate.trajectory import records_file, trajectory_of
+from geocond.evaluate.replay import episode_key, final_object_deviation, position_deviation, replay_differences, replay_episode, replay_sim_config
+from geocond.evaluate.trajectory_files import records_file, trajectory_of
 from geocond.files import make_folders, output_folder, replacing, write_text
 from geocond.names import check_names
 from geocond.records import key_str, load_records

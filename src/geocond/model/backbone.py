@@ -27,12 +27,12 @@ import torch
 
 from geocond.errors import InputError
 from geocond.hashing import sha256_tree
-from geocond.model.configuration import ARCHITECTURES, HOSTS_DIR, BackboneConfig
+from geocond.model.configuration_backbone import ARCHITECTURES, HOSTS_DIR, BackboneConfig
 from geocond.model.delta_rule import install_cpu_kernels
 from geocond.model.saved_policy import BackboneIdentity
 from geocond.serialization import read_json_file
 
-# BackboneConfig.dtype's names (geocond.model.configuration.DTYPE_NAMES) as torch dtypes
+# BackboneConfig.dtype's names (geocond.model.configuration_backbone.DTYPE_NAMES) as torch dtypes
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from geocond.errors import InputError
-from geocond.model.configuration import PolicyConfigBase
+from geocond.model.configuration_base import PolicyConfigBase
 
 # LoRA targets (module-name suffixes inside the text model). q/k/v/o: the 6 full-attention layers;
 # in_proj_qkv + in_proj_z: the GDN layers' QKV projection (Qwen3-Next's fused ``in_proj_qkvz``,

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from geocond.model.configuration import PolicyConfigBase
+from geocond.model.configuration_base import PolicyConfigBase
 
 
 @dataclass

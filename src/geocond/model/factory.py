@@ -1,8 +1,8 @@
 """Build, save and load the study's policies: the registry entries (:data:`geocond.policies.POLICIES`)
 made into models (cf. LeRobot's ``policies/factory.py``).
 
-:func:`build_policy` is the one way a model is made from its configuration (``type`` -> class,
-:data:`POLICY_CLASSES`); :func:`create_policy` makes a fresh policy of a registry entry with what
+:func:`build_policy` is the one way a model is made from its configuration (its ``type``'s model
+class, :data:`geocond.model.policy_types.POLICY_TYPES`); :func:`create_policy` makes a fresh policy of a registry entry with what
 running it needs (:class:`LoadedPolicy`); :func:`save_policy` and :func:`load_policy` write and read
 the folder of :mod:`geocond.model.saved_policy`.
 """
@@ -15,19 +15,17 @@ from typing import Any
 
 import torch
 
-from geocond.model.backbone import Backbone, load_backbone
-from geocond.model.configuration import BackboneConfig, PolicyConfigBase
-from geocond.model.modeling_geocond import GeocondPolicy
-from geocond.model.modeling_state_mlp import StateMLPPolicy, mlp_tokenizer
-from geocond.model.pretrained import PreTrainedPolicy
 from geocond.errors import InputError
+from geocond.model.backbone import Backbone, load_backbone
+from geocond.model.configuration_backbone import BackboneConfig
+from geocond.model.configuration_base import PolicyConfigBase
+from geocond.model.modeling_state_mlp import mlp_tokenizer
+from geocond.model.policy_types import POLICY_TYPES
+from geocond.model.pretrained import PreTrainedPolicy
 from geocond.model.saved_policy import SAVED_CONFIG_FILE, BackboneIdentity, SavedPolicyConfig, policy_config
-from geocond.serialization import dataclass_to_dict
 from geocond.model.tokenizer import load_tokenizer
 from geocond.policies import PolicySpec
-
-# config.json "type" -> the model class
-POLICY_CLASSES: dict[str, type[PreTrainedPolicy]] = {c.config_class.type: c for c in (GeocondPolicy, StateMLPPolicy)}
+from geocond.serialization import dataclass_to_dict
 
 
 @dataclass
@@ -45,9 +43,10 @@ def build_policy(config: PolicyConfigBase, backbone_cfg: BackboneConfig | None =
                  backbone: Backbone | None = None) -> PreTrainedPolicy:
     """A fresh model of ``config``, on the frozen host ``backbone_cfg`` describes (or on a loaded
     ``backbone``) when its model has one. ``meta=True``: no weights (parameter accounting only)."""
-    cls = POLICY_CLASSES[config.type]
+    policy_type = POLICY_TYPES[config.type]
+    cls = policy_type.model_class()
     if meta:
-        host = load_backbone(backbone_cfg, meta=True) if cls.uses_host else None
+        host = load_backbone(backbone_cfg, meta=True) if policy_type.uses_host else None
         with torch.device("meta"):
             return cls._from_config(config, backbone=host)
     return cls._from_config(config, backbone_cfg=backbone_cfg, backbone=backbone)
@@ -62,7 +61,7 @@ def create_policy(spec: PolicySpec, backbone_cfg: BackboneConfig, seed: int, val
                   data_widths: dict[str, int]) -> LoadedPolicy:
     """A fresh policy of registry entry ``spec`` (:func:`geocond.model.saved_policy.policy_config`)."""
     config = policy_config(spec, seed, values, data_widths)
-    backbone = load_backbone(backbone_cfg) if POLICY_CLASSES[config.type].uses_host else None
+    backbone = load_backbone(backbone_cfg) if POLICY_TYPES[config.type].uses_host else None
     return _runtime(spec, build_policy(config, backbone=backbone), backbone)
 
 
@@ -91,10 +90,10 @@ def load_policy(directory, backbone_cfg: BackboneConfig) -> LoadedPolicy:
     if not saved.spec.state_only and saved.rendering is None:
         raise InputError(f"{config_file}: field 'rendering' is null, but policy "
                          f"{saved.policy!r} sees the cameras (the render settings of its training images; retrain it)")
-    cls = POLICY_CLASSES[saved.type]
-    backbone = load_backbone(backbone_cfg) if cls.uses_host else None
+    policy_type = POLICY_TYPES[saved.type]
+    backbone = load_backbone(backbone_cfg) if policy_type.uses_host else None
     if backbone is not None and (differences := host_differences(saved.backbone, backbone.identity)):
         raise InputError(f"{config_file}: policy {saved.policy!r} was trained on another host than this "
                          f"evaluation's ({'; '.join(differences)}); evaluate it with the backbone settings it "
                          "was trained with, or retrain it on this host")
-    return _runtime(saved.spec, cls.from_pretrained(directory, backbone=backbone), backbone, saved.rendering)
+    return _runtime(saved.spec, policy_type.model_class().from_pretrained(directory, backbone=backbone), backbone, saved.rendering)

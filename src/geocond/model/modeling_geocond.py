@@ -33,7 +33,7 @@ from geocond.errors import InputError
 from geocond.features import FEATURE_DIMS
 from geocond.files import write_text, write_with
 from geocond.model.backbone import Backbone, gdn_layers, load_backbone
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import FORBIDDEN_LORA_TARGETS, GeocondConfig
 from geocond.model.gate import DecayGateAdapter
 from geocond.model.pretrained import PreTrainedPolicy, load_weights
@@ -119,7 +119,6 @@ class GeocondPolicy(PreTrainedPolicy):
     ``from_pretrained(directory, backbone_cfg=..., backbone=...)``."""
 
     config_class = GeocondConfig
-    uses_host = True
 
     def __init__(self, config: GeocondConfig, backbone: Backbone):
         super().__init__()

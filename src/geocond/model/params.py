@@ -24,7 +24,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from geocond.conditions import CONDITIONS
-from geocond.model.configuration import BackboneConfig
+from geocond.model.configuration_backbone import BackboneConfig
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.factory import build_policy
 

@@ -18,7 +18,7 @@ from torch import nn
 
 from geocond.errors import InputError
 from geocond.files import replacing_folder
-from geocond.model.configuration import PolicyConfigBase
+from geocond.model.configuration_base import PolicyConfigBase
 from geocond.model.saved_policy import BackboneIdentity, SavedPolicyConfig, weight_hashes
 
 
@@ -49,7 +49,6 @@ class PreTrainedPolicy(nn.Module, abc.ABC):
     ``config_class`` the dataclass a subclass is configured by."""
 
     config_class: ClassVar[type[PolicyConfigBase]]
-    uses_host: ClassVar[bool] = False  # runs on the frozen Qwen3.5 host (and reads its tokenizer)
     config: PolicyConfigBase
 
     @abc.abstractmethod

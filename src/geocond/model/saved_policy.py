@@ -7,7 +7,7 @@ A folder written by ``save_pretrained`` (:class:`geocond.model.pretrained.PreTra
     model.safetensors    the trainable tensors outside LoRA
     lora/                peft's adapter (adapter_config.json, adapter_model.safetensors), host policies only
 
-``type`` names the model class (:data:`POLICY_CONFIGS`: ``geocond`` or ``state_mlp``), ``policy``
+``type`` names the policy type (:data:`geocond.model.policy_types.POLICY_TYPES`: ``geocond`` or ``state_mlp``), ``policy``
 the registry entry (:data:`geocond.policies.POLICIES`), ``config`` every field of the model's
 configuration dataclass, ``backbone`` the host it was trained on (:class:`BackboneIdentity`; null for
 a model without a host), ``rendering`` the render settings of the images it was trained on (null
@@ -28,20 +28,14 @@ from typing import Any
 from geocond.errors import InputError
 from geocond.hashing import sha256_file
 from geocond.inputs import INPUTS
-from geocond.model.configuration import PolicyConfigBase
-from geocond.model.configuration_geocond import GeocondConfig
-from geocond.model.configuration_state_mlp import StateMLPConfig
+from geocond.model.configuration_base import PolicyConfigBase
+from geocond.model.policy_types import POLICY_TYPES
 from geocond.policies import PolicySpec, get_policy
 from geocond.serialization import dataclass_from_dict, dataclass_to_dict, read_json_file
 
 SAVED_CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 WEIGHT_FILES = "*.safetensors"  # every weight file of a saved policy, at any depth (peft's lora/ too)
-
-# config.json "type" -> the configuration dataclass of that model
-POLICY_CONFIGS: dict[str, type[PolicyConfigBase]] = {c.type: c for c in (GeocondConfig, StateMLPConfig)}
-# PolicySpec.model -> the configuration dataclass of that model
-MODEL_CONFIGS: dict[str, type[PolicyConfigBase]] = {"host": GeocondConfig, "mlp": StateMLPConfig}
 
 
 @dataclass(frozen=True)
@@ -68,9 +62,9 @@ def policy_config(spec: PolicySpec, seed: int, values: dict[str, Any], data_widt
             values.setdefault(key, width)
     else:
         values["proprio_dim"] = kind.width
-        if spec.model == "host":
+        if POLICY_TYPES[spec.type].uses_host:
             values["num_cameras"] = 0  # the host without cameras: a (B, T, 0) vision input
-    cls = MODEL_CONFIGS[spec.model]
+    cls = POLICY_TYPES[spec.type].config_class
     return dataclass_from_dict(cls, values, f"policy {spec.name}: {cls.what}")
 
 
@@ -118,16 +112,16 @@ class SavedPolicyConfig:
                                "weights_sha256") if k not in meta]
         if missing:
             raise InputError(f"{path}: missing field(s) {missing} (a policy saved before this format: retrain it)")
-        if meta["type"] not in POLICY_CONFIGS:
-            raise InputError(f"{path}: field 'type' is {meta['type']!r}; expected one of {sorted(POLICY_CONFIGS)}")
+        if meta["type"] not in POLICY_TYPES:
+            raise InputError(f"{path}: field 'type' is {meta['type']!r}; expected one of {sorted(POLICY_TYPES)}")
         try:
             spec = get_policy(meta["policy"])
         except (InputError, TypeError) as err:
             raise InputError(f"{path}: field 'policy': {err}") from None
-        if POLICY_CONFIGS[meta["type"]] is not MODEL_CONFIGS[spec.model]:
+        if meta["type"] != spec.type:
             raise InputError(f"{path}: field 'type' is {meta['type']!r}, but policy {spec.name!r} is a "
-                             f"{MODEL_CONFIGS[spec.model].type!r} model")
-        config = POLICY_CONFIGS[meta["type"]].from_dict(meta["config"], f"{path}: field 'config'")
+                             f"{spec.type!r} model")
+        config = POLICY_TYPES[meta["type"]].config_class.from_dict(meta["config"], f"{path}: field 'config'")
         if config.condition != spec.condition:
             raise InputError(f"{path}: field 'policy' is {spec.name!r} (condition {spec.condition!r}) but field "
                              f"'config.condition' is {config.condition!r}; expected the label of the policy this "

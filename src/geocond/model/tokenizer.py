@@ -16,7 +16,7 @@ import torch
 
 from geocond.errors import InputError
 from geocond.files import replacing_folder
-from geocond.model.configuration import HOSTS_DIR
+from geocond.model.configuration_backbone import HOSTS_DIR
 from geocond.sim.libero_setup import ensure_libero
 
 

@@ -54,6 +54,7 @@ from geocond.sim.libero_setup import assets_dir, ensure_libero
 from geocond.sim.render_meshes import HIDDEN_GROUP, ViewCull, render_model
 from geocond.sim.scene_cache import compiling_through
 
+
 @dataclass
 class Observation:
     """One observation. Quaternions are xyzw; positions in metres, world frame."""

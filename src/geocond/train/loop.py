@@ -3,7 +3,7 @@
 The loop draws batches (:mod:`geocond.train.batching`: the recipe's token sequences, chunked
 targets and gripper-event weights), minimises the event-weighted L1 with AdamW under a linear
 warm-up and cosine schedule, and checkpoints so that a killed run resumes exactly
-(:mod:`geocond.train.checkpoint`). The reported L1 (``l1`` in the summary and the curve) is the
+(:mod:`geocond.train.resume`). The reported L1 (``l1`` in the summary and the curve) is the
 plain, unweighted mean absolute error over valid targets, so it is comparable across recipes; the
 optimised objective is the weighted one.
 """
@@ -24,9 +24,8 @@ import torch
 from geocond.contracts import TrainingEpisode
 from geocond.files import write_text
 from geocond.train.batching import Batch, EpisodeBatcher
-from geocond.train.checkpoint import (CHECKPOINT_FILE, load_matching_checkpoint, restore_checkpoint,
-                                      run_fingerprint, save_checkpoint)
 from geocond.train.configuration import TrainConfig
+from geocond.train.resume import CHECKPOINT_FILE, load_matching_checkpoint, restore_checkpoint, run_fingerprint, save_checkpoint
 
 
 def l1_losses(pred: torch.Tensor, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:

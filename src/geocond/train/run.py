@@ -6,7 +6,7 @@ families are computed at the policy's interval (its configuration's ``open_loop_
 frame diagnostic's state-only policies read one task's cache and no vision. The result is the saved policy
 (``OUT/policy``, :func:`geocond.model.factory.save_policy`), ``OUT/summary.json`` and ``OUT/curve.tsv``;
 ``OUT/checkpoint.pt`` makes a killed run resumable: it is reused only by a run with the same
-fingerprint (settings, data, backbone; :func:`geocond.train.checkpoint.run_fingerprint`) and deleted
+fingerprint (settings, data, backbone; :func:`geocond.train.resume.run_fingerprint`) and deleted
 once the outputs are written.
 
 Before anything is read for training, :func:`check_training_files` binds the derived files to the
@@ -34,8 +34,8 @@ from geocond.model.factory import create_policy, save_policy
 from geocond.model.saved_policy import policy_config
 from geocond.model.vision import REBUILD_VISION, load_vision_features, vision_source
 from geocond.policies import get_policy
-from geocond.train.checkpoint import CHECKPOINT_FILE, remove_checkpoint
 from geocond.train.loop import train_policy, write_summary
+from geocond.train.resume import CHECKPOINT_FILE, remove_checkpoint
 
 
 def check_training_files(manifest, caches: list[str], visions: list[str] | None) -> list[str]:
@@ -101,7 +101,7 @@ def train_registered_policy(name: str, seed: int, manifest, caches: list[str], v
     result = train_policy(loaded.model, episodes, loaded.tokenizer, train_cfg, seed, out, device=device,
                           provenance=provenance)
     result.summary.update(policy=spec.name, inputs=spec.inputs, action_frame=spec.action_frame,
-                          model=spec.model, tasks=sorted({e.task for e in episodes}))
+                          type=spec.type, tasks=sorted({e.task for e in episodes}))
     save_policy(loaded, out / "policy")
     write_summary(result, out / "summary.json", out / "curve.tsv")
     remove_checkpoint(out / CHECKPOINT_FILE)  # the outputs are complete; nothing to resume

@@ -28,7 +28,7 @@ from pathlib import Path
 from geocond.errors import GeocondError, InputError
 from geocond.files import replacing_folder, write_text
 from geocond.model.backbone import DTYPES, architecture_config
-from geocond.model.configuration import ARCHITECTURES
+from geocond.model.configuration_backbone import ARCHITECTURES
 from geocond.model.tokenizer import LIBERO_SUITES, instruction_corpus, train_tokenizer
 
 DEFAULT_TOKENIZER_VOCAB = 4096

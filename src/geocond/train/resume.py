@@ -31,10 +31,10 @@ import numpy as np
 import torch
 
 import geocond
+from geocond.contracts import TrainingEpisode
 from geocond.errors import GeocondError, InputError
 from geocond.files import open_appending, output_folder, replacing, write_text
 from geocond.hashing import sha256_file
-from geocond.contracts import TrainingEpisode
 from geocond.train.configuration import TrainConfig
 
 CHECKPOINT_FILE = "checkpoint.pt"

@@ -1,6 +1,6 @@
 """Trajectory figures: where the end effector went, seen from above (world x-y, metres).
 
-Drawn from the trajectories stored beside the records (:mod:`geocond.evaluate.trajectory`), one
+Drawn from the trajectories stored beside the records (:mod:`geocond.evaluate.trajectory_files`), one
 registry entry per experiment (:data:`TRAJECTORY_FIGURES`):
 
 * ``main``: one figure per (condition, task) with every seed's held-out episodes: the EE path
@@ -23,10 +23,10 @@ from typing import Callable
 import numpy as np
 
 from geocond.errors import InputError
-from geocond.names import check_names
-from geocond.evaluate.trajectory import trajectory_of
+from geocond.evaluate.trajectory_files import trajectory_of
 from geocond.files import output_folder, write_with
 from geocond.geometry import POSE
+from geocond.names import check_names
 from geocond.records import key_str, load_records
 
 SUCCESS = {"color": "tab:green", "linestyle": "-", "linewidth": 1.6}
