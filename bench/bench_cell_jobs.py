@@ -3,7 +3,7 @@
     python bench/bench_cell_jobs.py --results results --policy c0 --seed 0 --tasks 0 4 8 --out /tmp/cell-bench
 
 The workflow runs one ``evaluate_main`` job per (condition, seed, task): the task's main cell and
-its fit cell. Before, one job rolled a policy out on every task. On a finished run's ``results/``
+its fit cell; the alternative is one job rolling a policy out on every task. On a finished run's ``results/``
 (the manifest and the saved policy), each round runs the policy's main and fit cells of ``--tasks``
 
 * as one per-policy job (``--task`` every task);

@@ -2,8 +2,8 @@
 
     python bench/compare_policies.py BEFORE/results AFTER/results
 
-Every saved policy -- ``train/<name>/seed<S>/policy/``, or, in older runs, ``train/<name>/seed<S>/adapter/`` and ``frame/<name>/adapter/`` (seed from its config) --
-is read in either format of its folder:
+Every saved policy -- ``train/<name>/seed<S>/policy/``, or, in older runs,
+``train/<name>/seed<S>/adapter/`` and ``frame/<name>/adapter/`` (seed from its config) -- is read in either format of its folder:
 
 * the current format: ``config.json`` ({"type", "policy", "config", "backbone", "rendering",
   "trainable_parameters"}) and ``model.safetensors``;

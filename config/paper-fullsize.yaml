@@ -1,4 +1,4 @@
-# The paper profile at full size on a CPU machine, with a tiny budget (tests/test_paper_full_size.py).
+# The paper profile at full size on a CPU machine, with a tiny budget (tests/workflow/test_workflow_paper_full_size.py).
 # Merged over config/paper.yaml, which is merged over config/config.yaml. Every size stays the paper's:
 # the real Qwen3.5-0.8B architecture (random weights, from a local checkpoint folder laid out as a
 # download), bfloat16, 128 px cameras through the real vision tower (768-d per camera), LoRA on the

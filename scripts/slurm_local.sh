@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # A one-node SLURM cluster on this machine, for running the workflow through
-# `snakemake --executor slurm` (tests/test_slurm_cluster.py):
+# `snakemake --executor slurm` (tests/workflow/test_workflow_slurm.py):
 #   munged, MariaDB, slurmdbd (accounting: the executor plugin checks accounts with `sacctmgr` and
 #   reads job states with `sacct` by default), slurmctld and slurmd, each started directly (no systemd) with
 #   its PID recorded under $GEOCOND_SLURM_STATE, so `stop` ends only the daemons `start` started.

@@ -4,7 +4,7 @@
 :func:`json_value` is a value as a JSON file stores it (tuples become lists), so that settings read
 back from a file compare with ``==``; :func:`dataclass_to_dict` is both together. A configuration's
 whole-number fields carry their :class:`Bound` (the range, and why), which :func:`check_bounds`
-enforces; the workflow's schema states the same ranges (tests/test_refusals_reliability.py).
+enforces; the workflow's schema states the same ranges (tests/test_refusals.py).
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ function unchanged. Nothing of the layer's forward is copied.
   layer's next transpose, instead of a copy, a oneDNN grouped convolution and a copy back; its
   backward (:class:`ShiftedSiluConv`) is the same shifted sum.
 
-Both compute what transformers' reference code computes, to float32 rounding (tests/test_model_delta_rule.py);
+Both compute what transformers' reference code computes, to float32 rounding (tests/model/test_model_delta_rule.py);
 they round differently, so a policy trained with them differs from one trained without in late digits.
 """
 

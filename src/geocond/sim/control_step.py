@@ -21,7 +21,7 @@ observable's update. :class:`SplitStep` instead runs MuJoCo's split step per sub
 For the Euler integrator ``mj_step1`` + ``mj_step2`` is ``mj_step``, and ``mj_forward`` on an
 unchanged state recomputes what it computed before, so the states (``qpos``, ``qvel``, ``act``,
 ``ctrl``, the warm start, the time) are bit-identical to robosuite's step
-(``tests/test_sim_control_step.py``). The controller, robot and gripper are left as robosuite
+(``tests/sim/test_sim_control_step.py``). The controller, robot and gripper are left as robosuite
 leaves them: the controller's goal and cached kinematics (``new_update`` included: after a reset
 robosuite's first substep runs on the kinematics cached when the controller was built, and so does
 this one), the gripper's incremental command, the robot's clipped torques, the environment's

@@ -23,7 +23,7 @@ several times faster. :class:`SceneCache` keeps one entry per scene:
   Only the scene a task is built with goes through it (:class:`geocond.sim.env.LiberoTaskEnv`), not
   the per-demonstration scenes of ``load_model_xml``: one entry per task, not one per demonstration.
 
-The loaded model equals the compiled one array by array (``tests/test_sim_scene_cache.py`` checks
+The loaded model equals the compiled one array by array (``tests/sim/test_sim_scene_cache.py`` checks
 the states of a rollout are bit-identical), so records do not depend on whether the cache was warm.
 
 :func:`compiling_through` routes robosuite's scene compiles (``MjSim.from_xml_string`` in
