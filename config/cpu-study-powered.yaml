@@ -4,7 +4,7 @@
 #   snakemake -j2 all --configfile config/cpu-study.yaml config/cpu-study-powered.yaml
 #
 # Sizes, from the paper-count CPU study's discordance (docs/results.md): its contrasts against c0
-# had 9-20% discordant pairs, the paper's 20-34%. The exact McNemar test at 80% power and alpha
+# had 7-20% discordant pairs, the paper's 20-34%. The exact McNemar test at 80% power and alpha
 # 0.05 (geocond.analysis.stats.detectable_difference_pp) detects 10 pp or less over 270 pairs up to
 # 30% discordance (9.6 pp), over 225 pairs only up to 25% (9.6 pp; 10.5 at 30%). Seeds: the
 # seed-level sign-flip test's smallest possible p is 2/2^seeds, 0.0625 with five seeds: it could

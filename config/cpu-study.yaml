@@ -7,7 +7,7 @@
 # 3 policies x 3 angles x 10 training states (90); the layout shift at 20 episodes per condition
 # and shift (tasks 0 and 4 x 10 held-out states; 240). Beyond the paper: the fit check on 3 own
 # training states per (condition, seed, task), and the default's gate knockout (seed 0: 30 paired
-# episodes per mode; all three seeds would add ~16 min to the two hours).
+# episodes per mode; all three seeds would triple its 332 s of job time).
 data:
   demos_per_task: 45      # 35 train + 10 held out
   n_train: 35
@@ -20,8 +20,8 @@ policy:
 
 # Chosen from the training curves and the fit check of a probe on this data (c2, seed 0; docs/design.md,
 # "Training budgets"), not from held-out rates: at 2,400 steps L1 0.018 and still falling, own
-# training states 8/9; at 4,800 L1 0.013, 9/9, but 18 runs of it would bring the study to ~119 of its
-# 120 minutes. 3,000 is the paper's step count (at batch 16, not 32).
+# training states 8/9; at 4,800 L1 0.013, 9/9, at 1.6x the training time (training is 45% of the
+# study's job time). 3,000 is the paper's step count (at batch 16, not 32).
 train:
   steps: 3000
   batch_size: 16

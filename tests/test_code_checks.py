@@ -1,4 +1,6 @@
-"""The library's layers (pyproject.toml's import-linter contracts): no module imports from a layer
+"""The checks on the code, each with a planted fault it must find.
+
+The library's layers (pyproject.toml's import-linter contracts): no module imports from a layer
 above its own, not even inside a function; the shared concepts and the configurations import no
 torch or simulator; no package has an import cycle. A planted upward import fails the check.
 

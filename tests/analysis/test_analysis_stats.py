@@ -1,4 +1,6 @@
-"""The smallest paired difference a contrast's episodes can detect (exact McNemar power).
+"""The statistics of geocond.analysis.stats.
+
+The smallest paired difference a contrast's episodes can detect (exact McNemar power).
 
 The Wilson interval and the exact McNemar test, computed on scipy alone, are statsmodels' results
 bit for bit (statsmodels is the reference; the analysis does not import it).

@@ -1,10 +1,10 @@
 """Build, save and load the study's policies: the registry entries (:data:`geocond.policies.POLICIES`)
 made into models (cf. LeRobot's ``policies/factory.py``).
 
-:func:`build_policy` is the one way a model is made from its configuration (its ``type``'s model
-class, :data:`geocond.model.policy_types.POLICY_TYPES`); :func:`create_policy` makes a fresh policy of a registry entry with what
-running it needs (:class:`LoadedPolicy`); :func:`save_policy` and :func:`load_policy` write and read
-the folder of :mod:`geocond.model.saved_policy`.
+:func:`build_policy` is the one way a model is made from its configuration (the model class of its
+``type``, :data:`geocond.model.policy_types.POLICY_TYPES`); :func:`create_policy` makes a fresh
+policy of a registry entry with what running it needs (:class:`LoadedPolicy`); :func:`save_policy`
+and :func:`load_policy` write and read the folder of :mod:`geocond.model.saved_policy`.
 """
 
 from __future__ import annotations

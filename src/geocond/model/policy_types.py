@@ -11,7 +11,6 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 
-from geocond.errors import InputError
 from geocond.model.configuration_base import PolicyConfigBase
 from geocond.model.configuration_geocond import GeocondConfig
 from geocond.model.configuration_state_mlp import StateMLPConfig
@@ -40,10 +39,3 @@ POLICY_TYPES: dict[str, PolicyType] = {t.name: t for t in (
     PolicyType(GeocondConfig, "geocond.model.modeling_geocond:GeocondPolicy", uses_host=True),
     PolicyType(StateMLPConfig, "geocond.model.modeling_state_mlp:StateMLPPolicy", uses_host=False),
 )}
-
-
-def get_policy_type(name: str, where: str = "policy type") -> PolicyType:
-    try:
-        return POLICY_TYPES[name]
-    except (KeyError, TypeError):
-        raise InputError(f"{where}: {name!r}; expected one of {sorted(POLICY_TYPES)}") from None

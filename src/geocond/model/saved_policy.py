@@ -7,10 +7,10 @@ A folder written by ``save_pretrained`` (:class:`geocond.model.pretrained.PreTra
     model.safetensors    the trainable tensors outside LoRA
     lora/                peft's adapter (adapter_config.json, adapter_model.safetensors), host policies only
 
-``type`` names the policy type (:data:`geocond.model.policy_types.POLICY_TYPES`: ``geocond`` or ``state_mlp``), ``policy``
-the registry entry (:data:`geocond.policies.POLICIES`), ``config`` every field of the model's
-configuration dataclass, ``backbone`` the host it was trained on (:class:`BackboneIdentity`; null for
-a model without a host), ``rendering`` the render settings of the images it was trained on (null
+``type`` names the policy type (:data:`geocond.model.policy_types.POLICY_TYPES`: ``geocond`` or
+``state_mlp``), ``policy`` the registry entry (:data:`geocond.policies.POLICIES`), ``config`` every
+field of the model's configuration dataclass, ``backbone`` the host it was trained on
+(:class:`BackboneIdentity`; null for a model without a host), ``rendering`` the render settings of the images it was trained on (null
 for a policy without cameras), which every evaluation must match, and ``weights_sha256`` the SHA-256
 of each weight file of the folder (every ``*.safetensors`` below it, by its path relative to the
 folder), which binds the weights to this config: a folder whose weights are not the ones saved with
