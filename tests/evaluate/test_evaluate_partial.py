@@ -4,13 +4,12 @@ simulator: partial files are written by hand (the rollouts themselves are in eva
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from fixtures.cells import provenance, record, trajectory
+from fixtures.locks import held_by_another_process
 from geocond.cli import main as cli_main
 from geocond.errors import GeocondError, InputError
 from geocond.evaluate.partial import CellOutput
@@ -175,21 +174,13 @@ EVALUATE = ["evaluate", "--experiment", "main", "--policy", "no-such-policy", "-
 
 def test_a_second_evaluate_on_the_same_out_fails_at_once_naming_the_locked_file(tmp_path, capsys):
     out = tmp_path / "cell.jsonl"
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from geocond.evaluate.partial import CellOutput\n"
-         "with CellOutput(sys.argv[1], print):\n    print('locked', flush=True); time.sleep(120)", str(out)],
-        stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline().strip() == "locked"
+    with held_by_another_process("from geocond.evaluate.partial import CellOutput", "CellOutput(sys.argv[1], print)", out):
         assert cli_main(EVALUATE + ["--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert f"{out}.partial: locked by another geocond evaluate" in err
         with pytest.raises(GeocondError, match="locked"):
             with CellOutput(out, print):
                 pass
-    finally:
-        holder.kill()
-        holder.wait()
 
 
 def test_evaluate_into_an_unwritable_folder_is_a_clear_error(tmp_path, capsys):

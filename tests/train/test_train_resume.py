@@ -6,12 +6,11 @@ from __future__ import annotations
 
 import json
 import pickle
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from fixtures.locks import held_by_another_process
 from geocond.cli import main as cli_main
 from geocond.contracts import TrainingEpisode
 from geocond.model.configuration_backbone import BackboneConfig
@@ -90,18 +89,10 @@ def test_a_genuine_checkpoint_still_resumes(tmp_path):
 
 def test_a_second_geocond_train_on_the_same_out_stops_at_once(tmp_path, capsys):
     out = tmp_path / "run"
-    holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from geocond.train.resume import training_lock\n"
-         "with training_lock(sys.argv[1]):\n    print('locked', flush=True); time.sleep(120)", str(out)],
-        stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline().strip() == "locked"
+    with held_by_another_process("from geocond.train.resume import training_lock", "training_lock(sys.argv[1])", out):
         assert cli_main(["train", "--policy", "c0", "--seed", "0", "--manifest", "no-manifest.json",
                          "--cache", "no-cache.h5", "--out", str(out)]) == 2
         assert "locked by another geocond train writing the same --out" in capsys.readouterr().err
         with pytest.raises(Exception, match="locked"):
             with training_lock(out):
                 pass
-    finally:
-        holder.kill()
-        holder.wait()
