@@ -60,17 +60,13 @@ def test_the_python_of_the_library_tests_and_benches_is_ruff_clean():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_ruff_finds_an_undefined_name_planted_in_a_module(tmp_path):
+@pytest.mark.parametrize("planted, rule", [
+    ("def f():\n    return undefined_name\n", "F821"),  # an undefined name
+    ("import sys\nimport json\n\nprint(json, sys)\n", "I001"),  # imports out of order
+])
+def test_ruff_finds_a_fault_planted_in_a_module(tmp_path, planted, rule):
     (tmp_path / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text())
     (tmp_path / "src").mkdir()
-    (tmp_path / "src" / "planted.py").write_text("def f():\n    return undefined_name\n")
+    (tmp_path / "src" / "planted.py").write_text(planted)
     result = ruff_check("src", cwd=tmp_path)
-    assert result.returncode != 0 and "F821" in result.stdout
-
-
-def test_ruff_finds_imports_out_of_order(tmp_path):
-    (tmp_path / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text())
-    (tmp_path / "src").mkdir()
-    (tmp_path / "src" / "planted.py").write_text("import sys\nimport json\n\nprint(json, sys)\n")
-    result = ruff_check("src", cwd=tmp_path)
-    assert result.returncode != 0 and "I001" in result.stdout
+    assert result.returncode != 0 and rule in result.stdout
