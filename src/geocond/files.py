@@ -33,6 +33,15 @@ from typing import Callable, Iterator, TypeVar
 
 from geocond.errors import InputError
 
+CACHE_ROOT_ENV = "GEOCOND_CACHE"  # geocond's cache folder: the scenes, decimated meshes, compiled kernels
+
+
+def cache_folder(name: str) -> Path:
+    """``name`` in geocond's cache folder, ``$GEOCOND_CACHE`` (default ``~/.cache/geocond``): the
+    user's own caches, never a results folder (their entries are reused by this user only)."""
+    return Path(os.environ.get(CACHE_ROOT_ENV, Path.home() / ".cache" / "geocond")).expanduser() / name
+
+
 T = TypeVar("T")
 
 # A temporary's name: "." + the target's name (shortened: mkstemp adds 8 characters and the

@@ -17,7 +17,7 @@ from geocond.model.modeling_geocond import GeocondPolicy
 from geocond.model.tokenizer import load_tokenizer
 from geocond.train.batching import EpisodeBatcher, chunk_targets, event_weights
 from geocond.train.configuration import TrainConfig
-from geocond.train.loop import train_policy, write_summary
+from geocond.train.loop import l1_losses, train_policy, write_summary
 
 torch.set_num_threads(1)
 
@@ -315,3 +315,36 @@ def test_training_a_policy_computes_its_features_at_its_open_loop_steps(monkeypa
         expected = compute_features(ep.poses, prev_gripper_commands(ep.actions), ep.valid, interval=interval)
         assert np.array_equal(episode.features["g"], expected["g"].astype(np.float32))
         assert np.array_equal(episode.features["clock"], expected["clock"].astype(np.float32))
+
+
+def test_padding_every_batch_to_the_longest_sequence_leaves_the_loss_and_gradients_unchanged():
+    policy, tokenizer = make("c2")
+    policy.eval()  # no LoRA dropout: the same function twice
+    cfg = TrainConfig(**CFG)
+    episodes = [ep for T in (9, 12, 15) for ep in synthetic_episodes(n=1, T=T, vision_width=2 * policy.config.vision_dim)]
+    losses, grads = [], []
+    for pad in (False, True):
+        batcher = EpisodeBatcher(episodes, "c2", policy.config.chunk, tokenizer, cfg,
+                                 torch.Generator().manual_seed(0), pad_to_longest=pad)
+        batch = batcher.batch([0, 1])  # 9 and 12 steps
+        assert batch.targets.shape[1] == (15 if pad else 12)
+        policy.zero_grad(set_to_none=True)
+        objective, plain = l1_losses(policy(batch.inputs), batch)
+        objective.backward()
+        losses.append((float(objective), float(plain)))
+        grads.append(torch.cat([p.grad.flatten() for p in policy.parameters() if p.requires_grad]))
+    np.testing.assert_allclose(losses[0], losses[1], rtol=1e-5)
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-4, atol=1e-6)
+
+
+def test_a_compiled_run_is_one_graph_and_follows_the_eager_run(tmp_path):
+    torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
+    _, eager = run(tmp_path, condition="c2", workdir="eager", steps=4, log_every=1, checkpoint_every=4)
+    compiled_policy, compiled = run(tmp_path, condition="c2", workdir="compiled", steps=4, log_every=1,
+                                    checkpoint_every=4, compile=True)
+    assert not torch._dynamo.utils.counters["graph_break"]  # the whole forward in one graph
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 1
+    np.testing.assert_allclose([l1 for _, l1 in compiled.curve], [l1 for _, l1 in eager.curve], rtol=1e-4)
+    assert compiled.summary["train_config"]["compile"] is True
+    assert all(torch.isfinite(p).all() for p in compiled_policy.parameters())

@@ -25,6 +25,7 @@ definitions:
       checkpoint_every: {type: integer, minimum: 1, maximum: 10000000, description: "a multiple of log_every, at most the bound on steps"}
       converged_max_l1: {type: number, description: final L1 at or below which a run counts as converged}
       shuffle_seed: {type: integer, minimum: 0, description: "seed of f0-shuffled's training-time permutation (numpy's default_rng takes no negative seed)"}
+      compile: {type: boolean, description: "torch.compile the policy's forward (inductor, every batch padded to the longest sequence); compiled kernels round differently from eager ones"}
       threads: {type: integer, minimum: 1, description: torch threads per training job (the job's threads, not a result setting)}
   policy:
     description: geocond.model.configuration_geocond.GeocondConfig fields shared by every condition

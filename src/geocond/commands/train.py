@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
+from geocond.files import cache_folder
 from geocond.settings import add_run_options, seed_value
 
 
@@ -20,6 +22,9 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # A compiled run's kernels (train.compile) go to geocond's cache folder unless the user names
+    # another; set before transformers' import, which fixes inductor's cache folder.
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache_folder("inductor")))
     from geocond.settings import resolve_device, run_settings
     from geocond.train.resume import training_lock
     from geocond.train.run import train_registered_policy

@@ -264,7 +264,8 @@ class GeocondPolicy(PreTrainedPolicy):
             if mask.shape != ids.shape:
                 raise InputError(f"policy inputs: instruction_mask {tuple(mask.shape)} != instruction_ids {tuple(ids.shape)}")
             mask = mask.to(torch.bool)
-            if bool(mask.all()):
+            # a compiled forward keeps the mask: the data-dependent branch would split its graph
+            if not torch.compiler.is_compiling() and bool(mask.all()):
                 mask = None
         return self.embed_tokens(ids), mask
 

@@ -30,15 +30,13 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import os
-from pathlib import Path
 
 import numpy as np
 
 from geocond.errors import GeocondError
-from geocond.files import write_with
+from geocond.files import cache_folder, write_with
 
-CACHE_DIR = Path(os.environ.get("GEOCOND_CACHE", Path.home() / ".cache" / "geocond")) / "render-meshes"
+CACHE_DIR = cache_folder("render-meshes")
 
 
 def _mesh_arrays(model, mid: int) -> dict[str, np.ndarray]:

@@ -47,8 +47,9 @@ import threading
 from pathlib import Path
 from typing import Callable
 
+from geocond.files import cache_folder
+
 CACHE_ENV = "GEOCOND_SCENE_CACHE"
-CACHE_ROOT_ENV = "GEOCOND_CACHE"  # geocond's cache folder (geocond.sim.render_meshes reads it too)
 FORMAT = "geocond-scene-1"  # this entry format; also part of every key
 HEADER_SUFFIX, MODEL_SUFFIX = ".json", ".mjb"
 _FILE_ATTR = re.compile(r'\bfile="([^"]*)"')
@@ -60,7 +61,7 @@ def default_folder() -> Path | None:
     value = os.environ.get(CACHE_ENV)
     if value is not None:
         return None if value.strip().lower() in ("", "off", "0", "none") else Path(value).expanduser()
-    return Path(os.environ.get(CACHE_ROOT_ENV, Path.home() / ".cache" / "geocond")).expanduser() / "scenes"
+    return cache_folder("scenes")
 
 
 def scene_key(xml: str) -> str:

@@ -83,7 +83,7 @@ class EpisodeBatcher:
 
     def __init__(self, episodes: list[TrainingEpisode], condition: str, chunk: int, tokenizer,
                  cfg: TrainConfig, generator: torch.Generator, prev_action_steps: int = 1,
-                 open_loop_steps: int = 1):
+                 open_loop_steps: int = 1, pad_to_longest: bool = False):
         if not episodes:
             raise InputError("training: no demonstrations to train on")
         self.cond = get_condition(condition)  # the registry entry (what the condition feeds where)
@@ -114,6 +114,8 @@ class EpisodeBatcher:
         n = int(open_loop_steps)
         self._sequences = [(i, np.arange(phase, ep.length, n)) for i, ep in enumerate(episodes)
                            for phase in range(min(n, ep.length))]
+        # every batch as long as the longest sequence: one shape for a compiled forward
+        self.pad_to = max(len(frames) for _, frames in self._sequences) if pad_to_longest else 0
 
     def features_of(self, i: int, family: str) -> np.ndarray:
         if family == self.cond.gate_features and i in self.gate_override:
@@ -128,7 +130,8 @@ class EpisodeBatcher:
         episodes' order, phase 0 first); ``sample`` draws them."""
         sequences = [self._sequences[j] for j in drawn]
         idx = [i for i, _ in sequences]
-        T = max(len(frames) for _, frames in sequences)
+        drawn_length = max(len(frames) for _, frames in sequences)
+        T = max(drawn_length, self.pad_to)
         B = len(idx)
 
         def pad(arrays: list[np.ndarray]) -> torch.Tensor:
@@ -138,7 +141,10 @@ class EpisodeBatcher:
             return torch.from_numpy(out)
 
         prev = pad([self._prev[i] for i in idx])
-        noise = torch.randn(prev.shape, generator=self.generator) * self.cfg.prev_action_noise_std
+        # drawn for the drawn sequences' length, so that padding to a longer one draws the same noise
+        noise = torch.zeros_like(prev)
+        noise[:, :drawn_length] = torch.randn((B, drawn_length) + prev.shape[2:], generator=self.generator)
+        noise *= self.cfg.prev_action_noise_std
         # the gripper command is binary; noise only the arm's motion, in every step of the history
         if self.prev_action_steps:
             noise.view(B, T, self.prev_action_steps, -1)[..., GRIPPER] = 0.0

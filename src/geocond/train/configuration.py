@@ -30,6 +30,9 @@ class TrainConfig:
     checkpoint_every: int = 500
     converged_max_l1: float = 0.5
     shuffle_seed: int = 0
+    # torch.compile the policy's forward (inductor; every batch padded to the longest sequence, so
+    # one graph serves the whole run). Compiled kernels round differently from eager ones.
+    compile: bool = False
 
     # The range of each whole-number field and why (workflow/schemas/config.schema.yaml states the same).
     bounds: ClassVar[dict[str, Bound]] = {

@@ -66,6 +66,12 @@ def optimization_step(policy, batch: Batch, params, optimizer, scheduler, cfg: T
     return plain.detach()
 
 
+def compiled(policy):
+    """``policy`` under torch.compile (inductor, static shapes: the batcher pads every batch to one
+    length, so a run compiles one graph; docs/benchmarks.md, "Training step")."""
+    return torch.compile(policy, dynamic=False)
+
+
 @dataclass
 class TrainResult:
     summary: dict
@@ -95,7 +101,7 @@ def train_policy(
     generator = torch.Generator().manual_seed(seed)
     batcher = EpisodeBatcher(episodes, policy.config.condition, policy.config.chunk, tokenizer, cfg, generator,
                              prev_action_steps=policy.config.prev_action_steps,
-                             open_loop_steps=policy.config.open_loop_steps)
+                             open_loop_steps=policy.config.open_loop_steps, pad_to_longest=cfg.compile)
     params, optimizer, scheduler = make_optimizer(policy, cfg)
     step, history, elapsed = 0, [], 0.0
     ckpt_path = workdir / CHECKPOINT_FILE
@@ -106,10 +112,11 @@ def train_policy(
         log(f"[train] resumed from {ckpt_path} at step {step}/{cfg.steps}")
 
     policy.train()
+    forward = compiled(policy) if cfg.compile else policy
     started = time.perf_counter() - elapsed
     interval: list[float] = []
     while step < cfg.steps:
-        plain = optimization_step(policy, batcher.sample().to(device), params, optimizer, scheduler, cfg)
+        plain = optimization_step(forward, batcher.sample().to(device), params, optimizer, scheduler, cfg)
         step += 1
         interval.append(float(plain))
         if step % cfg.log_every == 0 or step == cfg.steps:
