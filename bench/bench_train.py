@@ -20,7 +20,7 @@ LIBERO-Spatial lengths (``--min-len``..``--max-len`` control steps), on the tiny
     python bench/bench_train.py --conditions c0 --batches 16 --open-loop-steps 8 --layout-batch 0 --steps 8 --warmup 2
     python bench/bench_train.py                      # c0 and c2, batches 1 4 8; token layouts at batch 16
     python bench/bench_train.py --batches 4 --steps 20 --json train.json
-    python bench/bench_train.py --conditions c2 --batches 16 --open-loop-steps 8 --compile   # and torch.compile
+    python bench/bench_train.py --conditions c2 --batches 16 --open-loop-steps 8 --compile   # and train.compile
     python bench/bench_train.py --batches 16 --open-loop-steps 8 --layout-batch 0 --diverge 300  # do trained policies change?
 
 One torch thread, as the workflow's training jobs (``train.threads``). Run it on a quiet machine:
@@ -151,7 +151,7 @@ class TrainingSetup:
         self.optimizers = {"geocond": (self.optimizer, self.scheduler),
                            "reference": (reference, torch.optim.lr_scheduler.LambdaLR(reference, lambda s: 1.0))}
 
-    def batcher(self, instruction_tokens: int, open_loop_steps: int):
+    def batcher(self, instruction_tokens: int, open_loop_steps: int, pad_to_longest: bool = False):
         """Batches as the trainer draws them, with the instruction as ``instruction_tokens`` tokens."""
         import torch
         from bench_gpu_paper import FixedLengthInstructions
@@ -164,12 +164,14 @@ class TrainingSetup:
                                                                  instruction_tokens))
         return EpisodeBatcher(self.episodes, self.condition, pc.chunk, tokenizer, self.cfg,
                               torch.Generator().manual_seed(0), prev_action_steps=pc.prev_action_steps,
-                              open_loop_steps=open_loop_steps)
+                              open_loop_steps=open_loop_steps, pad_to_longest=pad_to_longest)
 
-    def timed_step(self, batch, switch: KernelSwitch, name: str, timed: bool = True) -> dict:
+    def timed_step(self, batch, switch: KernelSwitch, name: str, timed: bool = True, model=None) -> dict:
+        """``model``: what the forward calls (the policy itself, or the policy compiled)."""
         path = switch.use(name, timed)
         optimizer, scheduler = self.optimizers[name]
-        return timed_step(self.policy, batch, self.params, optimizer, scheduler, self.cfg, switch, path.foreach)
+        return timed_step(model or self.policy, batch, self.params, optimizer, scheduler, self.cfg, switch,
+                          path.foreach)
 
     def step(self, batch) -> None:
         from geocond.train.loop import optimization_step
@@ -223,37 +225,40 @@ def token_layouts(args) -> list[dict]:
 
 
 def compiled_step(args, paths) -> dict:
-    """Both code paths eager and geocond's under ``torch.compile`` (inductor, static shapes),
-    interleaved on one fixed batch of the default run's layout (c2, batch ``--compile-batch``, 18
-    instruction tokens, a token per 8-step query): the first compiled step's seconds (a cold or warm
-    compile cache, as the counters say: inductor's cache is ``TORCHINDUCTOR_CACHE_DIR``), the steady
-    steps, and the ratios to reference. Dynamic shapes do not compile on this torch (an inductor
-    error), so a run would compile once per batch shape."""
-    import torch
+    """Both code paths eager and the trainer's compiled step (``train.compile``:
+    :func:`geocond.train.loop.compiled`, inductor, static shapes), interleaved on the same drawn
+    sequences (c2, batch ``--compile-batch``, 18 instruction tokens, a token per 8-step query): the
+    eager paths on the trainer's batches, padded to the batch's longest sequence, the compiled one
+    on the same batches padded to the longest of all (``pad_to_longest``, one shape for the run).
+    Reports the first compiled step's seconds (a cold or warm compile cache, as the counters say:
+    inductor's cache is ``TORCHINDUCTOR_CACHE_DIR``), the steady steps, and the ratios to reference."""
     from torch._dynamo.utils import counters
 
-    setup = TrainingSetup("c2", args.compile_batch, args.compile_batch, args)
-    batch = setup.batcher(18, 8).sample()
-    eager = setup.policy.forward
-    compiled = torch.compile(setup.policy.forward, dynamic=False)
-    variants = {"reference": ("reference", eager), "geocond": ("geocond", eager), "geocond compiled": ("geocond", compiled)}
+    from geocond.train.loop import compiled
+
+    setup = TrainingSetup("c2", args.compile_batch, max(args.compile_batch, 8), args)
+    eager_batches, padded_batches = setup.batcher(18, 8), setup.batcher(18, 8, pad_to_longest=True)
+    model = compiled(setup.policy)
+    variants = {"reference": ("reference", None), "geocond": ("geocond", None), "geocond compiled": ("geocond", model)}
     with KernelSwitch(paths) as switch:
-        def run(variant, _drawn=None):
+        def run(variant, drawn):
             name, forward = variants[variant]
-            setup.policy.forward = forward
-            try:  # compiled: geocond's kernels untimed, as traced (a timer would split the graph)
-                return setup.timed_step(batch, switch, name, timed=forward is eager)
-            finally:
-                setup.policy.forward = eager
+            batch = drawn[1] if forward is not None else drawn[0]
+            # compiled: geocond's kernels untimed, as traced (a timer would split the graph)
+            return setup.timed_step(batch, switch, name, timed=forward is None, model=forward)
+
+        def draw():  # the same sequences and noise from both batchers (their generators step together)
+            return eager_batches.sample(), padded_batches.sample()
 
         t0 = time.perf_counter()
-        run("geocond compiled")  # compiles forward and backward
+        run("geocond compiled", draw())  # compiles forward and backward
         compile_s = time.perf_counter() - t0
         cache = {k: dict(counters[k]) for k in ("inductor", "aot_autograd")}
-        rows = interleaved(run, list(variants), args.steps, args.warmup)
+        rows = interleaved(run, list(variants), args.steps, args.warmup, draw=draw)
     med = {v: statistics.median(r["step"] for r in rs) for v, rs in rows.items()}
     return {"batch": args.compile_batch, "step_s": med, "ratio_to_reference": {v: med["reference"] / s for v, s in med.items()},
-            "first_compiled_step_s": compile_s,
+            "compiled_to_eager": med["geocond"] / med["geocond compiled"],
+            "first_compiled_step_s": compile_s, "graph_breaks": sum(counters["graph_break"].values()),
             "cache": {"fx_graph_hits": cache["inductor"].get("fxgraph_cache_hit", 0),
                       "fx_graph_misses": cache["inductor"].get("fxgraph_cache_miss", 0),
                       "autograd_hits": cache["aot_autograd"].get("autograd_cache_hit", 0),
@@ -333,11 +338,13 @@ def main(argv=None) -> int:
     compiled = compiled_step(args, paths) if args.compile else None
     if compiled:
         c = compiled["cache"]
-        print(f"\ntorch.compile, c2, batch {compiled['batch']}, an 8-step query per token: first compiled step "
-              f"{compiled['first_compiled_step_s']:.1f} s (inductor cache: {c['fx_graph_hits']} hits, "
-              f"{c['fx_graph_misses']} misses; autograd cache: {c['autograd_hits']} hits, {c['autograd_misses']} misses)")
+        print(f"\ntorch.compile (train.compile), c2, batch {compiled['batch']}, an 8-step query per token: first "
+              f"compiled step {compiled['first_compiled_step_s']:.1f} s (inductor cache: {c['fx_graph_hits']} hits, "
+              f"{c['fx_graph_misses']} misses; autograd cache: {c['autograd_hits']} hits, {c['autograd_misses']} "
+              f"misses; {compiled['graph_breaks']} graph breaks); ms per step and ratio to reference")
         for v, s in compiled["step_s"].items():
             print(f"{v:17s} {1e3 * s:7.1f} ms  {compiled['ratio_to_reference'][v]:5.2f}x")
+        print(f"compiled / eager (the trainer's two settings): {compiled['compiled_to_eager']:.2f}x")
     diverged = divergence(args, paths) if args.diverge else None
     if diverged:
         ref, ours = diverged["l1"]["reference"], diverged["l1"]["geocond"]

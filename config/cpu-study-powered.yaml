@@ -19,7 +19,10 @@ study:
 train:
   compile: true
 
+# Demonstrations: the scripted expert succeeds from 47 of task 4's 50 initial states (it fails
+# from states 6, 29 and 43; 50 of 50 in tasks 0 and 8), so every task takes 47: 32 train + 15 held
+# out (the paper-count profile trains on 35).
 data:
-  demos_per_task: 50      # 35 train + 15 held out: all 50 of LIBERO-Spatial's initial states per task
-  n_train: 35
+  demos_per_task: 47
+  n_train: 32
   n_heldout: 15

@@ -110,8 +110,10 @@ def test_rollout_inputs_equal_training_inputs_along_a_demonstration(demonstratio
 # has no data off the demonstrated path, so small deviations compound: the previous-action noise
 # is raised from the recipe's 0.05 to 0.1 so the policy leans less on its own last action (with
 # 0.05, or with c2's geometry features, the closed loop has dropped the bowl ~4 cm short of the
-# plate). Slow (about 2 minutes) and, being a chaotic closed loop, sensitive to float rounding
-# across CPUs: run with `pytest -m slow`.
+# plate). With a query every 8 steps a demonstration is 8 sequences of an eighth of its frames, so
+# a batch holds 8 of them: each step then fits as many targets as one every-step sequence gives
+# (at batch 1 the run ends at L1 ~0.010, short of converged). Slow (about 2 minutes a case) and,
+# being a chaotic closed loop, sensitive to float rounding across CPUs: run with `pytest -m slow`.
 CONTROL_TRAIN = {"steps": 2000, "batch_size": 1, "lr": 0.003, "warmup_steps": 10, "log_every": 50,
                  "checkpoint_every": 2000, "prev_action_noise_std": 0.1}
 
@@ -135,7 +137,8 @@ def test_policy_trained_to_convergence_on_one_demonstration_reproduces_it_closed
     assert main(["train", "--policy", "c0", "--seed", "0", "--manifest", str(manifest), "--cache", str(cache),
                  "--vision", str(vision), "--settings", json.dumps({"backbone": {"source": "tiny"},
                                                                     "policy": {"open_loop_steps": open_loop_steps},
-                                                                    "train": CONTROL_TRAIN}),
+                                                                    "train": {**CONTROL_TRAIN,
+                                                                              "batch_size": open_loop_steps}}),
                  "--device", "cpu", "--threads", "1", "--out", str(run)]) == 0
     assert json.loads((run / "summary.json").read_text())["final_l1"] < 0.01  # converged
     (demo,) = read_demos(demos, images=False)
