@@ -271,8 +271,8 @@ def test_powered_cpu_study_dry_run_plans_six_seeds_fifteen_held_out_states_and_t
     proc = snakemake("-n", "-p", "all", "--configfile", "config/cpu-study.yaml", "config/cpu-study-powered.yaml",
                      cwd=workdir)
     counts, out = job_counts(proc.stdout), proc.stdout
-    assert counts["demos"] == 3 and "--n 50 " in out  # 35 train + 15 held out: all 50 initial states
-    assert "--n-train 35 --n-heldout 15" in out
+    assert counts["demos"] == 3 and "--n 47 " in out  # 32 train + 15 held out: the states the expert solves in every task
+    assert "--n-train 32 --n-heldout 15" in out
     assert counts["train"] == 6 * 6 and counts["train_state_policy"] == 3
     # 6 conditions x 6 seeds x 3 tasks x 15 held-out states = 270 pairs per condition
     assert planned_cells(out) == {"main": 108, "fit": 108, "layout": 4 * 2, "knockout": 2 * 3, "frame": 3}
