@@ -31,6 +31,8 @@ Choices (documented, tested):
 * **Control step**: :mod:`geocond.sim.control_step` runs robosuite's 25 substeps per action with
   MuJoCo's split step and without robosuite's redundant forward dynamics and observables, to the
   bit the same states as robosuite's ``env.step`` (``control_step="robosuite"`` runs that instead).
+  LIBERO's success test asks :mod:`geocond.sim.contacts` (robosuite's contact test on geom ids, the
+  same answers).
 * Poses are read from the simulator directly, with robosuite's definitions: EE position =
   ``gripper0_grip_site`` position, EE quaternion = body ``robot0_right_hand`` (xyzw);
   object/goal = bodies of ``obj_of_interest[0]`` / ``[1]`` (akita_black_bowl_1 / plate_1 for
@@ -49,6 +51,7 @@ import numpy as np
 from geocond.actions import NOOP_ACTION
 from geocond.errors import GeocondError, InputError
 from geocond.geometry import POSE, PROPRIO
+from geocond.sim import contacts
 from geocond.sim.configuration import CAMERA_KEYS, SimConfig
 from geocond.sim.libero_setup import assets_dir, ensure_libero
 from geocond.sim.render_meshes import HIDDEN_GROUP, ViewCull, render_model
@@ -154,6 +157,9 @@ class LiberoTaskEnv:
         # "split": robosuite's control step without its redundant forward dynamics, bit-identical
         # (geocond.sim.control_step); "robosuite": its own env.step
         self._control_step = make_control_step(control_step, self._ctl.env)
+        # LIBERO's success test through robosuite's contact test on geom ids, the same answers
+        # (geocond.sim.contacts)
+        contacts.install(self._ctl.env)
         self.problem_name: str = self._ctl.problem_name
         self._renderer = None
         self._renderer_model = None
