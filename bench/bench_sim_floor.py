@@ -3,14 +3,18 @@ over the same substeps from the same state, all in one run:
 
     python bench/bench_sim_floor.py --task 0 --rounds 5 --block 10
 
-Five variants, each in its own LIBERO environment (``bench/bench_env.py``'s set-up: built up front,
+Six variants, each in its own LIBERO environment (``bench/bench_env.py``'s set-up: built up front,
 reset alike, the same pseudo-random actions), timed *interleaved*: every round runs ``--block``
 control steps of each variant in turn (the order rotating by round), ``--rounds`` times, so a load
 change hits them alike:
 
-* ``stock``: ``LiberoTaskEnv.step(action, render=False)`` with ``control_step="robosuite"``
-  (robosuite's ``env.step``, as the project stepped before :mod:`geocond.sim.control_step`);
-* ``new``: the same with the default split step (physics only);
+* ``stock``: ``LiberoTaskEnv.step(action, render=False)`` with ``control_step="robosuite"`` and
+  robosuite's own contact test in LIBERO's success check (robosuite's ``env.step`` and
+  ``check_contact``, as the project stepped before :mod:`geocond.sim.control_step` and
+  :mod:`geocond.sim.contacts`);
+* ``new``: the same with the default split step and contact test (physics only);
+* ``new, stock contacts``: the split step with robosuite's contact test (what the contact test on
+  geom ids saves);
 * ``floor``: bare ``mujoco.mj_step`` for the same substeps, from a copy of ``new``'s state taken
   before its block, each substep's ``ctrl`` set to what ``new`` applied there (recorded in the
   timed pass: a copy of ``ctrl`` per substep, which counts against ``new``; the floor's ``ctrl``
@@ -22,7 +26,8 @@ Every variant steps from the same states (rendering does not touch the physics, 
 is bit-identical to robosuite's: checked here after every round, on the full MuJoCo state). Times
 per control step are medians, as thread CPU time (what the step costs, unaffected by the
 scheduler handing the core to another process) and as wall time. Ratios: new / floor, stock /
-floor, stock / new, and rendered / physics for each step. Threads are pinned to one.
+floor, stock / new, new with stock contacts / new, and rendered / physics for each step. Threads
+are pinned to one.
 """
 
 from __future__ import annotations
@@ -35,7 +40,8 @@ import time
 
 import numpy as np
 
-PHYSICS = ("stock", "new", "floor")
+PHYSICS = ("stock", "new", "new, stock contacts", "floor")
+ROBOSUITES_CONTACT_TEST = ("stock", "new, stock contacts", "stock rendered")
 RENDERED = ("stock rendered", "new rendered")
 CLOCKS = {"cpu": time.thread_time, "wall": time.perf_counter}
 
@@ -68,9 +74,12 @@ def time_variants(task: int, size: int, rounds: int, block: int, warmup: int) ->
     try:
         envs["stock"] = LiberoTaskEnv(task, physics_only, control_step="robosuite")
         envs["new"] = LiberoTaskEnv(task, physics_only)
+        envs["new, stock contacts"] = LiberoTaskEnv(task, physics_only)
         envs["stock rendered"] = LiberoTaskEnv(task, rendered, control_step="robosuite")
         envs["new rendered"] = LiberoTaskEnv(task, rendered)
         for name, env in envs.items():
+            if name in ROBOSUITES_CONTACT_TEST:
+                del env.raw.check_contact  # geocond.sim.contacts' instance attribute: robosuite's method again
             env.reset(0, 0)
             for a in actions[:warmup]:  # a rendered variant builds its renderer here
                 env.step(a, render=name in RENDERED)
@@ -131,6 +140,7 @@ def summarize(times: dict) -> dict:
             "new / floor": m["new"] / m["floor"],
             "stock / floor": m["stock"] / m["floor"],
             "stock / new": m["stock"] / m["new"],
+            "new, stock contacts / new": m["new, stock contacts"] / m["new"],
             "stock rendered / stock": m["stock rendered"] / m["stock"],
             "new rendered / new": m["new rendered"] / m["new"],
             "render part, new / stock": (m["new rendered"] - m["new"]) / (m["stock rendered"] - m["stock"]),
@@ -156,12 +166,12 @@ def main(argv=None) -> int:
     out = summarize(times)
     print(f"task {args.task}, {args.rounds} rounds x {args.block} control steps per variant, interleaved; "
           f"load average {load[0]:.2f} at the start, {os.getloadavg()[0]:.2f} at the end")
-    print(f"{'variant':16s} {'cpu ms':>8s} {'wall ms':>8s}   (median per control step)")
+    print(f"{'variant':20s} {'cpu ms':>8s} {'wall ms':>8s}   (median per control step)")
     for v in PHYSICS + RENDERED:
-        print(f"{v:16s} {out['median_ms']['cpu'][v]:8.2f} {out['median_ms']['wall'][v]:8.2f}")
-    print(f"{'ratio':26s} {'cpu':>6s} {'wall':>6s}")
+        print(f"{v:20s} {out['median_ms']['cpu'][v]:8.2f} {out['median_ms']['wall'][v]:8.2f}")
+    print(f"{'ratio':28s} {'cpu':>6s} {'wall':>6s}")
     for name in out["ratios"]["cpu"]:
-        print(f"{name:26s} {out['ratios']['cpu'][name]:6.2f} {out['ratios']['wall'][name]:6.2f}")
+        print(f"{name:28s} {out['ratios']['cpu'][name]:6.2f} {out['ratios']['wall'][name]:6.2f}")
     print(f"states bit-identical across variants and the floor's replay, every round: {'yes' if identical else 'NO'}")
     if args.json:
         with open(args.json, "w") as f:
