@@ -170,7 +170,7 @@ class TrainingSetup:
         """``model``: what the forward calls (the policy itself, or the policy compiled)."""
         path = switch.use(name, timed)
         optimizer, scheduler = self.optimizers[name]
-        return timed_step(model or self.policy, batch, self.params, optimizer, scheduler, self.cfg, switch,
+        return timed_step(self.policy if model is None else model, batch, self.params, optimizer, scheduler, self.cfg, switch,
                           path.foreach)
 
     def step(self, batch) -> None:
