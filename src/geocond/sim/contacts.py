@@ -3,7 +3,7 @@
 LIBERO decides success (``On``: one object on another) with robosuite's
 ``MujocoEnv.check_contact(geoms_1, geoms_2)``, which walks every active contact in Python and looks
 up both geoms' names four times each: ~0.9 ms a control step in LIBERO-Spatial's scenes (~150
-contacts), about 5% of an evaluation job. :class:`ContactCheck` answers the same question with two
+contacts), about 6% of an evaluation job. :class:`ContactCheck` answers the same question with two
 array lookups: a geom group becomes the ids whose name (``geom_id2name``, unnamed geoms ``None``, as
 robosuite's table has them) is in the group, once per model and group; then any active contact
 whose pair is in (group 1, group 2) in either order. It returns exactly robosuite's boolean for
@@ -59,7 +59,7 @@ class ContactCheck:
             self._ids_of_name.setdefault(model.geom_id2name(geom_id), []).append(geom_id)
 
     def _ids(self, geoms) -> np.ndarray:
-        if type(geoms) is str:  # robosuite's own test: a str subclass is a sequence of names
+        if type(geoms) is str:  # robosuite's test: only an exact str is one name
             geoms = [geoms]
         elif isinstance(geoms, self._model_type):
             geoms = geoms.contact_geoms
