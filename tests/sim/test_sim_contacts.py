@@ -19,13 +19,14 @@ def env0():
 
 
 def _groups(raw) -> list:
-    """Every object and fixture model, one geom name, a list with a name no geom has, and "any"."""
+    """Every object and fixture model, one geom name, and a list with a name no geom has."""
     models = list(raw.objects_dict.values()) + list(raw.fixtures_dict.values())
     some_geom = models[0].contact_geoms[0]
     return models + [some_geom, [some_geom, "no such geom"]]
 
 
 def _answers(raw, check) -> list[bool]:
+    """Every group against every group and against "any other geom" (None)."""
     groups = _groups(raw)
     return [bool(check(a, b)) for a in groups for b in groups + [None]]
 
@@ -48,11 +49,12 @@ def _states_with_robosuites_answers(env, states) -> tuple[int, int]:
         ours = _answers(raw, raw.check_contact)
         assert ours == _answers(raw, _robosuites(raw))
         success = env._ctl.check_success()
+        ours_check = raw.check_contact
         del raw.check_contact  # robosuite's method again
         try:
             assert env._ctl.check_success() == success
         finally:
-            raw.check_contact = ContactCheck(raw)
+            raw.check_contact = ours_check
         n_true += sum(ours)
         n_success += bool(success)
     return n_true, n_success
