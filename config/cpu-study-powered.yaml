@@ -13,7 +13,7 @@ study:
   seeds: [0, 1, 2, 3, 4, 5]
 
 # The host's training step compiled (torch.compile, every batch padded to the longest sequence):
-# 1.5x a step after a ~45 s first compile per condition, which the condition's other seeds read
+# 1.5x a step after a ~50 s first compile per condition, which the condition's other seeds read
 # from inductor's cache (docs/benchmarks.md, "Training step"). Compiled kernels round differently,
 # so these policies are not the ones eager training would give; the paper-count profile trains eagerly.
 train:
