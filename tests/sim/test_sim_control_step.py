@@ -139,24 +139,22 @@ def test_split_step_follows_a_rebuilt_scene(pair0):
 
 
 def test_a_one_ulp_change_in_the_controller_is_caught(pair0, monkeypatch):
-    """The comparison above is sharp: one ulp more desired force in one substep of one control
-    step shows in the state right after it."""
-    from geocond.sim import control_step
-
+    """The comparison above is sharp: a goal one ulp off in one control step shows in the state
+    right after it."""
     stock, split = pair0
     stock.reset(2, 0)
     split.reset(2, 0)
     actions = _random_actions(5, 6)
-    original, calls = control_step._desired_wrench, []
+    controller = split.raw.robots[0].controller
+    original, calls = controller.set_goal, []
 
-    def one_ulp_off(*args):
-        original(*args)
+    def one_ulp_off(*args, **kwargs):
+        original(*args, **kwargs)
         calls.append(1)
-        if len(calls) == 3 * 25 + 10:  # the 11th substep of the 4th step
-            desired_force = args[8]
-            desired_force[0] = np.nextafter(desired_force[0], np.inf)
+        if len(calls) == 4:  # the 4th step's goal
+            controller.goal_pos[0] = np.nextafter(controller.goal_pos[0], np.inf)
 
-    monkeypatch.setattr(control_step, "_desired_wrench", one_ulp_off)
+    monkeypatch.setattr(controller, "set_goal", one_ulp_off)
     first_difference = None
     for t, a in enumerate(actions):
         stock.step(a, render=False)
@@ -189,3 +187,18 @@ def test_unknown_control_step_and_unsupported_controller_are_refused(pair0, monk
     monkeypatch.setattr(split.raw.robots[0].controller, "uncoupling", False)
     with pytest.raises(GeocondError, match=r"controller.uncoupling = False \(expected True\)"):
         SplitStep(split.raw)(np.zeros(7))
+
+
+def test_an_unstable_simulation_warns_through_logging_and_writes_no_log_file(pair0, tmp_path, monkeypatch, caplog):
+    """MuJoCo's warnings reach Python's logging instead of MuJoCo's MUJOCO_LOG.TXT in the working
+    directory (a job never writes outside its outputs)."""
+    import logging
+
+    stock, split = pair0
+    monkeypatch.chdir(tmp_path)
+    split.reset(0, 0)
+    split.sim.data.qvel[0] = 1e12
+    with caplog.at_level(logging.WARNING, logger="mujoco"):
+        split.step(np.zeros(7), render=False)
+    assert any("Nan, Inf or huge value in QVEL" in r.getMessage() for r in caplog.records), caplog.records
+    assert list(tmp_path.iterdir()) == []

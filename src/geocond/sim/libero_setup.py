@@ -8,12 +8,15 @@ before the first ``import libero``, sets ``MUJOCO_GL=egl`` when unset, and pins 
 lookup to that folder so nothing is ever downloaded.
 
 Call :func:`ensure_libero` before importing anything from ``libero``; every simulator module of
-geocond does so.
+geocond does so. It also routes MuJoCo's warnings (an unstable simulation, a full contact buffer)
+to Python's logging (logger ``mujoco``), where MuJoCo would print them and append them to
+``MUJOCO_LOG.TXT`` in the working directory.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import logging
 import os
 from pathlib import Path
 
@@ -98,4 +101,11 @@ def ensure_libero() -> None:
         )
     # get_assets_path() ignores the config's 'assets' entry; pin its cache to our folder.
     ll._assets_path_cache = str(assets_dir())
+    import mujoco
+
+    mujoco.set_mju_user_warning(_log_mujoco_warning)
     _DONE = True
+
+
+def _log_mujoco_warning(message: str) -> None:
+    logging.getLogger("mujoco").warning("MuJoCo: %s", message.strip())
