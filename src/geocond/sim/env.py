@@ -26,7 +26,7 @@ Choices (documented, tested):
   MuJoCo default of 4 samples) and ``reflections`` are off by default. On a CPU (llvmpipe) a
   frame costs what its vertices cost, not its pixels: two 32-px cameras with full meshes take ~4x
   the defaults' rendering time (``bench/bench_env.py``); with the defaults a rendered step costs
-  2.8x (32 px) the physics-only step (``bench/bench_sim_floor.py``, docs/benchmarks.md).
+  3.3x (32 px) the physics-only step (``bench/bench_sim_floor.py``, docs/benchmarks.md).
   Images are returned upright (uint8, HxWx3), keys ``"agentview"`` and ``"wrist"``.
 * **Control step**: :mod:`geocond.sim.control_step` runs robosuite's 25 substeps per action with
   MuJoCo's split step and without robosuite's redundant forward dynamics and observables, to the
