@@ -317,3 +317,29 @@ def test_a_simulator_nobody_takes_is_closed_once_built():
     while env._ctl is not None and time.monotonic() < deadline:
         time.sleep(0.05)
     assert env._ctl is None
+
+
+def test_the_renderer_drops_the_shadow_map_no_light_casts_with_identical_images(env0):
+    """LIBERO's lights cast no shadow: the render copy has no shadow map, and a renderer with
+    MuJoCo's default map draws the same images."""
+    import copy
+
+    import mujoco
+
+    obs = env0.reset(3, 0)
+    model = env0.sim.model._model
+    assert not np.any(model.light_castshadow) and model.vis.quality.shadowsize > 0
+    assert env0._drawn.vis.quality.shadowsize == 0
+    own_renderer, own_drawn = env0._renderer, env0._drawn
+    with_map = copy.copy(own_drawn)
+    with_map.vis.quality.shadowsize = model.vis.quality.shadowsize
+    other = mujoco.Renderer(with_map, height=32, width=32, max_geom=2000)
+    other.scene.flags[:] = own_renderer.scene.flags
+    try:
+        env0._renderer, env0._drawn = other, with_map
+        images = env0.render()
+    finally:
+        env0._renderer, env0._drawn = own_renderer, own_drawn
+        other.close()
+    for cam in ("agentview", "wrist"):
+        np.testing.assert_array_equal(images[cam], obs.images[cam])

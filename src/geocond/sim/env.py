@@ -23,7 +23,9 @@ Choices (documented, tested):
   whose large visual meshes are decimated to ``render_max_faces`` faces (default 2,000), leaving
   out, per camera, the geoms wholly outside its view (``view_cull``; identical images)
   (:mod:`geocond.sim.render_meshes`; physics never sees the copy). ``multisample`` (MSAA, the
-  MuJoCo default of 4 samples) and ``reflections`` are off by default. On a CPU (llvmpipe) a
+  MuJoCo default of 4 samples) and ``reflections`` are off by default. When no light casts a
+  shadow (none in LIBERO-Spatial) the copy has no shadow map (``shadowsize`` 0: identical images;
+  the renderer's context builds ~0.7 s faster without the 4096 x 4096 depth buffer). On a CPU (llvmpipe) a
   frame costs what its vertices cost, not its pixels: two 32-px cameras with full meshes take ~4x
   the defaults' rendering time (``bench/bench_env.py``); with the defaults a rendered step costs
   3.3x (32 px) the physics-only step (``bench/bench_sim_floor.py``, docs/benchmarks.md).
@@ -215,6 +217,9 @@ class LiberoTaskEnv:
         drawn.vis.global_.offheight = max(drawn.vis.global_.offheight, size)
         if not self.cfg.multisample:
             drawn.vis.quality.offsamples = 0
+        casts_shadows = self.cfg.shadows and bool(np.any(drawn.light_castshadow))
+        if not casts_shadows:  # no shadow map is ever drawn (LIBERO's lights cast none): skip its buffer
+            drawn.vis.quality.shadowsize = 0
         r = mujoco.Renderer(drawn, height=size, width=size, max_geom=2000)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.cfg.reflections)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.cfg.shadows)
@@ -224,7 +229,6 @@ class LiberoTaskEnv:
         self._scene_option.geomgroup[0] = 0
         self._scene_option.geomgroup[HIDDEN_GROUP] = 0
         # a geom outside the view can still show up in a reflection or a shadow
-        casts_shadows = self.cfg.shadows and bool(np.any(drawn.light_castshadow))
         self._view_cull = ViewCull(drawn, enabled=self.cfg.view_cull and not self.cfg.reflections and not casts_shadows)
         self._camera_ids = {cam: drawn.camera(cam).id for cam in self.cfg.cameras}
         self._drawn = drawn
