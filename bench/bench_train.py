@@ -22,6 +22,7 @@ LIBERO-Spatial lengths (``--min-len``..``--max-len`` control steps), on the tiny
     python bench/bench_train.py --batches 4 --steps 20 --json train.json
     python bench/bench_train.py --conditions c2 --batches 16 --open-loop-steps 8 --compile   # and train.compile
     python bench/bench_train.py --batches 16 --open-loop-steps 8 --layout-batch 0 --diverge 300  # do trained policies change?
+    python bench/bench_train.py --conditions c2 --batches 16 --open-loop-steps 8 --layout-batch 0 --steps 4 --floor  # what bounds the compiled step
 
 One torch thread, as the workflow's training jobs (``train.threads``). Run it on a quiet machine:
 another process on the same cores slows both paths, so only the ratio of one run means anything
@@ -293,6 +294,39 @@ def divergence(args, paths) -> dict:
             "max_weight": max(float(p.abs().max()) for p in weights["reference"])}
 
 
+def compute_floor(args, paths) -> dict:
+    """What bounds the compiled step (c2, batch ``--compile-batch``, padded as ``train.compile``
+    pads): the floating-point operations of one forward + backward by operator
+    (``torch.utils.flop_counter``: matrix products only), and, over 5 compiled steps under
+    ``torch.profiler``, each heavy operator's self time per step and the rate it ran at."""
+    from torch.profiler import ProfilerActivity, profile
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from geocond.train.loop import compiled, l1_losses
+
+    setup = TrainingSetup("c2", args.compile_batch, max(args.compile_batch, 8), args)
+    batches = setup.batcher(18, 8, pad_to_longest=True)
+    batch = batches.sample()
+    with FlopCounterMode(display=False) as counter:
+        objective, _plain = l1_losses(setup.policy(batch.inputs), batch)
+        objective.backward()
+    flops = {str(op).split(".")[-1]: n for op, n in counter.get_flop_counts()["Global"].items()}
+    model = compiled(setup.policy)
+    steps = 5
+    with KernelSwitch(paths) as switch:
+        for _ in range(3):  # compiles, then warms up
+            setup.timed_step(batches.sample(), switch, "geocond", timed=False, model=model)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                setup.timed_step(batches.sample(), switch, "geocond", timed=False, model=model)
+            step_s = (time.perf_counter() - t0) / steps
+    self_s = {e.key: e.self_cpu_time_total / 1e6 / steps for e in prof.key_averages()}
+    ops = {name: self_s.get(f"aten::{name}", 0.0) for name in ("mm", "bmm", "addmm", "linalg_solve_triangular")}
+    return {"batch": args.compile_batch, "step_s": step_s, "gflop": {k: v / 1e9 for k, v in flops.items()},
+            "op_s": ops, "compiled_kernels_s": sum(t for k, t in self_s.items() if "CompiledFxGraph" in k)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--conditions", nargs="+", default=["c0", "c2"])
@@ -309,6 +343,8 @@ def main(argv=None) -> int:
     ap.add_argument("--compile-batch", type=int, default=16)
     ap.add_argument("--diverge", type=int, default=0, metavar="STEPS",
                     help="also train STEPS steps under each path from the same start (0: skip)")
+    ap.add_argument("--floor", action="store_true",
+                    help="also count the compiled step's FLOPs and time its heavy operators (c2, --compile-batch)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -345,6 +381,16 @@ def main(argv=None) -> int:
         for v, s in compiled["step_s"].items():
             print(f"{v:17s} {1e3 * s:7.1f} ms  {compiled['ratio_to_reference'][v]:5.2f}x")
         print(f"compiled / eager (the trainer's two settings): {compiled['compiled_to_eager']:.2f}x")
+    floor = compute_floor(args, paths) if args.floor else None
+    if floor:
+        total = sum(floor["gflop"].values())
+        print(f"\nthe compiled step's work, c2, batch {floor['batch']}: {total:.3f} GFLOP of matrix products per "
+              f"step ({', '.join(f'{k} {v:.3f}' for k, v in floor['gflop'].items())}); "
+              f"{1e3 * floor['step_s']:.1f} ms a step under the profiler, {total / floor['step_s']:.0f} GFLOP/s")
+        for name, seconds in floor["op_s"].items():
+            rate = f"{floor['gflop'][name] / seconds:6.0f} GFLOP/s" if name in floor["gflop"] and seconds else ""
+            print(f"  aten::{name:24s} {1e3 * seconds:6.2f} ms a step  {rate}")
+        print(f"  inductor's fused kernels        {1e3 * floor['compiled_kernels_s']:6.2f} ms a step")
     diverged = divergence(args, paths) if args.diverge else None
     if diverged:
         ref, ours = diverged["l1"]["reference"], diverged["l1"]["geocond"]
@@ -356,7 +402,7 @@ def main(argv=None) -> int:
               f"(largest weight {diverged['max_weight']:.2f})")
     if args.json:
         Path(args.json).write_text(json.dumps({"paths": rows, "token_layouts": layouts, "compile": compiled,
-                                               "divergence": diverged}, indent=1))
+                                               "divergence": diverged, "floor": floor}, indent=1))
     return 0
 
 
