@@ -292,8 +292,8 @@ def _substeps(m, d, count, site_xpos, site_xmat, qpos, qvel, qM, qfrc_bias, ctrl
               desired_force, desired_torque, torques, clipped, command, applied):
     """``count`` substeps of one control step, the first one's ``mj_step1``, update and goal already
     done: each ``mj_step1``, the controller's update, its torques and the gripper's command into
-    ``ctrl``, ``mj_step2``. The gripper's command carries from one
-    substep to the next (robosuite's ``format_action`` runs every substep)."""
+    ``ctrl``, ``mj_step2``. The gripper's command carries from one substep to the next (robosuite's
+    ``format_action`` runs every substep); ``applied`` gets ``ctrl`` per substep unless it has no rows."""
     for k in range(count):
         if k > 0:
             _mj_step1(m, d)
