@@ -202,3 +202,16 @@ def test_an_unstable_simulation_warns_through_logging_and_writes_no_log_file(pai
         split.step(np.zeros(7), render=False)
     assert any("Nan, Inf or huge value in QVEL" in r.getMessage() for r in caplog.records), caplog.records
     assert list(tmp_path.iterdir()) == []
+
+
+def test_robosuite_with_its_numba_turned_off_is_refused(pair0, monkeypatch):
+    """Without numba robosuite's controller runs numpy code, which rounds otherwise than the
+    compiled functions the split step calls."""
+    from geocond.errors import GeocondError
+    from geocond.sim import control_step
+
+    stock, split = pair0
+    split.reset(0, 0)
+    monkeypatch.setattr(control_step, "opspace_matrices", control_step.opspace_matrices.py_func)
+    with pytest.raises(GeocondError, match=r"robosuite's numba functions not compiled \(robosuite.macros.ENABLE_NUMBA"):
+        control_step.SplitStep(split.raw)(np.zeros(7))
