@@ -30,7 +30,8 @@ PARTITION, ACCOUNT = "local", "geocond"   # the script's defaults
 # The GPU rules ask for one GPU each, as in the paper profile (config/paper.yaml); the test node's
 # GPUs are placeholders, so the jobs still run on the CPU (device: auto) and compute what a local run does.
 GPU_CONFIG = "resources={gpu: 1}"
-SUBMITTED = re.compile(r"Job (\d+) has been submitted with SLURM jobid (\d+) \(log: (\S+)\)\.")
+# a rule's job has a number, a group job (an evaluation cell: workflow/rules/common.smk) a UUID
+SUBMITTED = re.compile(r"Job (\S+) has been submitted with SLURM jobid (\d+) \(log: (\S+)\)\.")
 SACCT_FIELDS = ("JobIDRaw", "State", "ReqMem", "ReqCPUS", "Timelimit", "ReqTRES", "Comment", "WorkDir", "Start")
 
 
@@ -144,9 +145,18 @@ def local_run(tmp_path_factory):
     return dict(workdir=workdir, output=proc.stdout + proc.stderr)
 
 
+def job_name(log: Path) -> str:
+    """The plugin's name of a job from its log path: ``<rule>`` from
+    .snakemake/slurm_logs/rule_<rule>/<wildcards>/<jobid>.log, ``<group>_<rule>`` from
+    .snakemake/slurm_logs/group_<group>_<rule>/<jobid>.log (a group job)."""
+    part = next(part for part in log.parts if part.startswith(("rule_", "group_")))
+    return part.split("_", 1)[1]
+
+
 def rule_of(log: Path) -> str:
-    """The rule from the plugin's log path .snakemake/slurm_logs/rule_<rule>/<wildcards>/<jobid>.log."""
-    return next(part[len("rule_"):] for part in log.parts if part.startswith("rule_"))
+    """The rule of a job from its log path (a group's names have no underscore: its rule follows the first)."""
+    part = next(part for part in log.parts if part.startswith(("rule_", "group_")))
+    return part.split("_", 1)[1] if part.startswith("rule_") else part.split("_", 2)[2]
 
 
 def without_wall_times(value):
@@ -179,7 +189,7 @@ def test_every_job_ran_as_a_slurm_job_with_its_log_where_the_plugin_puts_it(slur
         row = accounting[s["slurm_id"]]
         assert Path(row["WorkDir"]) == workdir
         assert s["log"].is_file() and s["log"].is_relative_to(workdir / ".snakemake/slurm_logs")
-        assert s["log"].name == f"{s['slurm_id']}.log" and row["Comment"].startswith(f"rule_{rule_of(s['log'])}")
+        assert s["log"].name == f"{s['slurm_id']}.log" and row["Comment"].startswith(f"rule_{job_name(s['log'])}")
 
 
 @pytest.mark.sim
